@@ -145,11 +145,15 @@ class VisualTeleop:
     teleoperator steered from the camera image; :class:`CorridorExpert` steers by the privileged
     layout, whose turns are often not visible in the image, so a recognizer cannot learn them).
 
-    Every call it reads the camera frame's floor pixels (the segmentation's floor body) and depth:
-    in each image column, the lowest pixel that is not floor is where an obstacle or wall meets the
-    floor, back-projected with the depth into the robot's frame. It remembers those floor-contact
-    points for ``memory_s`` (carried along with the pose, as a person remembers an obstacle that
-    just left the view), then scores headings -90..90 degrees by the free distance of a
+    Every call it reads the camera frame's floor pixels (the segmentation's floor body; the robot's
+    own body, seen by a camera pitched far down, counts as floor) and depth: in each image column,
+    the lowest pixel that is not floor is where an obstacle or wall meets the floor, back-projected
+    with the depth into the robot's frame. It can remember those floor-contact points for
+    ``memory_s`` (carried along with the pose, as a person remembers an obstacle that just left the
+    view; default 0: it steers by the current frame only, so its command is a function of the image
+    the recognizer sees; measured on 20 unseen corridors: 0.85 with 5 s of memory behind the
+    obstacle task's 60-degree camera, 0.15 without, 0.80 without behind the vision task's
+    90-degree camera pitched -30), then scores headings -90..90 degrees by the free distance of a
     ``clearance_m`` half-wide lane (capped at ``free_cap_m`` inside the camera's field of view and
     ``unseen_cap_m`` outside it) and steers towards the best, the one nearest straight ahead on
     ties. When nothing in view is free beyond ``dead_end_m`` (a wall ahead: a corner), it stops and
@@ -165,12 +169,12 @@ class VisualTeleop:
     free_cap_m = 3.0
     unseen_cap_m = 1.2
     dead_end_m = 0.9
-    memory_s = 5.0
     scale_rad = float(np.radians(30.0))
     turn_threshold = 0.15
     headings = np.radians(np.arange(-90.0, 91.0, 2.0))
 
-    def __init__(self) -> None:
+    def __init__(self, memory_s: float = 0.0) -> None:
+        self.memory_s = float(memory_s)
         self.memory: list[tuple[float, np.ndarray]] = []
         self.spin = 0
         self._key: tuple | None = None
@@ -185,7 +189,8 @@ class VisualTeleop:
         tilt = -base.camera_tilt_rad
         th = np.tan(np.radians(base.cfg.fov_deg) / 2)
         tv = th * h / w
-        low = np.where(f.seg != base.sim.floor, np.arange(h)[:, None], -1).max(axis=0)
+        ground = (f.seg == base.sim.floor) | (f.seg == base.sim.robot)
+        low = np.where(~ground, np.arange(h)[:, None], -1).max(axis=0)
         cols = np.nonzero(low >= 0)[0]
         r = low[cols]
         d = f.depth[r, cols].astype(np.float64)

@@ -173,6 +173,7 @@ class ObstacleAvoidanceEnv(NavEnv):
     default_episode_steps = 200
     camera_tilt_rad = math.radians(-20.0)
     num_actions = len(S.OBSTACLE_ACTIONS)
+    speed_range_mps: tuple[float, float] = S.OBSTACLE_SPEED_RANGE_MPS  # vision_obstacle raises the floor
 
     def _build(self, seed: int) -> None:
         self.corridor: CorridorLayout = corridor_layout(seed, self.layout_kind)
@@ -186,7 +187,7 @@ class ObstacleAvoidanceEnv(NavEnv):
 
     def _apply(self, action: int) -> None:
         turn, dv = S.OBSTACLE_ACTIONS[action]
-        lo, hi = S.OBSTACLE_SPEED_RANGE_MPS
+        lo, hi = self.speed_range_mps
         self.speed = min(max(self.speed + dv, lo), hi)
         self.turn_deg_s = turn
         self.sim.command_drive(self.speed, math.radians(turn))

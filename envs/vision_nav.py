@@ -10,8 +10,20 @@ features -> the neural environment recognizer -> a discrete state for tabular Q-
   in 0.2 m/s steps (``env.vision_speed_states`` = 6); observation uint8 (2, 1, 1) =
   [visual, velocity]; the 9 actions and the task's reward.
 
-The camera renders at ``env.vision_width`` x ``env.vision_height`` (80 x 60) and is resized to
-40 x 30 by :mod:`envs.vision_features`. The recognizer (a 10-5 MLP, trained by
+The camera renders at ``env.vision_width`` x ``env.vision_height`` (80 x 40) and is resized to
+40 x 30 by :mod:`envs.vision_features`. ``vision_obstacle`` looks through a wide-angle camera
+(``env.vision_obstacle_fov_deg`` 90, pitched ``env.vision_obstacle_tilt_deg`` -30): the
+recognizer sees one frame, so what it must react to has to be in that frame. Measured with the
+visual teleoperator steering from the current frame only (20 unseen corridors): 0.15 of them
+finished through the obstacle task's own 60-degree camera pitched -20, 0.80 at 90 / -30 and 1.00
+at 120 / -30; with the 90-degree camera the recognizer explains about two thirds of the
+teleoperator's command variance on held-out corridors, and the Q-table on its state did best
+(``lookout eval vision-nav`` measures it). Its speed never drops below
+``env.vision_obstacle_min_speed_mps`` (0.2 m/s): under the paper's reward a stopped robot pays
+-0.5 a step and is truncated, not terminated, so with gamma 0.98 standing by a wall is worth
+-25 and never risks the -100 of a collision, and tabular Q learned to stop (measured with
+the 90-degree camera, recognizer state, 60000 steps: training success over the last third of the
+episodes 0.08 with the floor at 0, 0.63 at 0.2 m/s). The recognizer (a 10-5 MLP, trained by
 :mod:`learner.recognizer`) is a numpy forward pass loaded from ``env.vision_recognizer``; it is
 loaded at the first ``reset`` so ``env_spec`` needs no file.
 """
@@ -100,18 +112,37 @@ def speed_state(speed_mps: float, n: int) -> int:
 
 # --- the env ---
 
+def make_base_env(vision_task: str, cfg: EnvConfig, robot: RobotConfig | None = None, **changes: Any):
+    """The robot task under a vision task, with the vision camera (gray, ``vision_width`` x
+    ``vision_height``; obstacles: the wide-angle camera and its pitch). ``changes`` replace
+    further ``EnvConfig`` fields (e.g. ``layout``)."""
+    import math
+
+    from envs.tasks import LineTrackingEnv, ObstacleAvoidanceEnv
+
+    if vision_task not in BASE_TASK:
+        raise ValueError(f"vision task must be one of {sorted(BASE_TASK)}, got {vision_task!r}")
+    obstacle = vision_task == "vision_obstacle"
+    top = ObstacleAvoidanceEnv.speed_range_mps[1]
+    if obstacle and not 0.0 <= cfg.vision_obstacle_min_speed_mps <= top:
+        raise ValueError(f"env.vision_obstacle_min_speed_mps must be in [0, {top}], got {cfg.vision_obstacle_min_speed_mps}")
+    base_cfg = dataclasses.replace(cfg, width=cfg.vision_width, height=cfg.vision_height, obs_channels="gray",
+                                   fov_deg=cfg.vision_obstacle_fov_deg if obstacle else cfg.fov_deg, **changes)
+    env = (ObstacleAvoidanceEnv if obstacle else LineTrackingEnv)(base_cfg, robot)
+    if obstacle:
+        env.camera_tilt_rad = math.radians(cfg.vision_obstacle_tilt_deg)  # used from the next reset on
+        lo, hi = env.speed_range_mps
+        env.speed_range_mps = (max(lo, cfg.vision_obstacle_min_speed_mps), hi)
+    return env
+
+
 class VisionNavEnv(gym.Wrapper):
     """A robot task whose observation is the discretized recognizer state, uint8 (C, 1, 1)."""
 
     def __init__(self, task: str, cfg: EnvConfig | None = None, robot: RobotConfig | None = None):
-        from envs.tasks import LineTrackingEnv, ObstacleAvoidanceEnv
-
-        if task not in BASE_TASK:
-            raise ValueError(f"vision task must be one of {sorted(BASE_TASK)}, got {task!r}")
         self.cfg = cfg = cfg or EnvConfig()
         self.vision_task = task
-        base_cfg = dataclasses.replace(cfg, width=cfg.vision_width, height=cfg.vision_height, obs_channels="gray")
-        base = (LineTrackingEnv if task == "vision_line" else ObstacleAvoidanceEnv)(base_cfg, robot)
+        base = make_base_env(task, cfg, robot)
         super().__init__(base)
         if task == "vision_line":
             self.state_dims: tuple[int, ...] = (cfg.vision_line_states,)

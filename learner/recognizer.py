@@ -9,10 +9,12 @@
   with that command plus slowly varying noise (so the data also holds off-centre views and the
   command that recovers from them). Obstacle avoidance: :class:`envs.expert.VisualTeleop`, which
   steers by the camera image (free floor and depth), drives (with stretches of a random turn, for
-  off-nominal views); the label is its continuous command in [-1, 1]. (Before, the label was the
+  off-nominal views); the label is its continuous command in [-1, 1], a function of the current
+  frame (the teleoperator keeps no memory), each frame also mirrored. (Before, the label was the
   privileged corridor planner's heading error to a point from the map, which is mostly not
   visible: the recognizer's 5 states then matched the planner's turn 61-63% of the time against
-  60.5% for always guessing the commonest turn. With the visual teleoperator: 64% against 60%.)
+  60.5% for always guessing the commonest turn; then a teleoperator with 5 s of memory behind a
+  60-degree camera: 64% against 60%.)
 - :func:`subsets`: every subset of 1 to 4 of the 10 candidates (385).
 - :func:`cv_errors`: k-fold cross-validated mean squared error of the recognizer for every
   subset; all subsets x folds are trained at once as one batched MLP (full-batch Adam).
@@ -55,26 +57,32 @@ def _line_command(mask: np.ndarray, last: float) -> float:
 
 
 def collect_teleop(cfg: Config, task: str, samples: int, seed: int = 0, noise_deg_s: float = 7.0,
-                   max_steps_per_episode: int | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
+                   max_steps_per_episode: int | None = None,
+                   mirror: bool | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
     """(candidates (N, 10, 10) float32, angular velocity labels (N,) in [-1, 1], info) from
-    teleoperated episodes on training layouts (seeds seed, seed+1, ...). Episodes stop at
-    ``max_steps_per_episode`` samples (default: 160 for lines; 300 (30 s, corners included) for
-    corridors, so 3000 samples come from 10 corridors: the recognizer's CV MSE on the visual
-    teleoperator's command was 0.161 (label variance 0.253) from 10 corridors, 0.375 (variance
-    0.288, i.e. nothing learned) from 6 corridors of 500 samples)."""
-    if max_steps_per_episode is None:
-        max_steps_per_episode = 160 if BASE_TASK[task] == "line_tracking" else 300
-    from envs.expert import VisualTeleop
-    from envs.registry import make_env
-    from envs.spaces import LINE_ACTIONS_DEG_S, LINE_SPEED_MPS
+    teleoperated episodes on training layouts (seeds seed, seed+1, ...), one sample per 0.1 s.
 
+    Episodes stop at ``max_steps_per_episode`` samples (default 160 for lines, 100 for corridors:
+    many short drives through many corridors generalize better than a few long ones; measured on
+    30 held-out corridors, a recognizer on 24000 frames from 240 corridors explained 0.47 of the
+    command's variance, on 6000 from 20 corridors 0.42). ``mirror`` (default: corridors only) adds
+    each frame flipped left-right with the negated label right after its episode's samples (so
+    contiguous CV folds keep an image and its mirror together): the task is left-right symmetric,
+    and the 24000 frames with their mirrors explained 0.63. ``samples`` counts both."""
     base_task = BASE_TASK[task]
-    ecfg = dataclasses.replace(cfg.env, task=base_task, width=cfg.env.vision_width, height=cfg.env.vision_height,
-                               obs_channels="gray", layout="train")
-    env = make_env(ecfg, cfg.robot)
+    line = base_task == "line_tracking"
+    if max_steps_per_episode is None:
+        max_steps_per_episode = 160 if line else 100
+    mirror = (not line) if mirror is None else mirror
+    from envs.expert import VisualTeleop
+    from envs.spaces import LINE_ACTIONS_DEG_S, LINE_SPEED_MPS
+    from envs.vision_nav import make_base_env
+
+    env = make_base_env(task, cfg.env, cfg.robot, task=base_task, layout="train")
     base = env.unwrapped
     rng = np.random.default_rng([seed, 99])
-    X, y = [], []
+    X: list[np.ndarray] = []
+    y: list[float] = []
     episodes = 0
     top = max(LINE_ACTIONS_DEG_S)
     try:
@@ -82,8 +90,12 @@ def collect_teleop(cfg: Config, task: str, samples: int, seed: int = 0, noise_de
             env.reset(seed=seed + episodes)
             episodes += 1
             noise, cmd, teleop, stretch = 0.0, 0.0, VisualTeleop(), None
+            ep_x: list[np.ndarray] = []
+            ep_y: list[float] = []
+            flipped: list[np.ndarray] = []
+            room = samples - len(X)
             for _ in range(max_steps_per_episode):
-                if base_task == "line_tracking":
+                if line:
                     cmd = _line_command(base.line_mask(), cmd)
                     label = cmd / top
                     noise = 0.9 * noise + rng.normal(0.0, noise_deg_s * math.sqrt(1 - 0.81))
@@ -97,16 +109,23 @@ def collect_teleop(cfg: Config, task: str, samples: int, seed: int = 0, noise_de
                         a = 3 * stretch + a % 3
                         stretch = None if rng.random() < 0.25 else stretch
                     base._apply(a)
-                X.append(vf.candidates(base.frame.rgb))
-                y.append(label)
+                ep_x.append(vf.candidates(base.frame.rgb))
+                ep_y.append(label)
+                if mirror:
+                    flipped.append(vf.candidates(np.ascontiguousarray(base.frame.rgb[:, ::-1])))
                 base.sim.step(TELEOP_PERIOD_S)
                 base._observe()
                 _, terminated, _ = base._score()
-                if terminated or len(X) >= samples:
+                if terminated or len(ep_x) * (2 if mirror else 1) >= room:
                     break
+            X += ep_x + flipped
+            y += ep_y + [-v for v in ep_y[:len(flipped)]]
     finally:
         env.close()
-    return np.stack(X).astype(np.float32), np.asarray(y, np.float32), {"episodes": episodes, "samples": len(X)}
+    X, y = X[:samples], y[:samples]
+    return (np.stack(X).astype(np.float32), np.asarray(y, np.float32),
+            {"episodes": episodes, "samples": len(X), "mirrored": bool(mirror),
+             "samples_per_episode_max": max_steps_per_episode})
 
 
 # --- feature selection ---
@@ -217,8 +236,13 @@ def train_recognizer(cands: np.ndarray, labels: np.ndarray, subset: tuple[int, .
 
 
 def select_and_train(cfg: Config, task: str, samples: int, seed: int = 0, folds: int = 5, iters: int = 300,
+                     selection_samples: int = 0,
                      log: Callable[[str], None] = print) -> tuple[Recognizer, dict]:
-    """Teleop data -> 385-subset k-fold search -> recognizer on the best subset; returns it and a report."""
+    """Teleop data -> 385-subset k-fold search -> recognizer on the best subset; returns it and a report.
+
+    ``selection_samples`` > 0 runs the search on the first that many samples only (whole episodes
+    and their mirrors, in order; the search's cost grows with the samples, 385 x ``folds`` MLPs),
+    and trains the recognizer on all of them."""
     import time
 
     t0 = time.monotonic()
@@ -226,14 +250,17 @@ def select_and_train(cfg: Config, task: str, samples: int, seed: int = 0, folds:
     t1 = time.monotonic()
     log(f"{task}: {info['samples']} teleop samples from {info['episodes']} episodes ({t1 - t0:.0f} s)")
     subs = subsets()
-    errors = cv_errors(cands, labels, subs, folds=folds, iters=iters, seed=seed)
+    n_sel = min(len(cands), selection_samples) if selection_samples > 0 else len(cands)
+    errors = cv_errors(cands[:n_sel], labels[:n_sel], subs, folds=folds, iters=iters, seed=seed)
     t2 = time.monotonic()
     rank = ranking(subs, errors)
     chosen = tuple(rank[0]["subset"])
-    log(f"{task}: {len(subs)} subsets x {folds} folds in {t2 - t1:.0f} s; best {chosen} "
+    log(f"{task}: {len(subs)} subsets x {folds} folds on {n_sel} samples in {t2 - t1:.0f} s; best {chosen} "
         f"({', '.join(rank[0]['names'])}) cv mse {rank[0]['cv_mse']:.4f}")
     rec, train_mse = train_recognizer(cands, labels, chosen, task, seed=seed)
-    report = {"samples": info["samples"], "episodes": info["episodes"], "folds": folds, "subsets_searched": len(subs),
+    report = {"samples": info["samples"], "episodes": info["episodes"], "mirrored": info["mirrored"],
+              "samples_per_episode_max": info["samples_per_episode_max"], "selection_samples": n_sel,
+              "selection_label_var": float(labels[:n_sel].var()), "folds": folds, "subsets_searched": len(subs),
               "label_var": float(labels.var()), "chosen_subset": list(chosen), "chosen_names": rank[0]["names"],
               "chosen_cv_mse": rank[0]["cv_mse"], "recognizer_train_mse": train_mse, "ranking_top10": rank[:10],
               "best_single": next(r for r in rank if len(r["subset"]) == 1),

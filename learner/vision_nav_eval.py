@@ -43,14 +43,13 @@ def free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
-# Obstacle avoidance: alpha 0.05 and gamma 0.98 (line tracking keeps 0.2 and 0.95). Measured in
-# serial runs (20000 env steps, 8 replayed samples per transition, epsilon 0.1, 2.4 m corridors)
-# with a perfect visual state (the visual teleoperator's own command in the 5 bins instead of the
-# recognizer's): alpha 0.2 / gamma 0.95 reached 0.11 training success in the last third of the
-# episodes (0.06 at gamma 0.99), alpha 0.05 / gamma 0.98 0.29 (0.41 after 40000 steps); a fixed
-# table on that state (turn with the bin; 0.4 m/s in the middle bin, 0.2 beside it, 0 in the
-# outer bins) finishes 9/10 train and 6/10 unseen corridors (8-9/10 with epsilon 0.1).
-OBSTACLE_LEARNER_SETTINGS = ["learner.tabular_lr=0.05", "learner.gamma=0.98"]
+# Obstacle avoidance: alpha 0.02 and gamma 0.98 for 60000 env steps (line tracking keeps 0.2 and
+# 0.95). Measured in serial side runs (8 replayed samples per transition, epsilon 0.1, the
+# recognizer's state through the 90-degree camera, speed floor 0.2 m/s, recognizer seed 1):
+# alpha 0.05 for 30000 steps reached 0.31 training success over the last third of the episodes,
+# alpha 0.02 for 60000 steps 0.63. (Earlier, through the 60-degree camera with the teleoperator's
+# own command as a perfect state: alpha 0.2 / gamma 0.95 0.11, alpha 0.05 / gamma 0.98 0.29.)
+OBSTACLE_LEARNER_SETTINGS = ["learner.tabular_lr=0.02", "learner.gamma=0.98"]
 
 
 def train_settings(task: str, recognizer: str, episode_log: str) -> list[str]:
@@ -185,6 +184,7 @@ def run_task(name: str, args: argparse.Namespace, out: Path) -> dict[str, Any]:
     env_steps = args.env_steps_line if name == "line_tracking" else args.env_steps_obstacle
     t0 = time.monotonic()
     rec, selection = select_and_train(cfg, task, samples, seed=args.seed, folds=args.folds, iters=args.iters,
+                                      selection_samples=args.selection_samples,
                                       log=lambda m: print(m, flush=True))
     rec_path = (out / f"recognizer_{task}.npz").resolve()
     rec.save(rec_path, meta=selection)
@@ -247,13 +247,16 @@ def main(argv: Sequence[str]) -> int:
     p.add_argument("--out", default="runs/vision_nav", help="recognizers, runs, episode logs, the PNG")
     p.add_argument("--tasks", default="line_tracking,obstacle_avoidance")
     p.add_argument("--samples-line", type=int, default=800, help="teleop samples for line tracking (paper: 110)")
-    p.add_argument("--samples-obstacle", type=int, default=3000, help="teleop samples for obstacle avoidance (paper: 518)")
+    p.add_argument("--samples-obstacle", type=int, default=48000,
+                   help="teleop samples for obstacle avoidance, mirrored frames included (paper: 518)")
+    p.add_argument("--selection-samples", type=int, default=3000,
+                   help="the feature-selection search uses the first this many samples (0 = all)")
     p.add_argument("--env-steps-line", type=int, default=5000)
-    p.add_argument("--env-steps-obstacle", type=int, default=30000)
+    p.add_argument("--env-steps-obstacle", type=int, default=60000)
     p.add_argument("--episodes", type=int, default=20, help="episodes per policy on unseen layouts")
     p.add_argument("--folds", type=int, default=5)
     p.add_argument("--iters", type=int, default=150, help="full-batch Adam steps per CV model")
-    p.add_argument("--train-timeout-s", type=float, default=600.0)
+    p.add_argument("--train-timeout-s", type=float, default=1200.0)
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(list(argv))
     import torch

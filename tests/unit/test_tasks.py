@@ -212,16 +212,20 @@ def test_corridors_are_passable_by_the_privileged_planner():
 def test_visual_teleop_steers_by_the_camera_and_finishes_a_corridor():
     from envs.expert import VisualTeleop
 
-    env = make_env(EnvConfig(task="obstacle_avoidance", width=80, height=40, obs_channels="gray"), RobotConfig())
+    from envs.vision_nav import make_base_env
+
+    # the vision task's wide-angle camera: the teleoperator steers by the current frame only
+    env = make_base_env("vision_obstacle", EnvConfig(task="obstacle_avoidance"), RobotConfig())
     try:
         env.reset(seed=0)
+        assert env.unwrapped.cfg.fov_deg == EnvConfig().vision_obstacle_fov_deg
         tp = VisualTeleop()
         y, free, spin = tp.command(env)
         assert -1.0 <= y <= 1.0 and free.shape == tp.headings.shape and not spin
         # floor contacts are back-projected from the image: all in front of the robot
         pts = VisualTeleop.floor_contacts(env)
         assert pts.ndim == 2 and pts.shape[1] == 2 and (pts[:, 0] > 0).all()
-        ok, _, steps = run_episode(env, 0, VisualTeleop())
-        assert ok and steps < env.unwrapped.max_steps
+        runs = [run_episode(env, seed, VisualTeleop()) for seed in range(1, 4)]
+        assert all(ok and steps < env.unwrapped.max_steps for ok, _, steps in runs), runs
     finally:
         env.close()

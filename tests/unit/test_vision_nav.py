@@ -109,6 +109,46 @@ def test_vision_line_env_observes_a_state(tmp_path):
         env.close()
 
 
+def test_obstacle_teleop_data_is_mirrored_per_episode():
+    """Corridor teleop samples come as each episode's frames, then the same frames flipped
+    left-right with the negated label; taken through the wide-angle vision camera."""
+    from lookout.config import load
+
+    cfg = load(None, ["env.task=vision_obstacle"])
+    X, y, info = R.collect_teleop(cfg, "vision_obstacle", 24, seed=0, max_steps_per_episode=6)
+    assert X.shape == (24, 10, 10) and y.shape == (24,) and info["mirrored"] and info["episodes"] == 2
+    for ep in range(2):
+        orig, flip = slice(12 * ep, 12 * ep + 6), slice(12 * ep + 6, 12 * ep + 12)
+        np.testing.assert_array_equal(y[flip], -y[orig])
+        # Sobel (symmetric, centred): column bins reverse, row bins stay
+        np.testing.assert_array_equal(X[flip, 0], X[orig, 0, ::-1])
+        np.testing.assert_array_equal(X[flip, 1], X[orig, 1])
+    assert np.abs(np.diff(X[:6, 0], axis=0)).sum() > 0  # the robot moves: the frames differ
+
+
+def test_vision_obstacle_camera_and_speed_floor():
+    import dataclasses
+    import math
+
+    from envs.spaces import OBSTACLE_ACTIONS
+    from envs.vision_nav import make_base_env
+    from lookout.config import EnvConfig, RobotConfig
+
+    cfg = EnvConfig(task="vision_obstacle")
+    env = make_base_env("vision_obstacle", cfg, RobotConfig())
+    try:
+        env.reset(seed=0)
+        assert env.cfg.fov_deg == cfg.vision_obstacle_fov_deg and env.frame.rgb.shape == (40, 80, 3)
+        assert math.isclose(env.camera_tilt_rad, math.radians(cfg.vision_obstacle_tilt_deg))
+        slower = OBSTACLE_ACTIONS.index((0.0, -0.2))
+        speeds = [env.step(slower)[4]["speed"] for _ in range(4)]
+        assert speeds == pytest.approx([0.2, 0.2, 0.2, 0.2])  # start 0.4 -> 0.2, never below the floor
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="vision_obstacle_min_speed_mps"):
+        make_base_env("vision_obstacle", dataclasses.replace(cfg, vision_obstacle_min_speed_mps=-1.0), RobotConfig())
+
+
 def test_missing_recognizer_is_a_clear_error(tmp_path):
     from lookout.config import load
     from envs.registry import make_env
