@@ -167,11 +167,14 @@ class CorridorLayout:
         return {"walls": walls, "obstacles": obstacles, "person": person, "decoy": decoy}
 
 
+TRAIN_CORNER_DEG = (20.0, 90.0)  # training corridors: corners drawn from this range (degrees)
+
+
 def corridor_layout(seed: int, kind: str = "train") -> CorridorLayout:
     rng = layout_rng(seed, kind)
     # two obstacles per segment; train: corners of 20-90 degrees (headings clipped to +-80);
     # eval: one right-angle corner and one of 50-75 degrees
-    corner = (math.radians(20), math.radians(90)) if kind == "train" else (math.radians(50), math.radians(75))
+    corner = tuple(map(math.radians, TRAIN_CORNER_DEG if kind == "train" else (50.0, 75.0)))
     width = CORRIDOR_WIDTH_M
     corners = [np.zeros(2)]
     heading = 0.0

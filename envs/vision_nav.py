@@ -16,8 +16,8 @@ The camera renders at ``env.vision_width`` x ``env.vision_height`` (80 x 40) and
 recognizer sees one frame, so what it must react to has to be in that frame. Measured with the
 visual teleoperator steering from the current frame only (20 unseen corridors): 0.15 of them
 finished through the obstacle task's own 60-degree camera pitched -20, 0.80 at 90 / -30 and 1.00
-at 120 / -30; with the 90-degree camera the recognizer explains about two thirds of the
-teleoperator's command variance on held-out corridors, and the Q-table on its state did best
+at 120 / -30; with the 90-degree camera the recognizer explained 0.61 of the teleoperator's
+command variance on held-out corridors (0.33 at 120 / -30), and the Q-table on its state did best
 (``lookout eval vision-nav`` measures it). Its speed never drops below
 ``env.vision_obstacle_min_speed_mps`` (0.2 m/s): under the paper's reward a stopped robot pays
 -0.5 a step and is truncated, not terminated, so with gamma 0.98 standing by a wall is worth

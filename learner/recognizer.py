@@ -64,7 +64,7 @@ def collect_teleop(cfg: Config, task: str, samples: int, seed: int = 0, noise_de
 
     Episodes stop at ``max_steps_per_episode`` samples (default 160 for lines, 100 for corridors:
     many short drives through many corridors generalize better than a few long ones; measured on
-    30 held-out corridors, a recognizer on 24000 frames from 240 corridors explained 0.47 of the
+    30 held-out corridors through a 120-degree camera, a recognizer on 24000 frames from 240 corridors explained 0.47 of the
     command's variance, on 6000 from 20 corridors 0.42). ``mirror`` (default: corridors only) adds
     each frame flipped left-right with the negated label right after its episode's samples (so
     contiguous CV folds keep an image and its mirror together): the task is left-right symmetric,
