@@ -43,14 +43,13 @@ def free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
-# Obstacle avoidance: alpha 0.02 and gamma 0.98 for 120000 env steps (--env-steps-obstacle).
+# Obstacle avoidance: alpha 0.02 and gamma 0.98 for 60000 env steps (--env-steps-obstacle).
 # Measured in serial side runs (8 replayed samples per transition, epsilon 0.1, the recognizer's
 # state through the 90-degree camera, speed floor 0.2 m/s, recognizer seed 1): alpha 0.05 for
 # 30000 steps reached 0.31 training success over the last third of the episodes, alpha 0.02 for
-# 60000 steps 0.63. Through the real processes at 60000 steps the training success was still
-# rising in one of two seed-0 runs (unseen success of the final tables 0.70 and 0.15; seed 1 0.40),
-# hence 120000. (Earlier, through the 60-degree camera with the teleoperator's own command as a
-# perfect state: alpha 0.2 / gamma 0.95 0.11, alpha 0.05 / gamma 0.98 0.29.)
+# 60000 steps 0.63. Through the real processes the final table is unstable (unseen success 0.70
+# and 0.15 in two seed-0 runs, 0.40 for seed 1); 120000 steps did not help (0.00 and 0.45): the
+# training success rose to ~0.67 and then fell again (the README's vision-nav section).
 OBSTACLE_LEARNER_SETTINGS = ["learner.tabular_lr=0.02", "learner.gamma=0.98"]
 # Line tracking: alpha 0.05 for 30000 env steps (gamma 0.95). Most actions keep the line in the
 # reward area for a step, so the table's values of the middle states nearly tie near 1 / (1 -
@@ -262,7 +261,7 @@ def main(argv: Sequence[str]) -> int:
     p.add_argument("--selection-samples", type=int, default=3000,
                    help="the feature-selection search uses the first this many samples (0 = all)")
     p.add_argument("--env-steps-line", type=int, default=30000)
-    p.add_argument("--env-steps-obstacle", type=int, default=120000)
+    p.add_argument("--env-steps-obstacle", type=int, default=60000)
     p.add_argument("--set-line", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="one more `lookout train --set` for the line-tracking run (repeatable; after the eval's own)")
     p.add_argument("--set-obstacle", action="append", default=[], metavar="SECTION.FIELD=VALUE",
