@@ -24,7 +24,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import math
 from typing import Callable
@@ -64,11 +63,12 @@ def collect_teleop(cfg: Config, task: str, samples: int, seed: int = 0, noise_de
 
     Episodes stop at ``max_steps_per_episode`` samples (default 160 for lines, 100 for corridors:
     many short drives through many corridors generalize better than a few long ones; measured on
-    30 held-out corridors through a 120-degree camera, a recognizer on 24000 frames from 240 corridors explained 0.47 of the
-    command's variance, on 6000 from 20 corridors 0.42). ``mirror`` (default: corridors only) adds
-    each frame flipped left-right with the negated label right after its episode's samples (so
-    contiguous CV folds keep an image and its mirror together): the task is left-right symmetric,
-    and the 24000 frames with their mirrors explained 0.63. ``samples`` counts both."""
+    30 held-out corridors through a 120-degree camera, a recognizer on 24000 frames from 240
+    corridors explained 0.47 of the command's variance, on 6000 from 20 corridors 0.42). ``mirror``
+    (default: corridors only) adds each frame flipped left-right with the negated label right after
+    its episode's samples (so contiguous CV folds keep an image and its mirror together): the task
+    is left-right symmetric, and the 24000 frames with their mirrors explained 0.63. ``samples``
+    counts both."""
     base_task = BASE_TASK[task]
     line = base_task == "line_tracking"
     if max_steps_per_episode is None:
@@ -119,7 +119,7 @@ def collect_teleop(cfg: Config, task: str, samples: int, seed: int = 0, noise_de
                 if terminated or len(ep_x) * (2 if mirror else 1) >= room:
                     break
             X += ep_x + flipped
-            y += ep_y + [-v for v in ep_y[:len(flipped)]]
+            y += ep_y + ([-v for v in ep_y] if mirror else [])
     finally:
         env.close()
     X, y = X[:samples], y[:samples]

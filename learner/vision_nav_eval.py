@@ -74,7 +74,7 @@ def train_command(task: str, run_dir: Path, recognizer: str, episode_log: str, e
                   endpoint: str, extra: Sequence[str] = ()) -> list[str]:
     cmd = [sys.executable, "-m", "lookout.cli", "train", "--run-dir", str(run_dir), "--router", endpoint,
            "--run-name", f"vision-{task}", "--env-steps", str(env_steps), "--seed", str(seed), "--actors", "1"]
-    for s in list(train_settings(task, recognizer, episode_log)) + list(extra):
+    for s in train_settings(task, recognizer, episode_log) + list(extra):
         cmd += ["--set", s]
     return cmd
 
