@@ -7,8 +7,8 @@ It proves the task is solvable and is the "teleoperation" data source for vision
 Obstacle avoidance: :class:`CorridorExpert`, a privileged planner on the layout and the true pose
 (pure pursuit of the centreline, shifted into the gap beside the next obstacle). It shows the
 corridors are passable with the 9 discrete actions. :class:`VisualTeleop`: a teleoperator that
-steers by the camera frame only (free floor and depth of what it sees, remembered for a few
-seconds), the obstacle-avoidance teleoperation data source of the vision pipeline.
+steers by the camera frame only (free floor and depth of what it sees; by default no memory of
+earlier frames), the obstacle-avoidance teleoperation data source of the vision pipeline.
 """
 
 from __future__ import annotations
@@ -157,7 +157,8 @@ class VisualTeleop:
     ``clearance_m`` half-wide lane (capped at ``free_cap_m`` inside the camera's field of view and
     ``unseen_cap_m`` outside it) and steers towards the best, the one nearest straight ahead on
     ties. When nothing in view is free beyond ``dead_end_m`` (a wall ahead: a corner), it stops and
-    turns on the spot towards the freer side until straight ahead is clear, keeping that side.
+    turns on the spot towards the freer side until straight ahead is clear, keeping that side
+    (where the env has a speed floor, as ``vision_obstacle`` does, it turns at that speed).
 
     :meth:`command` gives the continuous command in [-1, 1] (+ = left; heading / 30 degrees, or
     +-1 while turning on the spot) and whether it is turning on the spot; :meth:`act` the nearest

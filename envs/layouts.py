@@ -25,7 +25,8 @@ DECOY_RGBA = (0.7, 0.2, 0.15, 1.0)
 # 2.4 m (was 1.6 m): with yaw rates of +-20 deg/s per 0.5 s step the robot turns on a 1.15 m
 # radius at 0.4 m/s, and in 1.6 m corridors (0.75 m gaps beside the obstacles for a 0.5 m robot)
 # only the privileged planner got through; a teleoperator steering by the camera image
-# (envs.expert.VisualTeleop) finished 0/10 corridors at 1.6 m and 18/20 train, 17/20 eval at 2.4 m.
+# (envs.expert.VisualTeleop, with 5 s of memory) finished 0/10 corridors at 1.6 m and 18/20 train,
+# 17/20 eval at 2.4 m.
 CORRIDOR_WIDTH_M = 2.4
 
 

@@ -209,9 +209,8 @@ def test_corridors_are_passable_by_the_privileged_planner():
     assert done >= 5, done
 
 
-def test_visual_teleop_steers_by_the_camera_and_finishes_a_corridor():
+def test_visual_teleop_steers_by_the_camera_and_finishes_corridors():
     from envs.expert import VisualTeleop
-
     from envs.vision_nav import make_base_env
 
     # the vision task's wide-angle camera: the teleoperator steers by the current frame only
