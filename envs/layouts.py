@@ -168,14 +168,14 @@ class CorridorLayout:
         return {"walls": walls, "obstacles": obstacles, "person": person, "decoy": decoy}
 
 
-TRAIN_CORNER_DEG = (20.0, 90.0)  # training corridors: corners drawn from this range (degrees)
-
-
-def corridor_layout(seed: int, kind: str = "train") -> CorridorLayout:
+def corridor_layout(seed: int, kind: str = "train", min_corner_deg: float = 20.0) -> CorridorLayout:
+    """A corridor of three segments. Two obstacles per segment; train: corners drawn from
+    ``min_corner_deg``-90 degrees (headings clipped to +-80); eval: one right-angle corner and
+    one of 50-75 degrees."""
+    if not 0.0 <= min_corner_deg <= 90.0:
+        raise ValueError(f"min_corner_deg must be in [0, 90], got {min_corner_deg}")
     rng = layout_rng(seed, kind)
-    # two obstacles per segment; train: corners of 20-90 degrees (headings clipped to +-80);
-    # eval: one right-angle corner and one of 50-75 degrees
-    corner = tuple(map(math.radians, TRAIN_CORNER_DEG if kind == "train" else (50.0, 75.0)))
+    corner = tuple(map(math.radians, (min_corner_deg, 90.0) if kind == "train" else (50.0, 75.0)))
     width = CORRIDOR_WIDTH_M
     corners = [np.zeros(2)]
     heading = 0.0

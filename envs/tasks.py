@@ -176,7 +176,7 @@ class ObstacleAvoidanceEnv(NavEnv):
     speed_range_mps: tuple[float, float] = S.OBSTACLE_SPEED_RANGE_MPS  # vision_obstacle raises the floor
 
     def _build(self, seed: int) -> None:
-        self.corridor: CorridorLayout = corridor_layout(seed, self.layout_kind)
+        self.corridor: CorridorLayout = corridor_layout(seed, self.layout_kind, self.cfg.corridor_min_corner_deg)
         self.sim.reset(self.corridor.start_pose, pan=0.0, tilt=self.camera_tilt_rad)
         self.bodies = self.corridor.spawn(self.sim)
         b = self.bodies

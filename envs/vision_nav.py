@@ -81,6 +81,12 @@ class Recognizer:
                  meta=np.asarray(json.dumps(meta or {})), **arrays)
         os.replace(tmp, path)
 
+    @staticmethod
+    def load_meta(path: str | Path) -> dict[str, Any]:
+        """The report saved with the recognizer (``save(meta=...)``)."""
+        with np.load(path) as z:
+            return json.loads(str(z["meta"]))
+
     @classmethod
     def load(cls, path: str | Path) -> "Recognizer":
         with np.load(path) as z:

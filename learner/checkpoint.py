@@ -51,6 +51,14 @@ def latest(run_dir: str | Path) -> Path | None:
     return path if (path / "state.pt").exists() else None
 
 
+def complete(run_dir: str | Path) -> list[Path]:
+    """Every complete checkpoint of ``run_dir``, oldest first (names carry the update count)."""
+    root = checkpoint_dir(run_dir)
+    if not root.is_dir():
+        return []
+    return sorted(p for p in root.iterdir() if not p.name.startswith(".") and (p / "state.pt").exists())
+
+
 def load_state(path: Path) -> dict[str, Any]:
     # weights_only: tensors and plain containers only, no arbitrary objects even from disk
     return torch.load(path / "state.pt", map_location="cpu", weights_only=True)

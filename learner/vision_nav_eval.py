@@ -7,9 +7,13 @@
    every finished episode logged by the env (``env.vision_episode_log``);
 3. the learning curve from that log (time per episode and average reward per second, per
    episode, in the order episodes finished) and the episode where it saturates;
-4. the trained Q-table (the run's final checkpoint) on unseen layouts (``env.layout=eval``),
-   greedy (epsilon 0), against the scripted expert and a uniformly random policy, on the same
-   seeds.
+4. the run checkpoints every ``--checkpoint-interval-s`` and keeps them all; each checkpoint's
+   table drives ``--validation-episodes`` greedy episodes on validation layouts (the training
+   kind, held-out seeds ``VALIDATION_SEED`` + i; never the unseen ones), and the best of them
+   (the later one on ties; ``--validation-episodes 0``: the last) is the trained Q-table;
+5. that table on unseen layouts (``env.layout=eval``), greedy (epsilon 0), against the scripted
+   expert and a uniformly random policy on the same seeds (and the run's last table, when
+   another was chosen, as ``q_table_final``).
 
 Saturation: the first episode whose trailing mean reward/s over ``SMOOTH`` episodes reaches
 90% of the way from the first ``SMOOTH`` episodes' mean to the plateau (the mean of the last
@@ -33,6 +37,7 @@ import numpy as np
 
 TASKS = {"line_tracking": "vision_line", "obstacle_avoidance": "vision_obstacle"}
 SMOOTH = 5
+VALIDATION_SEED = 90_000
 PAPER = {"line_tracking": {"subset": [2, 5, 7, 8], "saturation_episodes": "about 15", "teleop_samples": 110},
          "obstacle_avoidance": {"subset": [7, 8, 9, 10], "saturation_episodes": "17-35", "teleop_samples": 518}}
 
@@ -43,14 +48,14 @@ def free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
-# Obstacle avoidance: alpha 0.02 and gamma 0.98 for 60000 env steps (--env-steps-obstacle).
-# Measured in serial side runs (8 replayed samples per transition, epsilon 0.1, the recognizer's
-# state through the 90-degree camera, speed floor 0.2 m/s, recognizer seed 1): alpha 0.05 for
-# 30000 steps reached 0.31 training success over the last third of the episodes, alpha 0.02 for
-# 60000 steps 0.63. Through the real processes the final table is unstable (unseen success 0.70
-# and 0.15 in two seed-0 runs, 0.40 for seed 1); 120000 steps did not help (0.00 and 0.45): the
-# training success rose to ~0.67 and then fell again (the README's vision-nav section).
-OBSTACLE_LEARNER_SETTINGS = ["learner.tabular_lr=0.02", "learner.gamma=0.98"]
+# Obstacle avoidance: alpha 0.02 and gamma 0.98 for 60000 env steps (--env-steps-obstacle) on
+# training corridors with corners of 50-90 degrees (the robot task's default is 20-90). Measured in
+# serial side runs (8 replayed samples per transition, epsilon 0.1, the recognizer's state through
+# the 90-degree camera, speed floor 0.2 m/s, recognizer seed 1): alpha 0.05 for 30000 steps reached
+# 0.31 training success over the last third of the episodes, alpha 0.02 for 60000 steps 0.63.
+# Through the real processes the greedy table changes a lot from one checkpoint to the next (0.00
+# to 0.80 on unseen corridors 15 s apart), hence the validation pick (the README's vision-nav section).
+OBSTACLE_LEARNER_SETTINGS = ["learner.tabular_lr=0.02", "learner.gamma=0.98", "env.corridor_min_corner_deg=50"]
 # Line tracking: alpha 0.05 for 30000 env steps (gamma 0.95). Most actions keep the line in the
 # reward area for a step, so the table's values of the middle states nearly tie near 1 / (1 -
 # gamma) and the greedy choice rests on small differences: measured through the real processes on
@@ -125,7 +130,34 @@ def rollout(env, policy: str, q: np.ndarray | None, seed: int, rng: np.random.Ge
             return bool(info["success"]), ret, steps
 
 
-def evaluate_unseen(cfg, task: str, q: np.ndarray, episodes: int, seed: int) -> dict[str, Any]:
+def validation_success(cfg, task: str, tables: Sequence[np.ndarray], episodes: int) -> list[float]:
+    """Greedy success of each table on ``episodes`` validation corridors or lines: the training
+    layouts' kind at seeds ``VALIDATION_SEED`` + i, which training does not draw (its actor starts
+    at ``run.seed`` and then resets with random 31-bit seeds)."""
+    import dataclasses
+
+    from envs.vision_nav import VisionNavEnv
+
+    env = VisionNavEnv(task, dataclasses.replace(cfg.env, layout="train", vision_episode_log=""), cfg.robot)
+    try:
+        return [float(np.mean([rollout(env, "q_table", q, VALIDATION_SEED + i, None)[0] for i in range(episodes)]))
+                for q in tables]
+    finally:
+        env.close()
+
+
+def pick(success: Sequence[float]) -> int:
+    """Index of the best validation success; the later checkpoint on ties (it trained longer)."""
+    if not len(success):
+        raise ValueError("no checkpoint to pick from")
+    return max(range(len(success)), key=lambda i: (success[i], i))
+
+
+def evaluate_unseen(cfg, task: str, q: np.ndarray, episodes: int, seed: int,
+                    final_q: np.ndarray | None = None) -> dict[str, Any]:
+    """Success, mean return and steps of each policy on ``episodes`` unseen layouts (the same
+    seeds for all); ``final_q`` (the run's last table, when another one was chosen) is rolled
+    out too, as ``q_table_final``."""
     import dataclasses
 
     from envs.vision_nav import VisionNavEnv
@@ -136,9 +168,10 @@ def evaluate_unseen(cfg, task: str, q: np.ndarray, episodes: int, seed: int) -> 
         # obstacles: "expert" = the privileged corridor planner (map and pose), "teleop" = the
         # visual teleoperator whose commands the recognizer learned (camera only)
         policies = ("q_table", "expert", "random") + (("teleop",) if task == "vision_obstacle" else ())
-        for policy in policies:
+        for policy in policies + (("q_table_final",) if final_q is not None else ()):
             rng = np.random.default_rng([seed, 3])
-            res = [rollout(env, policy, q, 50_000 + seed + i, rng) for i in range(episodes)]
+            table = final_q if policy == "q_table_final" else q
+            res = [rollout(env, policy.removesuffix("_final"), table, 50_000 + seed + i, rng) for i in range(episodes)]
             out[policy] = {"success": float(np.mean([r[0] for r in res])), "return_mean": float(np.mean([r[1] for r in res])),
                            "steps_mean": float(np.mean([r[2] for r in res]))}
     finally:
@@ -182,6 +215,7 @@ def plot(curves: dict[str, dict[str, Any]], path: Path) -> bool:
 # --- one task ---
 
 def run_task(name: str, args: argparse.Namespace, out: Path) -> dict[str, Any]:
+    from envs.vision_nav import Recognizer
     from learner import checkpoint
     from learner.recognizer import select_and_train
     from lookout.config import load
@@ -191,11 +225,17 @@ def run_task(name: str, args: argparse.Namespace, out: Path) -> dict[str, Any]:
     samples = args.samples_line if name == "line_tracking" else args.samples_obstacle
     env_steps = args.env_steps_line if name == "line_tracking" else args.env_steps_obstacle
     t0 = time.monotonic()
-    rec, selection = select_and_train(cfg, task, samples, seed=args.seed, folds=args.folds, iters=args.iters,
-                                      selection_samples=args.selection_samples,
-                                      log=lambda m: print(m, flush=True))
     rec_path = (out / f"recognizer_{task}.npz").resolve()
-    rec.save(rec_path, meta=selection)
+    if args.reuse_recognizers:
+        if not rec_path.exists():
+            raise FileNotFoundError(f"--reuse-recognizers: no recognizer at {rec_path}; run once without it")
+        selection = Recognizer.load_meta(rec_path)
+        print(f"{task}: reusing {rec_path} (subset {selection.get('chosen_subset')})", flush=True)
+    else:
+        rec, selection = select_and_train(cfg, task, samples, seed=args.seed, folds=args.folds, iters=args.iters,
+                                          selection_samples=args.selection_samples,
+                                          log=lambda m: print(m, flush=True))
+        rec.save(rec_path, meta=selection)
 
     # --- tabular Q through the real processes ---
     run_dir = out / f"run_{task}"
@@ -206,7 +246,9 @@ def run_task(name: str, args: argparse.Namespace, out: Path) -> dict[str, Any]:
         import shutil
 
         shutil.rmtree(run_dir)
-    extra = args.set_line if name == "line_tracking" else args.set_obstacle
+    # checkpoints every --checkpoint-interval-s, all kept: the candidates for validation
+    extra = [f"learner.checkpoint_interval_s={args.checkpoint_interval_s}", "learner.keep_checkpoints=100000"]
+    extra += args.set_line if name == "line_tracking" else args.set_obstacle
     cmd = train_command(task, run_dir, str(rec_path), str(log_path), env_steps, args.seed, free_endpoint(), extra)
     print("$ " + " ".join(cmd), flush=True)
     t1 = time.monotonic()
@@ -220,10 +262,24 @@ def run_task(name: str, args: argparse.Namespace, out: Path) -> dict[str, Any]:
             rc = proc.wait(timeout=30)
     t2 = time.monotonic()
     summary = json.loads((run_dir / "summary.json").read_text()) if (run_dir / "summary.json").exists() else {}
-    ckpt = checkpoint.latest(run_dir)
-    if ckpt is None:
+    ckpts = checkpoint.complete(run_dir)
+    if not ckpts:
         raise RuntimeError(f"{name}: the training run left no checkpoint (see {out / f'train_{task}.log'})")
-    q = checkpoint.load_state(ckpt)["policy"]["q"].numpy()
+    # --- the table to evaluate: the best checkpoint on validation layouts (ties: the later one) ---
+    # validation and unseen rollouts under the run's own env settings (its training corridors)
+    eval_cfg = load(None, train_settings(task, str(rec_path), "") + list(extra))
+    states = [checkpoint.load_state(c) for c in ckpts]
+    tables = [st["policy"]["q"].numpy() for st in states]
+    val = validation_success(eval_cfg, task, tables, args.validation_episodes) if args.validation_episodes > 0 else []
+    best = pick(val) if val else len(ckpts) - 1
+    q = tables[best]
+    validation = {"episodes": args.validation_episodes, "seed": VALIDATION_SEED, "chosen": ckpts[best].name,
+                  "checkpoints": [{"name": c.name, "updates": st["counters"]["updates"],
+                                   "env_steps": sum(a["env_steps"] for a in st["actors"]),
+                                   "success": val[i] if val else None} for i, (c, st) in enumerate(zip(ckpts, states))]}
+    print(f"{name}: validation success per checkpoint " + " ".join(f"{v:.2f}" for v in val) +
+          f"; evaluating {ckpts[best].name}", flush=True)
+    tv = time.monotonic()
     rows = read_episodes(log_path)
     curve = {"time_per_episode_s": [r["sim_s"] for r in rows], "reward_per_s": [r["reward_per_s"] for r in rows],
              "return": [r["return"] for r in rows], "success": [r["success"] for r in rows]}
@@ -232,7 +288,8 @@ def run_task(name: str, args: argparse.Namespace, out: Path) -> dict[str, Any]:
     print(f"{name}: {len(rows)} training episodes, saturation at episode {sat} ({t2 - t1:.0f} s, rc {rc})", flush=True)
 
     # --- unseen layouts ---
-    unseen = evaluate_unseen(cfg.replace(**{"env.vision_recognizer": str(rec_path)}), task, q, args.episodes, args.seed)
+    unseen = evaluate_unseen(eval_cfg, task, q, args.episodes, args.seed,
+                             final_q=tables[-1] if best != len(tables) - 1 else None)
     t3 = time.monotonic()
     print(f"{name}: success on unseen layouts " + ", ".join(f"{k} {v['success']:.2f}" for k, v in unseen.items()),
           flush=True)
@@ -246,7 +303,9 @@ def run_task(name: str, args: argparse.Namespace, out: Path) -> dict[str, Any]:
                      "transitions_accepted": summary.get("transitions_accepted"),
                      "policy_version": summary.get("policy_version"), "wall_s": round(t2 - t1, 1)},
         "learning_curve": curve, "q_table": q.tolist(), "paper": PAPER[name],
-        "seconds": {"selection": round(t1 - t0, 1), "training": round(t2 - t1, 1), "unseen": round(t3 - t2, 1)},
+        "validation": validation,
+        "seconds": {"selection": round(t1 - t0, 1), "training": round(t2 - t1, 1), "validation": round(tv - t2, 1),
+                    "unseen": round(t3 - tv, 1)},
     }
 
 
@@ -266,6 +325,12 @@ def main(argv: Sequence[str]) -> int:
                    help="one more `lookout train --set` for the line-tracking run (repeatable; after the eval's own)")
     p.add_argument("--set-obstacle", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="one more `lookout train --set` for the obstacle-avoidance run (repeatable)")
+    p.add_argument("--reuse-recognizers", action="store_true",
+                   help="skip teleop collection and feature selection: use <out>/recognizer_<task>.npz from an earlier run")
+    p.add_argument("--validation-episodes", type=int, default=20,
+                   help="greedy episodes per checkpoint on validation layouts (training kind, held-out seeds); "
+                        "the best checkpoint is evaluated (0 = the last one)")
+    p.add_argument("--checkpoint-interval-s", type=float, default=15.0, help="seconds between the run's checkpoints")
     p.add_argument("--episodes", type=int, default=20, help="episodes per policy on unseen layouts")
     p.add_argument("--folds", type=int, default=5)
     p.add_argument("--iters", type=int, default=150, help="full-batch Adam steps per CV model")

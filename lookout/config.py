@@ -63,6 +63,7 @@ class EnvConfig:
     pan_step_deg: float = doc(15.0, "pan change per turn action (seek task)")
     distractors: int = doc(2, "coloured decoy objects in the scene (seek task)")
     layout: str = doc("train", "robot tasks: 'train' layouts, or 'eval' (unseen seeds, sharper corners, two obstacles)")
+    corridor_min_corner_deg: float = doc(20.0, "obstacle tasks: training corridors' corners are drawn from this to 90 degrees (eval corridors: one right angle, one of 50-75)")
     nav_episode_steps: int = doc(0, "robot tasks: steps before truncation (0 = the task's own default)")
     obs_channels: str = doc("", "robot tasks: observation channels from gray,rgb,depth,thermal ('' = task default)")
     control_period_s: float = doc(0.5, "robot tasks: simulated seconds per env step (the paper's control period)")
@@ -123,6 +124,8 @@ class LearnerConfig:
     max_updates: int = doc(0, "stop after this many updates (0 = never)")
     trimmed_candidates: int = doc(2, "trimmed Q: C, the top-C actions of Q^U searched by Q^P (1..num_actions; num_actions = clipped double Q)")
     tabular_lr: float = doc(0.2, "tabular_q: learning rate alpha of the per-sample Q-learning update")
+    tabular_lr_decay_updates: int = doc(0, "tabular_q: alpha falls linearly from tabular_lr to tabular_lr_final over this many updates, then stays (0 = constant tabular_lr)")
+    tabular_lr_final: float = doc(0.002, "tabular_q: alpha after tabular_lr_decay_updates updates")
     trimmed_use_target: bool = doc(True, "trimmed / clipped double Q: bootstrap from hard-copied target twins (else from the online twins)")
 
 
@@ -303,6 +306,7 @@ class Config:
             (self.learner.publish_interval >= 1, "learner.publish_interval must be >= 1"),
             (self.learner.trimmed_candidates >= 1, "learner.trimmed_candidates must be >= 1"),
             (self.env.width >= 8 and self.env.height >= 8, "env.width and env.height must be >= 8"),
+            (0.0 <= self.env.corridor_min_corner_deg <= 90.0, "env.corridor_min_corner_deg must be in [0, 90]"),
             (self.run.env_steps >= 0, "run.env_steps must be >= 0"),
             (self.transport.router_endpoint.startswith(("tcp/", "udp/", "unixsock-stream/")),
              "transport.router_endpoint must be an explicit endpoint like tcp/127.0.0.1:7447"),

@@ -6,7 +6,8 @@ with the one-step rule
 
     Q(s, a) <- Q(s, a) + alpha (r + gamma^k (1 - terminated) max_a' Q(s', a') - Q(s, a))
 
-(alpha = ``learner.tabular_lr``; k = 1 with ``actor.n_step=1``, the paper's setting). The
+(alpha = ``learner.tabular_lr``, or falling linearly from it to ``learner.tabular_lr_final`` over
+``learner.tabular_lr_decay_updates`` updates; k = 1 with ``actor.n_step=1``, the paper's setting). The
 transitions come from the learner's prioritized replay rather than straight from the robot, so
 every transition can be applied more than once (``learner.samples_per_insert``); the replay's
 importance weights are not used (the update is the plain tabular rule on whatever sample is
@@ -43,17 +44,30 @@ class TabularQLearning(Algorithm):
     def __init__(self, cfg: Config, obs_shape: tuple[int, ...], num_actions: int):
         super().__init__(cfg, obs_shape, num_actions)
         self.policy = build_policy(cfg, obs_shape, num_actions)
-        self.alpha = float(cfg.learner.tabular_lr)
-        if not 0.0 < self.alpha <= 1.0:
-            raise ValueError(f"learner.tabular_lr must be in (0, 1], got {self.alpha}")
+        lc = cfg.learner
+        self.alpha0, self.alpha_final, self.decay_updates = float(lc.tabular_lr), float(lc.tabular_lr_final), int(lc.tabular_lr_decay_updates)
+        for name, v in (("tabular_lr", self.alpha0), ("tabular_lr_final", self.alpha_final)):
+            if not 0.0 < v <= 1.0:
+                raise ValueError(f"learner.{name} must be in (0, 1], got {v}")
+        if self.decay_updates < 0:
+            raise ValueError(f"learner.tabular_lr_decay_updates must be >= 0, got {self.decay_updates}")
+
+    @property
+    def alpha(self) -> float:
+        """The learning rate of the next update."""
+        if self.decay_updates == 0:
+            return self.alpha0
+        f = min(1.0, self.updates / self.decay_updates)
+        return self.alpha0 + f * (self.alpha_final - self.alpha0)
 
     def update(self, batch) -> tuple[dict[str, float], torch.Tensor]:
         obs, action, reward, next_obs, not_terminal, discount, _ = unpack(batch)
+        alpha = self.alpha
         with torch.no_grad():
             s, s2 = self.policy.rows(obs).numpy(), self.policy.rows(next_obs).numpy()
             q = self.policy.q.data.numpy()  # shares memory with the parameter: updated in place
             td = q_update(q, s, action.numpy(), reward.double().numpy(), discount.double().numpy(),
-                          not_terminal.double().numpy(), s2, self.alpha)
+                          not_terminal.double().numpy(), s2, alpha)
         self.updates += 1
         q_sa = q[s, action.numpy()]
         return ({"loss": float(np.mean(td ** 2)), "q_mean": float(q_sa.mean())},

@@ -44,7 +44,8 @@ def test_tabular_q_weights_reach_the_actors(tmp_path):
     try:
         sets = [x for s in train_settings("vision_line", str(rec), str(tmp_path / "episodes.jsonl"))
                 for x in ("--set", s)]
-        sets += ["--set", "actor.num_actors=2", "--set", "run.stats_interval_s=0.5"]
+        sets += ["--set", "actor.num_actors=2", "--set", "run.stats_interval_s=0.5",
+                 "--set", "learner.checkpoint_interval_s=1", "--set", "learner.keep_checkpoints=1000"]
         train = procs.start("train", lookout_cmd("train", "--run-dir", str(run_dir), "--router", ep, "--run-name", RUN,
                                                  "--env-steps", "1200", "--seed", "0", "--actors", "2", *sets))
         wait_for_port(ep, 30)
@@ -81,3 +82,8 @@ def test_tabular_q_weights_reach_the_actors(tmp_path):
     if last.version == summary["policy_version"]:
         np.testing.assert_allclose(q, last.tensors["q"])
     assert (tmp_path / "episodes.jsonl").exists()
+    # every checkpoint was kept (the candidates `lookout eval vision-nav` validates), oldest first
+    kept = checkpoint.complete(run_dir)
+    assert len(kept) >= 2 and kept[-1] == checkpoint.latest(run_dir)
+    counts = [checkpoint.load_state(c)["counters"]["updates"] for c in kept]
+    assert counts == sorted(counts) and counts[0] < counts[-1]

@@ -76,3 +76,26 @@ def test_algorithm_update_through_the_interface():
     other.load_state_dict(algo.state_dict())
     np.testing.assert_array_equal(other.policy.q.detach().numpy(), q)
     assert other.updates == 1
+
+
+def test_learning_rate_schedule_and_bad_values():
+    cfg = cfg_for(1).replace(**{"learner.tabular_lr_decay_updates": 4, "learner.tabular_lr_final": 0.1})
+    algo = make_algorithm(cfg, (1, 1, 1), 5)
+    alphas = []
+    for _ in range(6):
+        alphas.append(algo.alpha)
+        algo.updates += 1
+    np.testing.assert_allclose(alphas, [0.5, 0.4, 0.3, 0.2, 0.1, 0.1])  # linear over 4 updates, then flat
+    # the decayed alpha is the one the update applies: Q(3,2) = 0.1 * 1
+    obs = torch.tensor([3], dtype=torch.uint8).view(1, 1, 1, 1)
+    batch = TensorDict({"observation": obs, "action": torch.tensor([2]), ("next", "observation"): obs,
+                        ("next", "reward"): torch.tensor([1.0]), ("next", "done"): torch.tensor([True]),
+                        ("next", "terminated"): torch.tensor([True]), "discount": torch.tensor([0.9]),
+                        "_weight": torch.tensor([1.0])}, batch_size=[1])
+    algo.update(batch)
+    assert algo.policy.q.detach().numpy()[3, 2] == pytest.approx(0.1)
+    assert make_algorithm(cfg_for(1), (1, 1, 1), 5).alpha == 0.5  # 0 decay updates: constant
+    for bad, match in (({"learner.tabular_lr_final": 0.0}, "tabular_lr_final"),
+                       ({"learner.tabular_lr_decay_updates": -1}, "tabular_lr_decay_updates")):
+        with pytest.raises(ValueError, match=match):
+            make_algorithm(cfg_for(1).replace(**bad), (1, 1, 1), 5)

@@ -12,7 +12,7 @@ from envs import spaces as S
 from envs.expert import run_corridor_episode, run_episode
 from envs.layouts import corridor_layout, line_layout
 from envs.registry import TASKS, env_spec, make_env
-from lookout.config import EnvConfig, RobotConfig
+from lookout.config import ConfigError, EnvConfig, RobotConfig, load
 
 ROBOT_TASKS = ("line_tracking", "obstacle_avoidance")
 
@@ -157,6 +157,27 @@ def test_eval_layouts_are_unseen_and_harder():
     curv_train = max(max_curvature(line_layout(s, "train").points) for s in range(20))
     curv_eval = min(max_curvature(line_layout(s, "eval").points) for s in range(20))
     assert curv_eval > 1 / 1.55 and curv_train < 1 / 1.55  # eval radii 1.2-1.5 m, train 1.6-3 m
+
+
+def test_training_corners_have_a_floor():
+    def turns(c):
+        d = np.diff(c, axis=0)
+        return np.degrees(np.abs(np.diff(np.unwrap(np.arctan2(d[:, 1], d[:, 0])))))
+
+    sharp = np.concatenate([turns(corridor_layout(seed, "train", 50.0).corners) for seed in range(20)])
+    assert sharp.min() >= 50.0 - 1e-6 and sharp.max() <= 90.0 + 1e-6
+    assert np.concatenate([turns(corridor_layout(seed, "train").corners) for seed in range(20)]).min() < 50.0
+    assert np.allclose(corridor_layout(3, "eval", 50.0).corners, corridor_layout(3, "eval").corners)  # eval unchanged
+    with pytest.raises(ValueError, match="min_corner_deg"):
+        corridor_layout(0, "train", 95.0)
+    with pytest.raises(ConfigError, match="corridor_min_corner_deg"):
+        load(None, ["env.corridor_min_corner_deg=-5"])
+    env = _env("obstacle_avoidance", corridor_min_corner_deg=50.0)
+    try:
+        env.reset(seed=4)
+        assert np.allclose(env.corridor.corners, corridor_layout(4, "train", 50.0).corners)
+    finally:
+        env.close()
 
 
 def test_thermal_and_depth_channels_in_the_observation():

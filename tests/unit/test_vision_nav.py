@@ -12,7 +12,8 @@ import torch
 
 from envs.vision_nav import Recognizer, discretize, speed_state, state_edges
 from learner import recognizer as R
-from learner.vision_nav_eval import saturation
+from learner.vision_nav_eval import main as vision_nav_eval_main
+from learner.vision_nav_eval import pick, saturation
 
 
 def test_line_state_boundaries():
@@ -80,6 +81,7 @@ def test_recognizer_numpy_forward_and_roundtrip(tmp_path):
     rec.save(tmp_path / "r.npz", meta={"a": 1})
     back = Recognizer.load(tmp_path / "r.npz")
     assert back.subset == (2, 7) and back.task == "vision_line"
+    assert Recognizer.load_meta(tmp_path / "r.npz") == {"a": 1}
     np.testing.assert_allclose(back(cands), out, atol=1e-6)
 
 
@@ -160,6 +162,19 @@ def test_missing_recognizer_is_a_clear_error(tmp_path):
             env.reset(seed=0)
     finally:
         env.close()
+
+
+def test_checkpoint_pick_prefers_the_best_then_the_later():
+    assert pick([0.2, 0.9, 0.5, 0.9, 0.1]) == 3
+    assert pick([0.0]) == 0
+    with pytest.raises(ValueError, match="no checkpoint"):
+        pick([])
+
+
+def test_reuse_without_a_saved_recognizer_is_a_clear_error(tmp_path):
+    with pytest.raises(FileNotFoundError, match="--reuse-recognizers: no recognizer"):
+        vision_nav_eval_main(["--out", str(tmp_path), "--tasks", "line_tracking", "--reuse-recognizers"])
+    assert not (tmp_path / "run_vision_line").exists()  # nothing trained
 
 
 def test_saturation_rule():
