@@ -48,14 +48,14 @@ def free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
-# Obstacle avoidance: alpha 0.02 and gamma 0.98 for 60000 env steps (--env-steps-obstacle) on
-# training corridors with corners of 50-90 degrees (the robot task's default is 20-90). Measured in
-# serial side runs (8 replayed samples per transition, epsilon 0.1, the recognizer's state through
-# the 90-degree camera, speed floor 0.2 m/s, recognizer seed 1): alpha 0.05 for 30000 steps reached
-# 0.31 training success over the last third of the episodes, alpha 0.02 for 60000 steps 0.63.
-# Through the real processes the greedy table changes a lot from one checkpoint to the next (0.00
-# to 0.80 on unseen corridors 15 s apart), hence the validation pick (the README's vision-nav section).
-OBSTACLE_LEARNER_SETTINGS = ["learner.tabular_lr=0.02", "learner.gamma=0.98", "env.corridor_min_corner_deg=50"]
+# Obstacle avoidance: alpha 0.02, gamma 0.98 and 8-step returns for 60000 env steps
+# (--env-steps-obstacle) on training corridors with corners of 50-90 degrees (the robot task's
+# default is 20-90). The 30 states alias many situations, so a one-step bootstrap from the next
+# state's max is a poor target and the greedy table jumped between checkpoints 15 s apart (0.00 to
+# 0.80 of the validation corridors); with 8-step returns (4 s) it stayed at 0.50-0.90 after the
+# first minute (same seed and recognizer; the README's vision-nav section has the runs).
+OBSTACLE_LEARNER_SETTINGS = ["learner.tabular_lr=0.02", "learner.gamma=0.98", "env.corridor_min_corner_deg=50",
+                             "actor.n_step=8"]
 # Line tracking: alpha 0.05 for 30000 env steps (gamma 0.95). Most actions keep the line in the
 # reward area for a step, so the table's values of the middle states nearly tie near 1 / (1 -
 # gamma) and the greedy choice rests on small differences: measured through the real processes on
