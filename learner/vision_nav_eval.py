@@ -130,15 +130,20 @@ def rollout(env, policy: str, q: np.ndarray | None, seed: int, rng: np.random.Ge
             return bool(info["success"]), ret, steps
 
 
-def validation_success(cfg, task: str, tables: Sequence[np.ndarray], episodes: int) -> list[float]:
-    """Greedy success of each table on ``episodes`` validation corridors or lines: the training
-    layouts' kind at seeds ``VALIDATION_SEED`` + i, which training does not draw (its actor starts
-    at ``run.seed`` and then resets with random 31-bit seeds)."""
+def rollout_env(cfg, task: str, layout: str):
+    """The vision env on ``layout`` layouts, logging no episodes (rollouts are not training)."""
     import dataclasses
 
     from envs.vision_nav import VisionNavEnv
 
-    env = VisionNavEnv(task, dataclasses.replace(cfg.env, layout="train", vision_episode_log=""), cfg.robot)
+    return VisionNavEnv(task, dataclasses.replace(cfg.env, layout=layout, vision_episode_log=""), cfg.robot)
+
+
+def validation_success(cfg, task: str, tables: Sequence[np.ndarray], episodes: int) -> list[float]:
+    """Greedy success of each table on ``episodes`` validation corridors or lines: the training
+    layouts' kind at seeds ``VALIDATION_SEED`` + i, which training does not draw (its actor starts
+    at ``run.seed`` and then resets with random 31-bit seeds)."""
+    env = rollout_env(cfg, task, "train")
     try:
         return [float(np.mean([rollout(env, "q_table", q, VALIDATION_SEED + i, None)[0] for i in range(episodes)]))
                 for q in tables]
@@ -158,22 +163,22 @@ def evaluate_unseen(cfg, task: str, q: np.ndarray, episodes: int, seed: int,
     """Success, mean return and steps of each policy on ``episodes`` unseen layouts (the same
     seeds for all); ``final_q`` (the run's last table, when another one was chosen) is rolled
     out too, as ``q_table_final``."""
-    import dataclasses
-
-    from envs.vision_nav import VisionNavEnv
-
-    env = VisionNavEnv(task, dataclasses.replace(cfg.env, layout="eval", vision_episode_log=""), cfg.robot)
+    # obstacles: "expert" = the privileged corridor planner (map and pose), "teleop" = the
+    # visual teleoperator whose commands the recognizer learned (camera only)
+    runs: dict[str, tuple[str, np.ndarray | None]] = {"q_table": ("q_table", q), "expert": ("expert", None),
+                                                      "random": ("random", None)}
+    if task == "vision_obstacle":
+        runs["teleop"] = ("teleop", None)
+    if final_q is not None:
+        runs["q_table_final"] = ("q_table", final_q)
+    env = rollout_env(cfg, task, "eval")
     out: dict[str, Any] = {}
     try:
-        # obstacles: "expert" = the privileged corridor planner (map and pose), "teleop" = the
-        # visual teleoperator whose commands the recognizer learned (camera only)
-        policies = ("q_table", "expert", "random") + (("teleop",) if task == "vision_obstacle" else ())
-        for policy in policies + (("q_table_final",) if final_q is not None else ()):
+        for name, (policy, table) in runs.items():
             rng = np.random.default_rng([seed, 3])
-            table = final_q if policy == "q_table_final" else q
-            res = [rollout(env, policy.removesuffix("_final"), table, 50_000 + seed + i, rng) for i in range(episodes)]
-            out[policy] = {"success": float(np.mean([r[0] for r in res])), "return_mean": float(np.mean([r[1] for r in res])),
-                           "steps_mean": float(np.mean([r[2] for r in res]))}
+            res = [rollout(env, policy, table, 50_000 + seed + i, rng) for i in range(episodes)]
+            out[name] = {"success": float(np.mean([r[0] for r in res])), "return_mean": float(np.mean([r[1] for r in res])),
+                         "steps_mean": float(np.mean([r[2] for r in res]))}
     finally:
         env.close()
     return out

@@ -111,6 +111,26 @@ def test_vision_line_env_observes_a_state(tmp_path):
         env.close()
 
 
+def test_unseen_rollouts_report_the_last_table_beside_the_chosen(tmp_path):
+    from learner.vision_nav_eval import evaluate_unseen, validation_success
+    from lookout.config import load
+
+    rng = np.random.default_rng(0)
+    Recognizer((1,), np.zeros(10, np.float32), np.full(10, 0.05, np.float32),
+               [rng.normal(0, 1, s).astype(np.float32) for s in ((10, 10), (10,), (10, 5), (5,), (5, 1), (1,))],
+               "vision_line").save(tmp_path / "r.npz")
+    cfg = load(None, ["env.task=vision_line", f"env.vision_recognizer={tmp_path / 'r.npz'}",
+                      f"env.vision_episode_log={tmp_path / 'ep.jsonl'}", "env.nav_episode_steps=4"])
+    straight, left = np.zeros((7, 5)), np.zeros((7, 5))
+    straight[:, 2], left[:, 0] = 1.0, 1.0
+    out = evaluate_unseen(cfg, "vision_line", straight, episodes=2, seed=0, final_q=left)
+    assert set(out) == {"q_table", "expert", "random", "q_table_final"}
+    assert out["q_table"] != out["q_table_final"]  # two different tables, each rolled out on its own
+    assert set(evaluate_unseen(cfg, "vision_line", straight, episodes=1, seed=0)) == {"q_table", "expert", "random"}
+    assert len(validation_success(cfg, "vision_line", [straight, left], episodes=1)) == 2
+    assert not (tmp_path / "ep.jsonl").exists()  # rollouts are not training episodes
+
+
 def test_obstacle_teleop_data_is_mirrored_per_episode():
     """Corridor teleop samples come as each episode's frames, then the same frames flipped
     left-right with the negated label; taken through the wide-angle vision camera."""
