@@ -85,16 +85,23 @@ def test_recognizer_numpy_forward_and_roundtrip(tmp_path):
     np.testing.assert_allclose(back(cands), out, atol=1e-6)
 
 
-def test_vision_line_env_observes_a_state(tmp_path):
+def line_config(tmp_path, episode_steps: int):
+    """A vision_line config on a fixed random recognizer (candidate 1) saved in tmp_path, logging
+    episodes to tmp_path / ep.jsonl."""
     from lookout.config import load
-    from envs.registry import env_spec, make_env
 
     rng = np.random.default_rng(0)
     Recognizer((1,), np.zeros(10, np.float32), np.full(10, 0.05, np.float32),
                [rng.normal(0, 1, s).astype(np.float32) for s in ((10, 10), (10,), (10, 5), (5,), (5, 1), (1,))],
                "vision_line").save(tmp_path / "r.npz")
-    cfg = load(None, ["env.task=vision_line", f"env.vision_recognizer={tmp_path / 'r.npz'}",
-                      f"env.vision_episode_log={tmp_path / 'ep.jsonl'}", "env.nav_episode_steps=3"])
+    return load(None, ["env.task=vision_line", f"env.vision_recognizer={tmp_path / 'r.npz'}",
+                       f"env.vision_episode_log={tmp_path / 'ep.jsonl'}", f"env.nav_episode_steps={episode_steps}"])
+
+
+def test_vision_line_env_observes_a_state(tmp_path):
+    from envs.registry import env_spec, make_env
+
+    cfg = line_config(tmp_path, episode_steps=3)
     assert env_spec(cfg.env) == ((1, 1, 1), 5)
     env = make_env(cfg.env, cfg.robot)
     try:
@@ -113,14 +120,8 @@ def test_vision_line_env_observes_a_state(tmp_path):
 
 def test_unseen_rollouts_report_the_last_table_beside_the_chosen(tmp_path):
     from learner.vision_nav_eval import evaluate_unseen, validation_success
-    from lookout.config import load
 
-    rng = np.random.default_rng(0)
-    Recognizer((1,), np.zeros(10, np.float32), np.full(10, 0.05, np.float32),
-               [rng.normal(0, 1, s).astype(np.float32) for s in ((10, 10), (10,), (10, 5), (5,), (5, 1), (1,))],
-               "vision_line").save(tmp_path / "r.npz")
-    cfg = load(None, ["env.task=vision_line", f"env.vision_recognizer={tmp_path / 'r.npz'}",
-                      f"env.vision_episode_log={tmp_path / 'ep.jsonl'}", "env.nav_episode_steps=4"])
+    cfg = line_config(tmp_path, episode_steps=4)
     straight, left = np.zeros((7, 5)), np.zeros((7, 5))
     straight[:, 2], left[:, 0] = 1.0, 1.0
     out = evaluate_unseen(cfg, "vision_line", straight, episodes=2, seed=0, final_q=left)
