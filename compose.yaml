@@ -36,7 +36,7 @@ services:
       - "${LOOKOUT_ROUTER_PORT:-7447}:7447"
     restart: unless-stopped
     healthcheck:
-      test: ["CMD", "python", "-m", "deploy.health", "tcp", "127.0.0.1:7447"]
+      test: ["CMD", "python", "-m", "lookout.deploy.health", "tcp", "127.0.0.1:7447"]
       interval: 5s
       timeout: 3s
       retries: 5
@@ -55,7 +55,7 @@ services:
     # exits 0 when run.env_steps is reached (summary.json written): not restarted then
     restart: on-failure
     healthcheck:
-      test: ["CMD", "python", "-m", "deploy.health", "fresh", "/runs/${LOOKOUT_RUN_NAME:-cluster}/metrics.jsonl", "--max-age", "30"]
+      test: ["CMD", "python", "-m", "lookout.deploy.health", "fresh", "/runs/${LOOKOUT_RUN_NAME:-cluster}/metrics.jsonl", "--max-age", "30"]
       interval: 10s
       timeout: 3s
       retries: 3
@@ -77,7 +77,7 @@ services:
         condition: service_started
     restart: on-failure
     healthcheck:
-      test: ["CMD", "python", "-m", "deploy.health", "tcp", "router:7447"]
+      test: ["CMD", "python", "-m", "lookout.deploy.health", "tcp", "router:7447"]
       interval: 10s
       timeout: 3s
       retries: 3
@@ -95,7 +95,7 @@ services:
         condition: service_healthy
     restart: on-failure
     healthcheck:
-      test: ["CMD", "python", "-m", "deploy.health", "tcp", "127.0.0.1:9090"]
+      test: ["CMD", "python", "-m", "lookout.deploy.health", "tcp", "127.0.0.1:9090"]
       interval: 10s
       timeout: 3s
       retries: 3

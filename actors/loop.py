@@ -19,10 +19,10 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from actors.nstep import NStep, apex_epsilons
-from actors.publisher import BatchPublisher
-from envs.registry import make_env
-from learner.networks import build_policy
+from lookout.actors.nstep import NStep, apex_epsilons
+from lookout.actors.publisher import BatchPublisher
+from lookout.envs.registry import make_env
+from lookout.networks import build_policy
 from lookout import codec, keys
 from lookout.config import Config
 from lookout.lifecycle import Every, StopFlag
@@ -256,7 +256,7 @@ class Actor:
 
 
 def main(argv: Sequence[str]) -> int:
-    from lookout.cli import parse_config, setup_logging
+    from lookout.flags import parse_config, setup_logging
     from lookout.transport import ZenohBus
 
     from lookout.replica import actor_id

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from actors.nstep import Transition
+from lookout.actors.nstep import Transition
 from lookout import codec
 from lookout.messages import TransitionBatch
 from lookout.transport import Publisher

@@ -1,6 +1,6 @@
 """The hardware bridge: robot topics over Zenoh <-> ODrive CAN Simple frames on a CAN bus.
 
-``bridge.loop`` is the bridge process (``lookout bridge``), ``bridge.emulator`` the device emulator
-(``lookout can-sim``), ``bridge.protocol`` the DBC-backed frame codec. Kept light: nothing is
+``lookout.bridge.loop`` is the bridge process (``lookout bridge``), ``lookout.bridge.emulator`` the device emulator
+(``lookout can-sim``), ``lookout.bridge.protocol`` the DBC-backed frame codec. Kept light: nothing is
 imported here.
 """

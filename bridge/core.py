@@ -1,7 +1,7 @@
 """The bridge's logic: lifecycle, limits, command watchdog, e-stop, faults, state estimation.
 
 :class:`Bridge` owns one python-can bus and knows nothing of Zenoh or threads: the loop
-(``bridge.loop``) hands it raw message bytes and received frames and asks it for the messages to
+(``lookout.bridge.loop``) hands it raw message bytes and received frames and asks it for the messages to
 publish, so unit tests drive it directly.
 
 Lifecycle (ros2_control style)::
@@ -26,7 +26,7 @@ from typing import Callable, TypeVar
 
 import can
 
-from bridge import protocol as P
+from lookout.bridge import protocol as P
 from lookout import codec
 from lookout.config import Config, ConfigError
 from lookout.messages import (BridgeControl, BridgeStatus, DriveCommand, DriveState, Estop, Message,

@@ -29,7 +29,7 @@ from typing import Callable, Sequence
 
 import can
 
-from bridge import protocol as P
+from lookout.bridge import protocol as P
 from lookout.config import BridgeConfig
 
 log = logging.getLogger(__name__)
@@ -239,7 +239,7 @@ def _stdin_commands(emu: Emulator, stop: threading.Event) -> None:
 
 
 def main(argv: Sequence[str]) -> int:
-    from lookout.cli import parse_config, setup_logging
+    from lookout.flags import parse_config, setup_logging
 
     def extra(p):  # type: ignore[no-untyped-def]
         p.add_argument("--slcan-pty", action="store_true",
@@ -250,7 +250,7 @@ def main(argv: Sequence[str]) -> int:
     setup_logging("can-sim")
     b = cfg.bridge
     if args.slcan_pty:
-        bus: can.BusABC = __import__("bridge.slcan_device", fromlist=["PtySlcanDevice"]).PtySlcanDevice()
+        bus: can.BusABC = __import__("lookout.bridge.slcan_device", fromlist=["PtySlcanDevice"]).PtySlcanDevice()
         print(f"pty {bus.path}", flush=True)  # type: ignore[attr-defined]
     else:
         bus = can.Bus(interface=b.can_interface, channel=b.can_channel)

@@ -4,7 +4,7 @@ Reads ``robot/<id>/cmd/drive``, ``cmd/pan_tilt``, ``estop`` and ``bridge/control
 frames from the CAN bus; writes CAN frames, ``robot/<id>/state/drive``, ``state/pan_tilt`` and
 ``bridge/status``. Zenoh callbacks and python-can's Notifier only queue bytes / frames and wake the
 loop, so a command is turned into a frame as soon as it arrives, and all decisions are made on
-this one thread by :class:`bridge.core.Bridge`.
+this one thread by :class:`lookout.bridge.core.Bridge`.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from typing import Sequence
 
 import can
 
-from bridge.core import Bridge, check_config
+from lookout.bridge.core import Bridge, check_config
 from lookout import codec, keys
 from lookout.config import BridgeConfig, Config, ConfigError
 from lookout.transport import Bus, Inbox
@@ -136,7 +136,7 @@ def run(cfg: Config, can_bus: can.BusABC, zbus: Bus, stop: threading.Event, robo
 
 
 def main(argv: Sequence[str]) -> int:
-    from lookout.cli import parse_config, setup_logging
+    from lookout.flags import parse_config, setup_logging
     from lookout.transport import ZenohBus
 
     def extra(p: argparse.ArgumentParser) -> None:

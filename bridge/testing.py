@@ -10,9 +10,9 @@ from typing import Any, Callable
 
 import can
 
-from bridge import emulator, loop
-from bridge import protocol as P
-from bridge.core import Bridge
+from lookout.bridge import emulator, loop
+from lookout.bridge import protocol as P
+from lookout.bridge.core import Bridge
 from lookout import codec, keys
 from lookout.config import Config
 from lookout.messages import (BridgeControl, BridgeStatus, DriveCommand, DriveState, Estop, Message,

@@ -19,7 +19,7 @@ from typing import Iterator, Sequence
 import cv2
 import numpy as np
 
-from deploy.systemd import Watchdog
+from lookout.deploy.systemd import Watchdog
 from lookout import codec, keys
 from lookout.lifecycle import StopFlag
 from lookout.messages import CameraFrame
@@ -82,7 +82,7 @@ def _args(p: argparse.ArgumentParser) -> None:
 
 
 def main(argv: Sequence[str]) -> int:
-    from lookout.cli import parse_config, setup_logging
+    from lookout.flags import parse_config, setup_logging
 
     args, cfg = parse_config("camera", argv, _args)
     setup_logging("camera")

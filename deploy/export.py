@@ -2,7 +2,7 @@
 
 The exported module takes the raw camera frames as the robot's topics carry them (rgb uint8
 (H, W, 3), depth metres float32 (H, W, 1), thermal Celsius float32 (H, W, 1)) and does what
-:meth:`envs.spaces.ObsLayout.build` does (resize to the layout, gray / rgb / depth / thermal planes
+:meth:`lookout.envs.spaces.ObsLayout.build` does (resize to the layout, gray / rgb / depth / thermal planes
 as uint8), then runs the policy: the pilot needs neither the learner nor the env code.
 """
 
@@ -23,9 +23,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from deploy import bundle as B
-from envs import spaces as S
-from envs.thermal import THERMAL_SPAN_C
+from lookout.deploy import bundle as B
+from lookout.envs import spaces as S
+from lookout.envs.thermal import THERMAL_SPAN_C
 from lookout.config import Config, from_dict
 
 log = logging.getLogger("lookout.export")
@@ -78,7 +78,7 @@ class FramePolicy(nn.Module):
 
 def task_layout(cfg: Config) -> tuple[S.ObsLayout, dict[str, Any]]:
     """(observation layout, action layout) of a robot task."""
-    from envs.tasks import LineTrackingEnv, ObstacleAvoidanceEnv
+    from lookout.envs.tasks import LineTrackingEnv, ObstacleAvoidanceEnv
 
     classes = {"line_tracking": LineTrackingEnv, "obstacle_avoidance": ObstacleAvoidanceEnv}
     if cfg.env.task not in classes:
@@ -196,7 +196,7 @@ def needed_streams(channels: Sequence[str]) -> list[str]:
 
 def export_run(run_dir: str | Path, out: str | Path) -> dict[str, Any]:
     """Export the latest checkpoint of ``run_dir``."""
-    from learner import checkpoint
+    from lookout import checkpoint
 
     cfg, policy, state, path = checkpoint.load_policy(run_dir)
     layout, action = task_layout(cfg)
@@ -210,7 +210,7 @@ def export_run(run_dir: str | Path, out: str | Path) -> dict[str, Any]:
 
 
 def main(argv: Sequence[str]) -> int:
-    from lookout.cli import setup_logging
+    from lookout.flags import setup_logging
 
     p = argparse.ArgumentParser(prog="lookout export", description=__doc__.splitlines()[0])
     p.add_argument("--run-dir", required=True, help="run directory with checkpoints/")

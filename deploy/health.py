@@ -1,7 +1,7 @@
 """Container healthchecks (compose ``healthcheck.test``), dependency-free and fast.
 
-``python -m deploy.health tcp HOST:PORT``: the endpoint accepts TCP connections (the router is up,
-or reachable from this container). ``python -m deploy.health fresh FILE --max-age S``: FILE was
+``python -m lookout.deploy.health tcp HOST:PORT``: the endpoint accepts TCP connections (the router is up,
+or reachable from this container). ``python -m lookout.deploy.health fresh FILE --max-age S``: FILE was
 modified in the last S seconds (the learner writes metrics.jsonl every stats interval).
 Exit 0 = healthy, 1 = not, with the reason on stderr.
 """
@@ -34,7 +34,7 @@ def fresh_ok(path: str, max_age_s: float) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m deploy.health")
+    p = argparse.ArgumentParser(prog="python -m lookout.deploy.health")
     sub = p.add_subparsers(dest="check", required=True)
     t = sub.add_parser("tcp")
     t.add_argument("address", help="HOST:PORT")

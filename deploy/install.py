@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
-from deploy import bundle as B
-from deploy.systemd import Unit, render
+from lookout.deploy import bundle as B
+from lookout.deploy.systemd import Unit, render
 from lookout import config as config_mod
 from lookout.config import Config, TransportConfig
 
@@ -78,7 +78,7 @@ def units(cfg: Config, user: str) -> dict[str, str]:
         Unit(router, "Lookout Zenoh router (robot-local)", [*cli, "router", *conf], notify=False),
         # the bridge does not notify: deploy.status_watchdog pets systemd's watchdog while its status is fresh
         Unit("lookout-bridge.service", "Lookout bridge: robot topics <-> CAN",
-             [py, "-m", "deploy.status_watchdog", *conf, "--robot-id", rid, "--", *cli, "bridge", *conf, "--robot-id", rid],
+             [py, "-m", "lookout.deploy.status_watchdog", *conf, "--robot-id", rid, "--", *cli, "bridge", *conf, "--robot-id", rid],
              notify=True, after=(router,)),
         Unit("lookout-camera.service", "Lookout camera publisher",
              [*cli, "camera", *conf, "--robot-id", rid, "--device", shlex.quote(dc.camera_device)], notify=True,

@@ -22,8 +22,8 @@ from typing import Any, Sequence
 
 import torch
 
-from deploy import bundle as B
-from deploy.systemd import Watchdog, sd_notify
+from lookout.deploy import bundle as B
+from lookout.deploy.systemd import Watchdog, sd_notify
 from lookout import codec, keys
 from lookout.lifecycle import Every, StopFlag
 from lookout.messages import CameraFrame, DriveCommand, DriveState, PanTiltCommand, PilotStatus
@@ -88,7 +88,7 @@ def _args(p: argparse.ArgumentParser) -> None:
 
 
 def main(argv: Sequence[str]) -> int:
-    from lookout.cli import add_config_args, config_from_args, setup_logging
+    from lookout.flags import add_config_args, config_from_args, setup_logging
 
     parser = argparse.ArgumentParser(prog="lookout pilot", description=__doc__.splitlines()[0])
     _args(parser)

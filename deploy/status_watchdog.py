@@ -1,4 +1,4 @@
-"""``python -m deploy.status_watchdog --robot-id R [config flags] -- CMD...``: systemd's watchdog
+"""``python -m lookout.deploy.status_watchdog --robot-id R [config flags] -- CMD...``: systemd's watchdog
 for a process that does not speak the notify protocol itself (the bridge).
 
 It runs CMD as its child and watches ``robot/<id>/bridge/status``: READY=1 on the first fresh
@@ -17,7 +17,7 @@ import sys
 import time
 from typing import Sequence
 
-from deploy.systemd import Watchdog, sd_notify
+from lookout.deploy.systemd import Watchdog, sd_notify
 from lookout import codec, keys
 from lookout.messages import BridgeStatus
 from lookout.transport import Latest, ZenohBus
@@ -26,14 +26,14 @@ log = logging.getLogger("lookout.status_watchdog")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from lookout.cli import add_config_args, config_from_args, setup_logging
+    from lookout.flags import add_config_args, config_from_args, setup_logging
 
     argv = list(sys.argv[1:] if argv is None else argv)
     if "--" not in argv:
-        print("usage: python -m deploy.status_watchdog --robot-id R [config flags] -- CMD...", file=sys.stderr)
+        print("usage: python -m lookout.deploy.status_watchdog --robot-id R [config flags] -- CMD...", file=sys.stderr)
         return 2
     split = argv.index("--")
-    p = argparse.ArgumentParser(prog="python -m deploy.status_watchdog")
+    p = argparse.ArgumentParser(prog="python -m lookout.deploy.status_watchdog")
     p.add_argument("--robot-id", help="the <id> in robot/<id>/bridge/status (default: robot.robot_id)")
     p.add_argument("--max-age", type=float, default=2.0, help="a status older than this does not count")
     add_config_args(p)

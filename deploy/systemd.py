@@ -4,7 +4,7 @@ datagram socket, and the unit files ``lookout deploy`` installs.
 A unit of ``Type=notify`` with ``WatchdogSec=`` expects READY=1 once the process is up, then
 WATCHDOG=1 more often than every WatchdogSec; if the loop stalls, systemd kills and (with
 ``Restart=on-failure``) restarts it. The pilot and the camera notify from their loops. The bridge
-does not notify itself: its unit runs it under :mod:`deploy.status_watchdog`, which notifies while
+does not notify itself: its unit runs it under :mod:`lookout.deploy.status_watchdog`, which notifies while
 the bridge's status messages keep coming. The router's unit is ``Type=simple``.
 """
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from envs import spaces as S
+from lookout.envs import spaces as S
 
 
 def line_offsets(mask: np.ndarray) -> tuple[float | None, float | None]:
@@ -32,7 +32,7 @@ def line_offsets(mask: np.ndarray) -> tuple[float | None, float | None]:
 
 
 def steer(mask: np.ndarray, last_turn: float = 0.0, k_near: float = 10.0, k_far: float = 20.0) -> int:
-    """Action index of :data:`envs.spaces.LINE_ACTIONS_DEG_S` for a ground-truth line mask (H, W)."""
+    """Action index of :data:`lookout.envs.spaces.LINE_ACTIONS_DEG_S` for a ground-truth line mask (H, W)."""
     near, far = line_offsets(mask)
     if near is None and far is None:
         want = last_turn  # keep turning the way we were: the line left on that side
@@ -46,7 +46,7 @@ def steer(mask: np.ndarray, last_turn: float = 0.0, k_near: float = 10.0, k_far:
 
 
 class LineExpert:
-    """Stateful wrapper: ``act(env)`` for a :class:`envs.tasks.LineTrackingEnv` (or a wrapper of one)."""
+    """Stateful wrapper: ``act(env)`` for a :class:`lookout.envs.tasks.LineTrackingEnv` (or a wrapper of one)."""
 
     def __init__(self) -> None:
         self.last_turn = 0.0

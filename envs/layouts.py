@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from envs.robot import AMBIENT_C, RobotSim
+from lookout.envs.robot import AMBIENT_C, RobotSim
 
 FLOOR_SAMPLE_M = 0.02
 MAX_HEADING = math.radians(80)

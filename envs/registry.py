@@ -10,7 +10,7 @@ from lookout.config import EnvConfig, RobotConfig
 
 
 def _seek(cfg: EnvConfig) -> gym.Env:
-    from envs.seek import SeekEnv
+    from lookout.envs.seek import SeekEnv
 
     return SeekEnv(width=cfg.width, height=cfg.height, fov_deg=cfg.fov_deg, episode_steps=cfg.episode_steps,
                    pan_step_deg=cfg.pan_step_deg, distractors=cfg.distractors)
@@ -22,13 +22,13 @@ TASKS: dict[str, Callable[[EnvConfig], gym.Env]] = {"seek": _seek}
 # --- the simulated robot's tasks (envs.tasks); they also take the robot's constants ---
 
 def _line_tracking(cfg: EnvConfig, robot: RobotConfig | None = None) -> gym.Env:
-    from envs.tasks import LineTrackingEnv
+    from lookout.envs.tasks import LineTrackingEnv
 
     return LineTrackingEnv(cfg, robot)
 
 
 def _obstacle_avoidance(cfg: EnvConfig, robot: RobotConfig | None = None) -> gym.Env:
-    from envs.tasks import ObstacleAvoidanceEnv
+    from lookout.envs.tasks import ObstacleAvoidanceEnv
 
     return ObstacleAvoidanceEnv(cfg, robot)
 
@@ -40,7 +40,7 @@ TASKS["obstacle_avoidance"] = _obstacle_avoidance
 def _victim_search(cfg: EnvConfig) -> gym.Env:
     """Victim search with a pan-tilt thermal camera (envs/victim); settings from cfg.victim,
     which Config links onto its EnvConfig (make_env sees only the env section)."""
-    from envs.victim.env import VictimSearchEnv
+    from lookout.envs.victim.env import VictimSearchEnv
     from lookout.config import VictimConfig
 
     return VictimSearchEnv(getattr(cfg, "victim", None) or VictimConfig())
@@ -51,7 +51,7 @@ TASKS["victim_search"] = _victim_search
 
 def _vision(task: str) -> Callable[..., gym.Env]:
     def factory(cfg: EnvConfig, robot: RobotConfig | None = None) -> gym.Env:
-        from envs.vision_nav import VisionNavEnv  # Choi, Lee and Won 2011: recognizer state -> tabular Q
+        from lookout.envs.vision_nav import VisionNavEnv  # Choi, Lee and Won 2011: recognizer state -> tabular Q
 
         return VisionNavEnv(task, cfg, robot)
 
@@ -89,7 +89,7 @@ def env_spec(cfg: EnvConfig) -> tuple[tuple[int, ...], int]:
 def _prepare_victim(cfg) -> str:
     if cfg.victim.gain_mode != "models":
         return "victim_search: ground-truth gains, nothing to prepare"
-    from envs.victim.segmentation import default_path, load_or_train
+    from lookout.envs.victim.segmentation import default_path, load_or_train
 
     path = cfg.victim.seg_model_path or str(default_path())
     load_or_train(path)
@@ -103,7 +103,7 @@ PREPARE: dict[str, Callable[..., str]] = {"victim_search": _prepare_victim}
 def prepare_main(argv) -> int:
     """``lookout prepare``: build what the configured task needs (victim_search: train and cache the
     segmentation models on first use, a few minutes on 2 cores) so that actors do not wait for it."""
-    from lookout.cli import parse_config, setup_logging
+    from lookout.flags import parse_config, setup_logging
 
     _, cfg = parse_config("prepare", argv)
     setup_logging("prepare")

@@ -5,7 +5,7 @@ track width, joint limits and joint velocity limits in the URDF are the same num
 uses for its limits. :class:`RobotSim` owns one PyBullet DIRECT client: it loads a scene and the
 robot, turns drive / pan-tilt commands into motor targets (speed, acceleration and slew limits
 applied on every physics step), steps physics, and renders RGB, depth, segmentation (TinyRenderer)
-and the synthetic thermal image (:mod:`envs.thermal`).
+and the synthetic thermal image (:mod:`lookout.envs.thermal`).
 
 Frames: x forward, y left, z up. Pan is positive to the left, tilt positive up.
 """
@@ -389,7 +389,7 @@ class RobotSim:
 
     def render_thermal(self, rng: np.random.Generator, noise_c: float) -> tuple[np.ndarray, np.ndarray]:
         """The thermal image (H, W) float32 in C, and the thermal camera's own segmentation."""
-        from envs.thermal import synthesize
+        from lookout.envs.thermal import synthesize
 
         _, depth, seg = self._render("thermal_link", self.thermal, self._thermal_proj)
         return synthesize(seg, depth, self.temperatures, self.background_c, AMBIENT_C, rng, noise_c), seg

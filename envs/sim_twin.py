@@ -25,7 +25,7 @@ from typing import Sequence
 import numpy as np
 
 from lookout import codec, keys
-from lookout.cli import parse_config, setup_logging
+from lookout.flags import parse_config, setup_logging
 from lookout.messages import CameraFrame, DriveCommand, DriveState, PanTiltCommand, PanTiltState
 from lookout.transport import Inbox, ZenohBus
 
@@ -74,7 +74,7 @@ def _args(p) -> None:
 
 
 def main(argv: Sequence[str]) -> int:
-    from envs.registry import ROBOT_TASKS, make_env
+    from lookout.envs.registry import ROBOT_TASKS, make_env
 
     args, cfg = parse_config("sim", argv, _args)
     setup_logging("sim")

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from envs.thermal import to_uint8 as thermal_to_uint8
+from lookout.envs.thermal import to_uint8 as thermal_to_uint8
 
 # --- observations ---
 

@@ -7,7 +7,7 @@
   {-0.2, 0, +0.2} m/s.
 
 Both step the robot for ``control_period_s`` (0.5 s) per action, observe a uint8 (C, H, W) image
-(layout in :mod:`envs.spaces`), and compute rewards from edge pixels inside a reward area of the
+(layout in :mod:`lookout.envs.spaces`), and compute rewards from edge pixels inside a reward area of the
 gray image, as the paper does. ``reset(seed=s)`` rebuilds the world from scratch, so a seed always
 gives the same episode.
 """
@@ -20,9 +20,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from envs import spaces as S
-from envs.layouts import CorridorLayout, LineLayout, corridor_layout, line_layout
-from envs.robot import CameraSpec, Frame, RobotSim
+from lookout.envs import spaces as S
+from lookout.envs.layouts import CorridorLayout, LineLayout, corridor_layout, line_layout
+from lookout.envs.robot import CameraSpec, Frame, RobotSim
 from lookout.config import EnvConfig, RobotConfig
 
 

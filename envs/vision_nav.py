@@ -1,17 +1,17 @@
 """Vision-only navigation tasks (Choi, Lee and Won 2011): the camera image -> edge-distribution
 features -> the neural environment recognizer -> a discrete state for tabular Q-learning.
 
-- ``vision_line`` wraps :class:`envs.tasks.LineTrackingEnv`: the state is the recognizer's output
+- ``vision_line`` wraps :class:`lookout.envs.tasks.LineTrackingEnv`: the state is the recognizer's output
   (the angular velocity a teleoperator would command, in [-1, 1]) in ``env.vision_line_states``
   (7) equal bins; observation uint8 (1, 1, 1) = [state]; the 5 yaw-rate actions and the task's
   rewards (+1 / -10).
-- ``vision_obstacle`` wraps :class:`envs.tasks.ObstacleAvoidanceEnv`: visual state = recognizer
+- ``vision_obstacle`` wraps :class:`lookout.envs.tasks.ObstacleAvoidanceEnv`: visual state = recognizer
   output in ``env.vision_visual_states`` (5) bins, velocity state = the current speed 0..1 m/s
   in 0.2 m/s steps (``env.vision_speed_states`` = 6); observation uint8 (2, 1, 1) =
   [visual, velocity]; the 9 actions and the task's reward.
 
 The camera renders at ``env.vision_width`` x ``env.vision_height`` (80 x 40) and is resized to
-40 x 30 by :mod:`envs.vision_features`. ``vision_obstacle`` looks through a wide-angle camera
+40 x 30 by :mod:`lookout.envs.vision_features`. ``vision_obstacle`` looks through a wide-angle camera
 (``env.vision_obstacle_fov_deg`` 90, pitched ``env.vision_obstacle_tilt_deg`` -30): the
 recognizer sees one frame, so what it must react to has to be in that frame. Measured with the
 visual teleoperator steering from the current frame only (20 unseen corridors): 0.15 of them
@@ -24,7 +24,7 @@ command variance on held-out corridors (0.33 at 120 / -30), and the Q-table on i
 -25 and never risks the -100 of a collision, and tabular Q learned to stop (measured with
 the 90-degree camera, recognizer state, 60000 steps: training success over the last third of the
 episodes 0.08 with the floor at 0, 0.63 at 0.2 m/s). The recognizer (a 10-5 MLP, trained by
-:mod:`learner.recognizer`) is a numpy forward pass loaded from ``env.vision_recognizer``; it is
+:mod:`lookout.experiments.recognizer_training`) is a numpy forward pass loaded from ``env.vision_recognizer``; it is
 loaded at the first ``reset`` so ``env_spec`` needs no file.
 """
 
@@ -40,7 +40,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from envs import vision_features as vf
+from lookout.envs import vision_features as vf
 from lookout.config import EnvConfig, RobotConfig
 
 BASE_TASK = {"vision_line": "line_tracking", "vision_obstacle": "obstacle_avoidance"}
@@ -124,7 +124,7 @@ def make_base_env(vision_task: str, cfg: EnvConfig, robot: RobotConfig | None = 
     further ``EnvConfig`` fields (e.g. ``layout``)."""
     import math
 
-    from envs.tasks import LineTrackingEnv, ObstacleAvoidanceEnv
+    from lookout.envs.tasks import LineTrackingEnv, ObstacleAvoidanceEnv
 
     if vision_task not in BASE_TASK:
         raise ValueError(f"vision task must be one of {sorted(BASE_TASK)}, got {vision_task!r}")

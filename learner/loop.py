@@ -21,11 +21,11 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from envs.registry import env_spec
-from learner import checkpoint
-from learner.losses import make_algorithm
-from learner.recording import Metrics, Recording
-from learner.replay import Replay
+from lookout.envs.registry import env_spec
+from lookout import checkpoint
+from lookout.learner.losses import make_algorithm
+from lookout.learner.recording import Metrics, Recording
+from lookout.learner.replay import Replay
 from lookout import codec, keys
 from lookout.config import Config
 from lookout.lifecycle import Every, StopFlag
@@ -365,7 +365,7 @@ class Learner:
 
 
 def main(argv: Sequence[str]) -> int:
-    from lookout.cli import parse_config, setup_logging
+    from lookout.flags import parse_config, setup_logging
     from lookout.transport import ZenohBus
 
     _, cfg = parse_config("learner", argv)

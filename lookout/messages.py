@@ -137,7 +137,7 @@ class WeightsUpdate(Message):
     KIND = "weights_update"
     version: int = scalar(int, "policy version: number of updates the learner had done")
     algorithm: str = scalar(str, "algorithm that produced the weights")
-    tensors: dict = array_map("float32", "state_dict of the acting policy (learner.networks.build_policy)")
+    tensors: dict = array_map("float32", "state_dict of the acting policy (lookout.networks.build_policy)")
 
 
 @message

@@ -232,7 +232,7 @@ class Supervisor:
 
 
 def main(argv: Sequence[str]) -> int:
-    from lookout.cli import parse_config, setup_logging
+    from lookout.flags import parse_config, setup_logging
 
     _, cfg = parse_config("train", argv)
     setup_logging("train")

@@ -39,8 +39,8 @@ import math
 import gymnasium as gym
 import numpy as np
 
-from envs.victim import planner as P
-from envs.victim.gain import entropy
+from lookout.envs.victim import planner as P
+from lookout.envs.victim.gain import entropy
 
 ENT_SCALE, P_SCALE, COUNT_SCALE = 30.0, 15.0, 120.0
 NUM_PLANES = 6
@@ -71,7 +71,7 @@ class VictimSearchEnv(gym.Env):
 
     # --- scenes ---
     def _scene(self, seed: int):
-        from envs.victim.world import scene_map_from_config
+        from lookout.envs.victim.world import scene_map_from_config
 
         key = (seed, self.vc.positions, self.vc.viewpoints, self.vc.span_deg, self.vc.max_step_deg,
                self.vc.voxel_m, self.vc.gain_mode, self.vc.seg_model_path)
@@ -80,7 +80,7 @@ class VictimSearchEnv(gym.Env):
         models = None
         if self.vc.gain_mode == "models":
             if self._models is None:
-                from envs.victim.segmentation import load_or_train
+                from lookout.envs.victim.segmentation import load_or_train
 
                 self._models = load_or_train(self.vc.seg_model_path)
             models = self._models

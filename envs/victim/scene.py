@@ -26,8 +26,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pybullet as p
 
-from envs.robot import AMBIENT_C, CameraSpec
-from envs.thermal import synthesize
+from lookout.envs.robot import AMBIENT_C, CameraSpec
+from lookout.envs.thermal import synthesize
 
 BACKGROUND, PERSON, DECOY, DOLL = 0, 1, 2, 3
 CLASS_NAMES = ("background", "person", "decoy", "doll")

@@ -8,7 +8,7 @@ evaluation seeds) with ground-truth masks from PyBullet's segmentation buffer (c
 :func:`load_or_train` caches both in one file (``victim.seg_model_path``).
 
 The ground-truth-gain mode (``victim.gain_mode=ground_truth``) does not use these models: it
-is an analytic stand-in (``envs.victim.world.ANALYTIC_P``), probabilities from the true class of the voxel,
+is an analytic stand-in (``lookout.envs.victim.world.ANALYTIC_P``), probabilities from the true class of the voxel,
 for ablations and fast tests only.
 """
 
@@ -23,8 +23,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from envs.victim.scene import PERSON, RGBD_YAWS_DEG, Scene
-from envs.victim.world import ANALYTIC_P  # noqa: F401  (the ground-truth-gain stand-in)
+from lookout.envs.victim.scene import PERSON, RGBD_YAWS_DEG, Scene
+from lookout.envs.victim.world import ANALYTIC_P  # noqa: F401  (the ground-truth-gain stand-in)
 
 log = logging.getLogger(__name__)
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from envs.victim.scene import (CAMERA_HEIGHT_M, RGBD, THERMAL_HFOV_DEG, THERMAL_TILT_DEG, THERMAL_VFOV_DEG, Scene,
+from lookout.envs.victim.scene import (CAMERA_HEIGHT_M, RGBD, THERMAL_HFOV_DEG, THERMAL_TILT_DEG, THERMAL_VFOV_DEG, Scene,
                                backproject, path_points)
 
 THERMAL_RAYS = (16, 8)     # (vertical, horizontal) rays cast per thermal viewpoint

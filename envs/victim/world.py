@@ -17,9 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from envs.victim.gain import gain_dh, gain_kl
-from envs.victim.scene import PERSON, RGBD_YAWS_DEG, Scene, angular_distance, reachable, viewpoint_angles
-from envs.victim.voxels import Grid, VoxelMap, rgbd_frames, thermal_visibility
+from lookout.envs.victim.gain import gain_dh, gain_kl
+from lookout.envs.victim.scene import PERSON, RGBD_YAWS_DEG, Scene, angular_distance, reachable, viewpoint_angles
+from lookout.envs.victim.voxels import Grid, VoxelMap, rgbd_frames, thermal_visibility
 
 #: ground-truth-gain mode: (p_theta, p_psi) of "human" per true class (background, person, decoy, doll),
 #: an analytic stand-in for the trained models (ablation, fast tests). RGB-D cannot tell a doll from a

@@ -1,4 +1,4 @@
-"""Algorithms (one file each) behind one interface, :class:`learner.losses.base.Algorithm`.
+"""Algorithms (one file each) behind one interface, :class:`lookout.learner.losses.base.Algorithm`.
 
 ``ALGORITHMS`` maps the config's ``learner.algorithm`` to ``module:Class``; the learner loop
 calls :func:`make_algorithm` and never names an algorithm itself.
@@ -11,12 +11,12 @@ import importlib
 from lookout.config import Config, algorithm_of
 
 ALGORITHMS: dict[str, str] = {
-    "dqn": "learner.losses.double_dqn:DQN",
-    "double_dqn": "learner.losses.double_dqn:DoubleDQN",
-    "clipped_double_q": "learner.losses.trimmed:ClippedDoubleQ",
-    "trimmed": "learner.losses.trimmed:TrimmedQ",
-    "tabular_q": "learner.losses.tabular_q:TabularQLearning",
-    "guided_q": "learner.losses.guided:GuidedQ",
+    "dqn": "lookout.learner.losses.double_dqn:DQN",
+    "double_dqn": "lookout.learner.losses.double_dqn:DoubleDQN",
+    "clipped_double_q": "lookout.learner.losses.trimmed:ClippedDoubleQ",
+    "trimmed": "lookout.learner.losses.trimmed:TrimmedQ",
+    "tabular_q": "lookout.learner.losses.tabular_q:TabularQLearning",
+    "guided_q": "lookout.learner.losses.guided:GuidedQ",
 }
 
 

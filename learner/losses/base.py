@@ -1,7 +1,7 @@
 """The algorithm interface the learner loop trains through.
 
 An algorithm owns its networks, targets and optimizers. ``policy`` is the acting network
-(``learner.networks.build_policy``): its state_dict is broadcast to actors. ``update`` takes one
+(``lookout.networks.build_policy``): its state_dict is broadcast to actors. ``update`` takes one
 prioritized batch (a TensorDict with TorchRL keys: ``observation``, ``action``,
 ``("next", "observation" | "reward" | "done" | "terminated")``, ``discount`` = gamma^k, and the
 sampler's importance weights under ``_weight``) and returns scalar metrics and the new

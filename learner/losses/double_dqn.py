@@ -7,8 +7,8 @@ import copy
 
 import torch
 
-from learner.losses.base import Algorithm, unpack, weighted_huber
-from learner.networks import build_policy
+from lookout.learner.losses.base import Algorithm, unpack, weighted_huber
+from lookout.networks import build_policy
 from lookout.config import Config
 
 

@@ -24,9 +24,9 @@ import copy
 import torch
 from torch import nn
 
-from learner.losses.base import Algorithm, unpack
-from learner.losses.trimmed import trimmed_target
-from learner.networks import build_policy
+from lookout.learner.losses.base import Algorithm, unpack
+from lookout.learner.losses.trimmed import trimmed_target
+from lookout.networks import build_policy
 from lookout.config import Config
 
 

@@ -1,6 +1,6 @@
 """Tabular Q-learning (Watkins; the learner of Choi, Lee and Won 2011) through the learner loop.
 
-The "network" is :class:`learner.networks.TabularQ`: a (states x actions) table that the
+The "network" is :class:`lookout.networks.TabularQ`: a (states x actions) table that the
 learner publishes as weights like any other policy. Each sampled transition is applied in order
 with the one-step rule
 
@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from learner.losses.base import Algorithm, unpack
-from learner.networks import build_policy
+from lookout.learner.losses.base import Algorithm, unpack
+from lookout.networks import build_policy
 from lookout.config import Config
 
 

@@ -1,7 +1,7 @@
 """Trimmed Q-learning (action candidate based clipped double Q, AC-CDQ; Jiang, Xie and Yang,
 AAAI 2021 — the "trimmed Q" of Ali et al. 2023) and clipped double Q, deep and n-step.
 
-Two Q-networks q1, q2 (``learner.networks.TwinQ``; the acting network is greedy on q1 + q2).
+Two Q-networks q1, q2 (``lookout.networks.TwinQ``; the acting network is greedy on q1 + q2).
 Each update picks one at random to train, P, and the other is U:
 
     N^C   = top-C actions of Q^U(s', .)
@@ -26,8 +26,8 @@ from typing import Any
 
 import torch
 
-from learner.losses.base import Algorithm, unpack, weighted_huber
-from learner.networks import build_policy
+from lookout.learner.losses.base import Algorithm, unpack, weighted_huber
+from lookout.networks import build_policy
 from lookout.config import Config
 
 

@@ -13,7 +13,7 @@ import time
 
 import pytest
 
-from deploy import compose
+from lookout.deploy import compose
 from helpers import free_port, wait_until
 
 ENV_STEPS = 800

@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 import torch
 
-from deploy.export import export_bundle, task_layout
-from deploy.pilot import load_policy
+from lookout.deploy.export import export_bundle, task_layout
+from lookout.deploy.pilot import load_policy
 from helpers import Recorder, lookout_cmd, wait_until
-from learner.networks import build_policy
+from lookout.networks import build_policy
 from lookout import codec, keys
 from lookout.config import Config
 from lookout.messages import CameraFrame, DriveCommand, PanTiltCommand, PilotStatus

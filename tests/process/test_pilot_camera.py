@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
-from deploy.camera import to_rgb
+from lookout.deploy.camera import to_rgb
 from helpers import lookout_cmd, wait_until
 from lookout import codec, keys
 from lookout.messages import CameraFrame

@@ -45,7 +45,7 @@ def test_bridge_unit_watchdog_follows_bridge_status(procs, router):
     notify.start()
     bridge = lookout_cmd("bridge", "--robot-id", "wd1", "--router", router, "--can-interface", "virtual",
                          "--can-channel", f"wd-{time.monotonic_ns()}", "--set", "bridge.auto_configure=false")
-    wrapper = procs.start("wrapper", [sys.executable, "-m", "deploy.status_watchdog", "--robot-id", "wd1",
+    wrapper = procs.start("wrapper", [sys.executable, "-m", "lookout.deploy.status_watchdog", "--robot-id", "wd1",
                                       "--router", router, "--", *bridge],
                           env={"NOTIFY_SOCKET": notify.path, "WATCHDOG_USEC": "400000"})
     try:

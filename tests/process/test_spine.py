@@ -163,7 +163,7 @@ def test_hostile_input_is_rejected_and_counted(trained):
 def test_it_learns(trained):
     """The trained greedy policy beats a uniformly random one by at least 4 reward (of a max of
     24) over 30 held-out episodes. Measured, not timed."""
-    from learner.evaluate import evaluate
+    from lookout.experiments.eval_policy import evaluate
 
     r = evaluate(trained["run_dir"], episodes=30)
     assert r["greedy_return_mean"] >= r["random_return_mean"] + 4.0, r

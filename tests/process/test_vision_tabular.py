@@ -11,9 +11,9 @@ import pytest
 import torch
 
 from helpers import Procs, endpoint, lookout_cmd
-from envs.vision_nav import Recognizer
-from learner import checkpoint
-from learner.vision_nav_eval import train_settings
+from lookout.envs.vision_nav import Recognizer
+from lookout import checkpoint
+from lookout.experiments.eval_vision_nav import train_settings
 from lookout import codec, keys
 from lookout.messages import ActorStats, WeightsUpdate
 from lookout.supervisor import wait_for_port

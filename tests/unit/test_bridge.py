@@ -9,10 +9,10 @@ import time
 import can
 import pytest
 
-from bridge import protocol as P
-from bridge.core import Bridge, State
-from bridge.emulator import Emulator
-from bridge.testing import FakeClock, RecordingBus, Rig, active_bridge, healthy_frames
+from lookout.bridge import protocol as P
+from lookout.bridge.core import Bridge, State
+from lookout.bridge.emulator import Emulator
+from lookout.bridge.testing import FakeClock, RecordingBus, Rig, active_bridge, healthy_frames
 from lookout import codec
 from lookout.config import Config
 from lookout.messages import DriveCommand, PanTiltCommand

@@ -12,8 +12,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bridge.core import State
-from bridge.testing import active_bridge
+from lookout.bridge.core import State
+from lookout.bridge.testing import active_bridge
 from lookout import codec
 from lookout.messages import SCHEMA_VERSION, DriveCommand, PanTiltCommand
 

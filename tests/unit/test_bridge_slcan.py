@@ -8,10 +8,10 @@ import time
 import can
 import pytest
 
-from bridge.core import State
-from bridge.protocol import CanSimple
-from bridge.slcan_device import PtySlcanDevice
-from bridge.testing import active_bridge
+from lookout.bridge.core import State
+from lookout.bridge.protocol import CanSimple
+from lookout.bridge.slcan_device import PtySlcanDevice
+from lookout.bridge.testing import active_bridge
 from lookout import codec
 from lookout.messages import DriveCommand
 

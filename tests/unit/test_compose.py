@@ -9,8 +9,8 @@ import shutil
 
 import pytest
 
-from deploy import compose
-from deploy.install import CODE_PACKAGES
+from lookout.deploy import compose
+from lookout.deploy.install import CODE_PACKAGES
 from lookout import config as config_mod
 from lookout.cli import COMMANDS
 
@@ -32,7 +32,7 @@ def test_services_and_commands_exist(spec):
         else:
             assert argv[0] == "rerun" and (shutil.which("rerun") or importlib.util.find_spec("rerun")), argv
         hc = svc["healthcheck"]["test"]
-        assert hc[0] == "CMD" and hc[1:4] == ["python", "-m", "deploy.health"], hc
+        assert hc[0] == "CMD" and hc[1:4] == ["python", "-m", "lookout.deploy.health"], hc
         assert importlib.util.find_spec(hc[3]) is not None
         assert svc["restart"] in ("on-failure", "unless-stopped"), name
         assert svc["image"] == "lookout:latest" and svc["build"] == "."

@@ -14,11 +14,11 @@ from pathlib import Path
 import pytest
 import torch
 
-from deploy import bundle as B
-from deploy import install
-from deploy.export import export_bundle, task_layout
-from deploy.systemd import Watchdog, sd_notify
-from learner.networks import build_policy
+from lookout.deploy import bundle as B
+from lookout.deploy import install
+from lookout.deploy.export import export_bundle, task_layout
+from lookout.deploy.systemd import Watchdog, sd_notify
+from lookout.networks import build_policy
 from lookout import config as config_mod
 from lookout import replica
 from lookout.config import Config
@@ -71,7 +71,7 @@ def test_target_dir_install(tmp_path, bundle, capsys):
         assert s["Environment"] == "PYTHONUNBUFFERED=1" or "PYTHONPATH" in (root / "etc/systemd/system" / name).read_text()
         argv = s["ExecStart"].split()
         if name == "lookout-bridge.service":  # under the status watchdog (the bridge does not notify)
-            assert argv[:3] == ["/opt/lookout/venv/bin/python", "-m", "deploy.status_watchdog"]
+            assert argv[:3] == ["/opt/lookout/venv/bin/python", "-m", "lookout.deploy.status_watchdog"]
             argv = argv[argv.index("--") + 1:]
         assert argv[:3] == ["/opt/lookout/venv/bin/python", "-m", "lookout.cli"] and "--config" in argv
         assert argv[3] == name.split("-")[1].split(".")[0]  # lookout-<role>.service runs lookout <role>

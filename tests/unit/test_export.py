@@ -10,12 +10,12 @@ import pytest
 import torch
 import yaml
 
-from deploy import bundle as B
-from deploy.export import example_frames, export_bundle, export_run, task_layout
-from deploy.pilot import ActionMap, hold_reason, load_policy
-from envs import spaces as S
-from learner import checkpoint
-from learner.networks import build_policy
+from lookout.deploy import bundle as B
+from lookout.deploy.export import example_frames, export_bundle, export_run, task_layout
+from lookout.deploy.pilot import ActionMap, hold_reason, load_policy
+from lookout.envs import spaces as S
+from lookout import checkpoint
+from lookout.networks import build_policy
 from lookout.config import Config
 from lookout.messages import CameraFrame
 
@@ -36,7 +36,7 @@ def _policy(cfg: Config, seed: int = 0) -> torch.nn.Module:
 
 def _frames_from_env(cfg: Config):
     """Real rendered frames (rgb, depth, thermal) of the task's scene."""
-    from envs.registry import make_env
+    from lookout.envs.registry import make_env
 
     env = make_env(cfg.env, cfg.robot)
     try:
@@ -173,7 +173,7 @@ def test_hold_reason():
 
 
 def test_export_without_a_checkpoint_says_so(tmp_path, capsys):
-    from deploy.export import main
+    from lookout.deploy.export import main
 
     assert main(["--run-dir", str(tmp_path), "--out", str(tmp_path / "bundle")]) == 1
     assert "no checkpoint in" in capsys.readouterr().out

@@ -7,9 +7,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from learner.losses import make_algorithm
-from learner.losses.guided import guided_loss, pretrain_gain
-from learner.networks import GainQNetwork
+from lookout.learner.losses import make_algorithm
+from lookout.learner.losses.guided import guided_loss, pretrain_gain
+from lookout.networks import GainQNetwork
 from lookout.config import load
 
 pytestmark = pytest.mark.timeout(60)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from actors.nstep import NStep, apex_epsilons
+from lookout.actors.nstep import NStep, apex_epsilons
 from lookout import keys
 
 

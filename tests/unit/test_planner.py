@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from envs.victim import planner as P
-from envs.victim.scene import reachable, viewpoint_angles
+from lookout.envs.victim import planner as P
+from lookout.envs.victim.scene import reachable, viewpoint_angles
 
 pytestmark = pytest.mark.timeout(60)
 

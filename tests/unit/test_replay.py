@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from learner.replay import FRAME_SLACK, Replay
+from lookout.learner.replay import FRAME_SLACK, Replay
 from lookout import config
 from lookout.codec import DecodeError
 from lookout.messages import TransitionBatch

@@ -8,7 +8,7 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from envs.robot import AMBIENT_C, CameraSpec, RobotSim
+from lookout.envs.robot import AMBIENT_C, CameraSpec, RobotSim
 from lookout.config import RobotConfig
 
 RC = RobotConfig()

@@ -1,6 +1,6 @@
 """The sim twin's command gate (the rest of the twin is tested as a real process)."""
 
-from envs.sim_twin import CommandGate
+from lookout.envs.sim_twin import CommandGate
 
 
 def test_command_gate_drops_stale_and_reordered_commands():

@@ -6,9 +6,9 @@ import json
 import pytest
 import torch
 
-from learner import checkpoint
-from learner.loop import Learner
-from learner.serial import run_serial
+from lookout import checkpoint
+from lookout.learner.loop import Learner
+from lookout.experiments.serial import run_serial
 from lookout import config
 from lookout.transport import LocalBus
 
@@ -88,7 +88,7 @@ def test_actor_priorities_equal_the_n_step_td_error_of_its_network(tmp_path):
     |R + gamma^k (1 - terminated) max Q(s') - Q(s, a)| recomputed from the published batch."""
     import numpy as np
 
-    from actors.loop import Actor
+    from lookout.actors.loop import Actor
     from lookout import codec, keys
     from lookout.messages import TransitionBatch
 

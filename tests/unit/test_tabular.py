@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from learner import bias_bench
-from learner.bias_bench import NoisyGrid, run_method
-from learner.losses.trimmed import trimmed_target
-from learner.tabular import (TabularLearner, clipped_double_q_value, double_q_value, q_value, trimmed_value)
+from lookout.experiments import bench_bias as bias_bench
+from lookout.experiments.bench_bias import NoisyGrid, run_method
+from lookout.learner.losses.trimmed import trimmed_target
+from lookout.experiments.tabular_estimators import (TabularLearner, clipped_double_q_value, double_q_value, q_value, trimmed_value)
 
 QP = np.array([[1.0, 5.0, 3.0, 0.0], [2.0, 0.0, 4.0, 1.0]])
 QU = np.array([[4.0, 2.0, 3.0, 1.0], [0.0, 3.0, 1.0, 5.0]])

@@ -8,9 +8,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from learner.losses import make_algorithm
-from learner.losses.tabular_q import q_update
-from learner.networks import TabularQ, build_policy
+from lookout.learner.losses import make_algorithm
+from lookout.learner.losses.tabular_q import q_update
+from lookout.networks import TabularQ, build_policy
 from lookout.config import load
 
 

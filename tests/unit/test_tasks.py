@@ -8,10 +8,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from envs import spaces as S
-from envs.expert import run_corridor_episode, run_episode
-from envs.layouts import corridor_layout, line_layout
-from envs.registry import TASKS, env_spec, make_env
+from lookout.envs import spaces as S
+from lookout.envs.expert import run_corridor_episode, run_episode
+from lookout.envs.layouts import corridor_layout, line_layout
+from lookout.envs.registry import TASKS, env_spec, make_env
 from lookout.config import ConfigError, EnvConfig, RobotConfig, load
 
 ROBOT_TASKS = ("line_tracking", "obstacle_avoidance")
@@ -231,8 +231,8 @@ def test_corridors_are_passable_by_the_privileged_planner():
 
 
 def test_visual_teleop_steers_by_the_camera_and_finishes_corridors():
-    from envs.expert import VisualTeleop
-    from envs.vision_nav import make_base_env
+    from lookout.envs.expert import VisualTeleop
+    from lookout.envs.vision_nav import make_base_env
 
     # the vision task's wide-angle camera: the teleoperator steers by the current frame only
     env = make_base_env("vision_obstacle", EnvConfig(task="obstacle_avoidance"), RobotConfig())

@@ -9,11 +9,11 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from learner.losses import make_algorithm
-from learner.losses.double_dqn import dqn_target
-from learner.losses.trimmed import ClippedDoubleQ, TrimmedQ, clipped_double_q_target, trimmed_target
-from learner.networks import TwinQ, build_policy
-from learner.q_bias import estimate_q_bias, q_values
+from lookout.learner.losses import make_algorithm
+from lookout.learner.losses.double_dqn import dqn_target
+from lookout.learner.losses.trimmed import ClippedDoubleQ, TrimmedQ, clipped_double_q_target, trimmed_target
+from lookout.networks import TwinQ, build_policy
+from lookout.experiments.q_bias import estimate_q_bias, q_values
 from lookout.config import Config
 
 # two next states, four actions

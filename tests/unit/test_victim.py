@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from envs.victim import gain as G
-from envs.victim.scene import PERSON, Scene, reachable, viewpoint_angles
-from envs.victim.voxels import Grid, raycast_first_hits
+from lookout.envs.victim import gain as G
+from lookout.envs.victim.scene import PERSON, Scene, reachable, viewpoint_angles
+from lookout.envs.victim.voxels import Grid, raycast_first_hits
 from lookout.config import load
 
 pytestmark = pytest.mark.timeout(60)
@@ -77,7 +77,7 @@ def test_scene_generation_is_deterministic_per_seed():
 
 @pytest.fixture(scope="module")
 def env():
-    from envs.registry import make_env
+    from lookout.envs.registry import make_env
 
     cfg = load(None, ["env.task=victim_search", "victim.gain_mode=ground_truth", "victim.positions=6",
                       "victim.horizon=3"])
@@ -87,7 +87,7 @@ def env():
 
 
 def test_scene_map_is_deterministic_and_gains_are_finite(env):
-    from envs.victim.world import scene_map_from_config
+    from lookout.envs.victim.world import scene_map_from_config
 
     m1 = scene_map_from_config(3, env.vc)
     m2 = scene_map_from_config(3, env.vc)
@@ -117,8 +117,8 @@ def test_env_guide_expert_and_clamping(env):
 
 
 def test_guide_prob_leaves_some_states_without_a_target():
-    from envs.victim.env import VictimSearchEnv
-    from envs.victim.world import scene_map_from_config
+    from lookout.envs.victim.env import VictimSearchEnv
+    from lookout.envs.victim.world import scene_map_from_config
 
     cfg = load(None, ["victim.gain_mode=ground_truth", "victim.positions=6", "victim.horizon=3",
                       "victim.guide_prob=0.5"])
@@ -140,8 +140,8 @@ def test_state_planes_on_a_hand_made_map():
     removes it; voxels mapped later appear when the robot gets there."""
     from types import SimpleNamespace
 
-    from envs.victim.env import ENT_SCALE, VictimSearchEnv
-    from envs.victim.scene import angular_distance
+    from lookout.envs.victim.env import ENT_SCALE, VictimSearchEnv
+    from lookout.envs.victim.scene import angular_distance
 
     K, N = 3, 3
     vis = np.zeros((K, N, 3), bool)

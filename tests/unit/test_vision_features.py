@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from envs import vision_features as vf
+from lookout.envs import vision_features as vf
 
 
 def step_image(col: int = 20, lo: float = 0.0, hi: float = 100.0) -> np.ndarray:

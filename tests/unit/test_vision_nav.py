@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import torch
 
-from envs.vision_nav import Recognizer, discretize, speed_state, state_edges
-from learner import recognizer as R
-from learner.vision_nav_eval import main as vision_nav_eval_main
-from learner.vision_nav_eval import pick, saturation
+from lookout.envs.vision_nav import Recognizer, discretize, speed_state, state_edges
+from lookout.experiments import recognizer_training as R
+from lookout.experiments.eval_vision_nav import main as vision_nav_eval_main
+from lookout.experiments.eval_vision_nav import pick, saturation
 
 
 def test_line_state_boundaries():
@@ -99,7 +99,7 @@ def line_config(tmp_path, episode_steps: int):
 
 
 def test_vision_line_env_observes_a_state(tmp_path):
-    from envs.registry import env_spec, make_env
+    from lookout.envs.registry import env_spec, make_env
 
     cfg = line_config(tmp_path, episode_steps=3)
     assert env_spec(cfg.env) == ((1, 1, 1), 5)
@@ -119,7 +119,7 @@ def test_vision_line_env_observes_a_state(tmp_path):
 
 
 def test_unseen_rollouts_report_the_last_table_beside_the_chosen(tmp_path):
-    from learner.vision_nav_eval import evaluate_unseen, validation_success
+    from lookout.experiments.eval_vision_nav import evaluate_unseen, validation_success
 
     cfg = line_config(tmp_path, episode_steps=4)
     straight, left = np.zeros((7, 5)), np.zeros((7, 5))
@@ -153,8 +153,8 @@ def test_vision_obstacle_camera_and_speed_floor():
     import dataclasses
     import math
 
-    from envs.spaces import OBSTACLE_ACTIONS
-    from envs.vision_nav import make_base_env
+    from lookout.envs.spaces import OBSTACLE_ACTIONS
+    from lookout.envs.vision_nav import make_base_env
     from lookout.config import EnvConfig, RobotConfig
 
     cfg = EnvConfig(task="vision_obstacle")
@@ -174,7 +174,7 @@ def test_vision_obstacle_camera_and_speed_floor():
 
 def test_missing_recognizer_is_a_clear_error(tmp_path):
     from lookout.config import load
-    from envs.registry import make_env
+    from lookout.envs.registry import make_env
 
     cfg = load(None, ["env.task=vision_line", f"env.vision_recognizer={tmp_path / 'none.npz'}"])
     env = make_env(cfg.env, cfg.robot)

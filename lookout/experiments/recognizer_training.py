@@ -5,9 +5,9 @@
   (line tracking; the teleoperator's own speed for obstacle avoidance) while its momentary
   angular velocity command is recorded every 0.1 s with the camera image's candidate features.
   Line tracking: the command is the line expert's continuous proportional law
-  (:func:`envs.expert.line_offsets`) clipped to +-15 deg/s, scaled to [-1, 1]; the robot is driven
+  (:func:`lookout.envs.expert.line_offsets`) clipped to +-15 deg/s, scaled to [-1, 1]; the robot is driven
   with that command plus slowly varying noise (so the data also holds off-centre views and the
-  command that recovers from them). Obstacle avoidance: :class:`envs.expert.VisualTeleop`, which
+  command that recovers from them). Obstacle avoidance: :class:`lookout.envs.expert.VisualTeleop`, which
   steers by the camera image (free floor and depth), drives (with stretches of a random turn, for
   off-nominal views); the label is its continuous command in [-1, 1], a function of the current
   frame (the teleoperator keeps no memory), each frame also mirrored. (Before, the label was the
@@ -19,7 +19,7 @@
 - :func:`cv_errors`: k-fold cross-validated mean squared error of the recognizer for every
   subset; all subsets x folds are trained at once as one batched MLP (full-batch Adam).
 - :func:`train_recognizer`: the recognizer (inputs -> tanh 10 -> tanh 5 -> tanh 1) on all the
-  data for the chosen subset, as an :class:`envs.vision_nav.Recognizer`.
+  data for the chosen subset, as an :class:`lookout.envs.vision_nav.Recognizer`.
 """
 
 from __future__ import annotations
@@ -31,8 +31,8 @@ from typing import Callable
 import numpy as np
 import torch
 
-from envs import vision_features as vf
-from envs.vision_nav import BASE_TASK, Recognizer
+from lookout.envs import vision_features as vf
+from lookout.envs.vision_nav import BASE_TASK, Recognizer
 from lookout.config import Config
 
 HIDDEN = (10, 5)
@@ -43,8 +43,8 @@ TELEOP_PERIOD_S = 0.1
 
 def _line_command(mask: np.ndarray, last: float) -> float:
     """The line expert's continuous yaw-rate command (deg/s, clipped to +-15) for a line mask."""
-    from envs.expert import line_offsets
-    from envs.spaces import LINE_ACTIONS_DEG_S
+    from lookout.envs.expert import line_offsets
+    from lookout.envs.spaces import LINE_ACTIONS_DEG_S
 
     near, far = line_offsets(mask)
     if near is None and far is None:
@@ -74,9 +74,9 @@ def collect_teleop(cfg: Config, task: str, samples: int, seed: int = 0, noise_de
     if max_steps_per_episode is None:
         max_steps_per_episode = 160 if line else 100
     mirror = (not line) if mirror is None else mirror
-    from envs.expert import VisualTeleop
-    from envs.spaces import LINE_ACTIONS_DEG_S, LINE_SPEED_MPS
-    from envs.vision_nav import make_base_env
+    from lookout.envs.expert import VisualTeleop
+    from lookout.envs.spaces import LINE_ACTIONS_DEG_S, LINE_SPEED_MPS
+    from lookout.envs.vision_nav import make_base_env
 
     env = make_base_env(task, cfg.env, cfg.robot, task=base_task, layout="train")
     base = env.unwrapped

@@ -1,7 +1,7 @@
 """``lookout eval vision-nav``: the Choi, Lee and Won (2011) pipeline end to end, per task.
 
 1. teleoperation data -> wrapper feature selection (385 subsets, k-fold CV) -> recognizer
-   (:mod:`learner.recognizer`), saved as ``<out>/recognizer_<task>.npz``;
+   (:mod:`lookout.experiments.recognizer_training`), saved as ``<out>/recognizer_<task>.npz``;
 2. tabular Q-learning through the real processes: ``lookout train --task vision_<...>
    --algorithm tabular_q`` (router, learner, one actor with one env, n-step 1, epsilon 0.1),
    every finished episode logged by the env (``env.vision_episode_log``);
@@ -109,14 +109,14 @@ def saturation(reward_per_s: Sequence[float], smooth: int = SMOOTH) -> int | Non
 # --- policies on unseen layouts ---
 
 def rollout(env, policy: str, q: np.ndarray | None, seed: int, rng: np.random.Generator) -> tuple[bool, float, int]:
-    from envs.expert import CorridorExpert, LineExpert, VisualTeleop
+    from lookout.envs.expert import CorridorExpert, LineExpert, VisualTeleop
 
     obs, _ = env.reset(seed=seed)
     expert = (LineExpert() if env.vision_task == "vision_line" else
               VisualTeleop() if policy == "teleop" else CorridorExpert())
     ret, steps = 0.0, 0
     while True:
-        if policy == "q_table":  # greedy on the table's row (mixed radix, as learner.networks.TabularQ)
+        if policy == "q_table":  # greedy on the table's row (mixed radix, as lookout.networks.TabularQ)
             row = int(np.ravel_multi_index(tuple(int(s) for s in obs.reshape(-1)), env.state_dims))
             a = int(np.argmax(q[row]))
         elif policy in ("expert", "teleop"):
@@ -134,7 +134,7 @@ def rollout_env(cfg, task: str, layout: str):
     """The vision env on ``layout`` layouts, logging no episodes (rollouts are not training)."""
     import dataclasses
 
-    from envs.vision_nav import VisionNavEnv
+    from lookout.envs.vision_nav import VisionNavEnv
 
     return VisionNavEnv(task, dataclasses.replace(cfg.env, layout=layout, vision_episode_log=""), cfg.robot)
 
@@ -220,9 +220,9 @@ def plot(curves: dict[str, dict[str, Any]], path: Path) -> bool:
 # --- one task ---
 
 def run_task(name: str, args: argparse.Namespace, out: Path) -> dict[str, Any]:
-    from envs.vision_nav import Recognizer
-    from learner import checkpoint
-    from learner.recognizer import select_and_train
+    from lookout.envs.vision_nav import Recognizer
+    from lookout import checkpoint
+    from lookout.experiments.recognizer_training import select_and_train
     from lookout.config import load
 
     task = TASKS[name]

@@ -101,8 +101,8 @@ class Resources:
 def _limit_worker(cfg_dict: dict, worker: int, use_policy: bool, counter, stop) -> None:
     import torch
 
-    from envs.registry import make_env
-    from learner.networks import build_policy
+    from lookout.envs.registry import make_env
+    from lookout.networks import build_policy
     from lookout.config import from_dict
 
     torch.set_num_threads(1)
@@ -235,7 +235,7 @@ def _torchrl_env(cfg_dict: dict):
     cfg = from_dict(cfg_dict)
 
     def one():
-        from envs.registry import make_env
+        from lookout.envs.registry import make_env
 
         return GymWrapper(make_env(cfg.env, cfg.robot), categorical_action_encoding=True)
 
@@ -274,7 +274,7 @@ def _torchrl_policy(cfg, obs_shape, n_actions, epsilon: float):
     from tensordict.nn import TensorDictModule
     from torch import nn
 
-    from learner.networks import build_policy
+    from lookout.networks import build_policy
 
     class EpsGreedy(nn.Module):
         def __init__(self):
@@ -296,9 +296,9 @@ def run_torchrl(cfg, n: int, warmup: float, seconds: float) -> dict[str, Any]:
     import torch
     from torchrl.collectors import MultiAsyncCollector
 
-    from envs.registry import env_spec
-    from learner.losses import make_algorithm
-    from learner.replay import Replay
+    from lookout.envs.registry import env_spec
+    from lookout.learner.losses import make_algorithm
+    from lookout.learner.replay import Replay
 
     torch.set_num_threads(1)
     obs_shape, n_actions = env_spec(cfg.env)
@@ -360,8 +360,8 @@ def run_torchrl(cfg, n: int, warmup: float, seconds: float) -> dict[str, Any]:
 def replay_bytes_per_transition(cfg) -> dict[str, float]:
     """Bytes the replay holds per transition slot at the configured capacity (storage is allocated
     for the full capacity on first insert), against one uint8 observation."""
-    from envs.registry import env_spec
-    from learner.replay import Replay
+    from lookout.envs.registry import env_spec
+    from lookout.learner.replay import Replay
     from lookout.messages import TransitionBatch
 
     obs_shape, _ = env_spec(cfg.env)
@@ -379,7 +379,7 @@ def replay_bytes_per_transition(cfg) -> dict[str, float]:
 
 
 def main(argv: Sequence[str]) -> int:
-    from lookout.cli import add_config_args, config_from_args
+    from lookout.flags import add_config_args, config_from_args
 
     p = argparse.ArgumentParser(prog="lookout bench throughput")
     p.add_argument("--workers", type=int, default=2, help="actor / worker processes (N)")

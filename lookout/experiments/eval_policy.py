@@ -15,8 +15,8 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
-from envs.registry import make_env
-from learner import checkpoint
+from lookout.envs.registry import make_env
+from lookout import checkpoint
 from lookout.config import Config
 
 EVAL_SEED = 1_000_000

@@ -49,9 +49,9 @@ def curve(run_dir: Path) -> list[tuple[int, float]]:
 def measure(run_dir: Path, episodes: int, horizon: int) -> dict:
     import torch
 
-    from envs.registry import make_env
-    from learner.evaluate import EVAL_SEED, load_policy
-    from learner.q_bias import estimate_q_bias
+    from lookout.envs.registry import make_env
+    from lookout.experiments.eval_policy import EVAL_SEED, load_policy
+    from lookout.experiments.q_bias import estimate_q_bias
 
     torch.set_num_threads(1)
     cfg, policy, version = load_policy(run_dir)

@@ -11,7 +11,7 @@ from typing import Sequence
 
 import numpy as np
 
-from lookout.cli import parse_config
+from lookout.flags import parse_config
 
 
 def _args(p) -> None:
@@ -23,7 +23,7 @@ def _args(p) -> None:
 
 def bench_task(cfg, robot, task: str, steps: int, seed: int = 0) -> tuple[float, int]:
     """(steps/s, episodes finished) over ``steps`` random-action steps."""
-    from envs.registry import make_env
+    from lookout.envs.registry import make_env
 
     env = make_env(dataclasses.replace(cfg, task=task), robot)
     rng = np.random.default_rng(seed)
@@ -52,8 +52,8 @@ def main(argv: Sequence[str]) -> int:
         sps, eps = bench_task(cfg.env, cfg.robot, task, args.steps, cfg.run.seed)
         print(f"  {task:20s} {sps:8.1f} steps/s  ({eps} episodes)")
     if args.expert_episodes:
-        from envs.expert import run_corridor_episode, run_episode
-        from envs.registry import make_env
+        from lookout.envs.expert import run_corridor_episode, run_episode
+        from lookout.envs.registry import make_env
 
         for task, run in (("line_tracking", run_episode), ("obstacle_avoidance", run_corridor_episode)):
             for layout in ("train", "eval"):

@@ -13,8 +13,8 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
-from deploy import bundle as B
-from deploy.pilot import load_policy
+from lookout.deploy import bundle as B
+from lookout.deploy.pilot import load_policy
 
 
 def _percentiles(fn: Callable[[], object], calls: int) -> dict[str, float]:

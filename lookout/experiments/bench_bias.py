@@ -30,7 +30,7 @@ from typing import Sequence
 
 import numpy as np
 
-from learner.tabular import METHODS, TabularLearner
+from lookout.experiments.tabular_estimators import METHODS, TabularLearner
 
 MOVES = ((-1, 0), (1, 0), (0, -1), (0, 1))  # up, down, left, right
 

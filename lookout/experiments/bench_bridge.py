@@ -19,7 +19,7 @@ import sys
 import time
 from typing import Sequence
 
-from bridge.testing import Rig
+from lookout.bridge.testing import Rig
 from lookout.transport import ZenohBus
 
 TAU = 2 * math.pi

@@ -4,8 +4,8 @@ the process tests run the real entry points."""
 
 from __future__ import annotations
 
-from actors.loop import Actor
-from learner.loop import Learner
+from lookout.actors.loop import Actor
+from lookout.learner.loop import Learner
 from lookout.config import Config
 from lookout.transport import LocalBus
 

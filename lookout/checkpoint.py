@@ -67,7 +67,7 @@ def load_state(path: Path) -> dict[str, Any]:
 def load_policy(run_dir: str | Path):
     """(config, acting network with the checkpoint's weights, state, checkpoint path) of the newest
     checkpoint of ``run_dir``; FileNotFoundError when there is none."""
-    from learner.networks import build_policy
+    from lookout.networks import build_policy
     from lookout.config import from_dict
 
     path = latest(run_dir)

@@ -35,10 +35,10 @@ from typing import Sequence
 
 import numpy as np
 
-from envs.victim import planner as P
-from envs.victim.env import EVAL_SEED0, FEATURE_SETS, VictimSearchEnv
-from envs.victim.gain import average_precision
-from envs.victim.world import scene_map_from_config
+from lookout.envs.victim import planner as P
+from lookout.envs.victim.env import EVAL_SEED0, FEATURE_SETS, VictimSearchEnv
+from lookout.envs.victim.gain import average_precision
+from lookout.envs.victim.world import scene_map_from_config
 
 log = logging.getLogger(__name__)
 
@@ -62,7 +62,7 @@ def train_policy(cfg, algorithm: str, features: str, env_steps: int, run_dir: Pa
     """Train one policy in serial mode; returns its acting network."""
     import torch
 
-    from learner.serial import run_serial
+    from lookout.experiments.serial import run_serial
 
     c = copy.deepcopy(cfg)
     c = c.replace(**{"learner.algorithm": algorithm, "victim.features": features, "run.env_steps": env_steps,
@@ -83,8 +83,8 @@ def pretrain_gain_net(cfg, path: Path, episodes: int = 48, steps: int = 600) -> 
     victim.gain_target=kl) on random-viewpoint rollouts in the training scenes; saves g's weights."""
     import torch
 
-    from learner.losses.guided import pretrain_gain
-    from learner.networks import GainQNetwork
+    from lookout.learner.losses.guided import pretrain_gain
+    from lookout.networks import GainQNetwork
 
     vc = copy.deepcopy(cfg.victim)
     vc.guide, vc.features = False, "dH+D+dH_cog"
@@ -127,7 +127,7 @@ def stats(xs) -> dict:
 
 
 def main(argv: Sequence[str]) -> int:
-    from lookout.cli import parse_config, setup_logging
+    from lookout.flags import parse_config, setup_logging
 
     def extra(p: argparse.ArgumentParser) -> None:
         p.add_argument("--scenes", type=int, default=64, help="held-out scenes")
@@ -159,7 +159,7 @@ def main(argv: Sequence[str]) -> int:
     vc = cfg.victim
     models = None
     if vc.gain_mode == "models":
-        from envs.victim.segmentation import load_or_train
+        from lookout.envs.victim.segmentation import load_or_train
 
         models = load_or_train(vc.seg_model_path)
     t0 = time.monotonic()
