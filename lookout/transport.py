@@ -69,6 +69,19 @@ class Bus(Protocol):
     def close(self) -> None: ...
 
 
+class _Closing:
+    """``with bus:`` closes the bus however the block ends."""
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 class _ZPublisher:
     def __init__(self, pub: zenoh.Publisher):
         self._pub = pub
@@ -80,7 +93,7 @@ class _ZPublisher:
         return bool(self._pub.matching_status.matching)
 
 
-class ZenohBus:
+class ZenohBus(_Closing):
     """A client session on the router endpoint."""
 
     def __init__(self, endpoint: str, timeout_s: float = 30.0, mode: str = "client"):
@@ -131,7 +144,7 @@ class ZenohBus:
         self.session.close()
 
 
-class LocalBus:
+class LocalBus(_Closing):
     """In-process bus for the serial mode and unit tests. Delivery is synchronous and in order;
     key expressions support a trailing ``*`` chunk like Zenoh's."""
 
