@@ -14,6 +14,8 @@ robot overrides, and everything staged is scanned for credential-like environmen
 from __future__ import annotations
 
 import argparse
+import importlib
+import importlib.metadata
 import shlex
 import shutil
 import subprocess
@@ -28,9 +30,9 @@ from lookout.deploy.systemd import Unit, render
 from lookout import config as config_mod
 from lookout.config import Config, TransportConfig
 
-REPO = Path(__file__).resolve().parent.parent
-CODE_PACKAGES = ("lookout", "envs", "learner", "actors", "bridge", "deploy")
-CODE_FILES = ("pyproject.toml", "README.md")
+#: the runtime packages that install inside ``lookout`` (pyproject's package-dir)
+RUNTIME_PACKAGES = ("actors", "learner", "envs", "bridge", "deploy")
+REQUIREMENTS = "requirements.txt"
 CONFIG_PATH = "/etc/lookout/config.yaml"
 UNIT_DIR = "/etc/systemd/system"
 UNITS = ("lookout-router.service", "lookout-bridge.service", "lookout-camera.service", "lookout-pilot.service")
@@ -57,13 +59,12 @@ class Plan:
     steps: list[Step] = field(default_factory=list)
 
 
-def robot_config(bundle: Path, overrides: list[str], robot_id: str | None) -> Config:
-    """The bundle's config with the robot's overrides; the router endpoint is the robot's local one
-    unless overridden (a training config points at the training router)."""
+def robot_config(bundle: Path, overrides: list[str], base: str | Path | None = None) -> Config:
+    """The bundle's config (or ``base``) with the robot's overrides (``--set`` and the shortcuts, e.g.
+    ``--robot-id``); the router endpoint is the robot's local one unless overridden (a training config
+    points at the training router)."""
     sets = [f"transport.router_endpoint={TransportConfig().router_endpoint}"]
-    if robot_id:
-        sets.append(f"robot.robot_id={robot_id}")
-    cfg = config_mod.load(bundle / B.CONFIG, sets + overrides)
+    cfg = config_mod.load(base or bundle / B.CONFIG, sets + overrides)
     clean, _ = B.scrub_config(cfg.to_dict())
     return config_mod.from_dict(clean).validate()
 
@@ -98,14 +99,34 @@ def stage(bundle: Path, cfg: Config, user: str, staging: Path) -> dict[str, Path
     (staging / "config.yaml").write_text(cfg.to_yaml())
     for name, text in units(cfg, user).items():
         (staging / "units" / name).write_text(text)
-    files: dict[str, Path] = {f"{install}/bundle": bundle, CONFIG_PATH: staging / "config.yaml"}
-    for pkg in CODE_PACKAGES:
-        files[f"{install}/src/{pkg}"] = REPO / pkg
-    for f in CODE_FILES:
-        files[f"{install}/src/{f}"] = REPO / f
+    (staging / REQUIREMENTS).write_text("\n".join(requirements()) + "\n")
+    files: dict[str, Path] = {f"{install}/bundle": bundle, CONFIG_PATH: staging / "config.yaml",
+                              f"{install}/src/lookout": stage_code(staging / "src"),
+                              f"{install}/{REQUIREMENTS}": staging / REQUIREMENTS}
     for name in UNITS:
         files[f"{UNIT_DIR}/{name}"] = staging / "units" / name
     return files
+
+
+def stage_code(dst: Path) -> Path:
+    """The ``lookout`` package in its installed layout (``lookout/``, ``lookout/actors/``, ...),
+    copied from wherever this process imports it: a checkout, whose runtime folders sit beside
+    ``lookout/`` and join it only through pyproject's package-dir, or an installed wheel."""
+    import lookout
+
+    root_src, root = Path(lookout.__file__).resolve().parent, dst / "lookout"
+    _copy(root_src, root)
+    for name in RUNTIME_PACKAGES:
+        src = Path(importlib.import_module(f"lookout.{name}").__file__).resolve().parent
+        if src != root_src / name:
+            _copy(src, root / name)
+    return root
+
+
+def requirements() -> list[str]:
+    """The run-time requirements of the installed ``lookout`` distribution (no extras)."""
+    reqs = importlib.metadata.requires("lookout") or []
+    return [r for r in reqs if "extra ==" not in r]
 
 
 def _copy(src: Path, dst: Path) -> None:
@@ -124,7 +145,7 @@ def plan(bundle: Path, cfg: Config, user: str, staging: Path, host: str | None, 
     names = list(UNITS)
     venv = str(Path(cfg.deploy.python).parent.parent)
     remote_setup = (f"test -x {shlex.quote(cfg.deploy.python)} || python3 -m venv {shlex.quote(venv)}; "
-                    f"{shlex.quote(cfg.deploy.python)} -m pip install --quiet {shlex.quote(install + '/src')}")
+                    f"{shlex.quote(cfg.deploy.python)} -m pip install --quiet -r {shlex.quote(f'{install}/{REQUIREMENTS}')}")
     start = f"sudo systemctl daemon-reload && sudo systemctl enable {' '.join(names)} && sudo systemctl restart {' '.join(names)}"
     p = Plan(files=files)
     if target_dir is not None:
@@ -167,22 +188,23 @@ def run(p: Plan, dry_run: bool, out=None) -> int:
 
 
 def main(argv: Sequence[str]) -> int:
-    p = argparse.ArgumentParser(prog="lookout deploy", description=__doc__.splitlines()[0])
+    from lookout.flags import add_config_args, overrides_from_args
+
+    p = argparse.ArgumentParser(prog="lookout deploy", description=__doc__.splitlines()[0] +
+                                " The config flags (--set, --robot-id, ...) override the bundle's config (or --config).")
     p.add_argument("--host", help="the robot's hostname (ssh)")
     p.add_argument("--user", default="lookout", help="ssh user on the robot; the units run as this user")
     p.add_argument("--bundle", required=True, help="bundle folder written by lookout export")
-    p.add_argument("--robot-id", help="robot.robot_id on the robot")
     p.add_argument("--target-dir", help="install into this folder standing in for the robot's root")
     p.add_argument("--dry-run", action="store_true", help="print every step, do nothing")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
-                   help="override a field of the robot's config (repeatable)")
+    add_config_args(p)
     a = p.parse_args(list(argv))
     if not a.target_dir and not a.host:
         p.error("--host is required (or --target-dir for a local install)")
     bundle = Path(a.bundle)
     try:
         manifest = B.verify(bundle)
-        cfg = robot_config(bundle, a.set, a.robot_id)
+        cfg = robot_config(bundle, overrides_from_args(a), a.config)
     except (ValueError, config_mod.ConfigError) as e:
         print(f"lookout deploy: {e}", file=sys.stderr)
         return 2

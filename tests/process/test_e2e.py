@@ -18,11 +18,11 @@ from pathlib import Path
 
 import pytest
 
-from helpers import endpoint, lookout_cmd, wait_until
+from helpers import ANY_ENDPOINT, lookout_cmd, wait_until
 from lookout import cli, codec, keys
 from lookout.config import RobotConfig
 from lookout.messages import DriveState, PilotStatus
-from lookout.supervisor import wait_for_port
+from lookout.procs import wait_for_endpoint
 from lookout.transport import ZenohBus
 
 RID = "e2e"
@@ -55,7 +55,8 @@ def test_train_export_install_pilot_drives_the_sim_twin(procs, tmp_path):
     run_dir, bundle, root = tmp_path / "run", tmp_path / "bundle", tmp_path / "robot"
     train = procs.start("train", lookout_cmd(
         "train", "--task", "line_tracking", "--env-steps", "1500", "--actors", "1", "--run-dir", str(run_dir),
-        "--router", endpoint(), "--set", "actor.envs_per_actor=2", "--set", "learner.learning_starts=256",
+        "--router", ANY_ENDPOINT, "--set", "actor.envs_per_actor=2", "--set", "learner.learning_starts=256",
+        "--set", "learner.min_updates=20",  # ends on progress, not on the actor's speed next to the learner
         "--set", "learner.batch_size=32", "--set", "learner.samples_per_insert=2", "--set", "run.rerun=false", "--set", "actor.frame_interval_s=0"))
     assert train.wait(100) == 0, procs.log("train")[-3000:]
     summary = json.loads((run_dir / "summary.json").read_text())
@@ -69,10 +70,10 @@ def test_train_export_install_pilot_drives_the_sim_twin(procs, tmp_path):
     assert cli.main(["deploy", "--bundle", str(bundle), "--target-dir", str(root), "--robot-id", RID]) == 0
 
     # --- the robot: router and pilot from the installed units, the sim twin as the hardware ---
-    ep = endpoint()
     argv, env, cwd = unit_command(root, "lookout-router.service")
-    procs.start("router", [*argv, "--router", ep], env=env, cwd=cwd)
-    wait_for_port(ep, 20)
+    ready = tmp_path / "router.endpoint"  # the installed router, on port 0, reports its port (lookout.procs)
+    router = procs.start("router", [*argv, "--router", ANY_ENDPOINT, "--ready-file", str(ready)], env=env, cwd=cwd)
+    ep = wait_for_endpoint(ready, router, 20)
     procs.start("sim", lookout_cmd("sim", "--robot-id", RID, "--router", ep, "--config",
                                    str(root / "etc/lookout/config.yaml"), "--seed", "5"))
     bus = ZenohBus(ep, timeout_s=20)
@@ -97,15 +98,20 @@ def test_train_export_install_pilot_drives_the_sim_twin(procs, tmp_path):
         wait_until(lambda: status and status[-1].state == "COMMANDING", 40,
                    "the pilot to command: " + procs.log("pilot")[-2000:])
         # it runs the installed code, not this checkout
-        assert f"code {root / 'opt/lookout/src/deploy'})" in procs.log("pilot"), procs.log("pilot")[:1000]
+        assert f"code {root / 'opt/lookout/src/lookout/deploy'})" in procs.log("pilot"), procs.log("pilot")[:1000]
 
-        # --- it drives along the line: forward at the task's speed, odometry advancing ---
+        # --- it drives along the line: forward at the task's speed, odometry advancing (over 4 s of
+        # the twin's state stamps, waited for, not slept) ---
         with lock:
             s0 = states[-1]
-        time.sleep(4.0)
+
+        def latest() -> DriveState | None:
+            with lock:
+                return states[-1] if states[-1].stamp >= s0.stamp + 4.0 else None
+
+        s1 = wait_until(latest, 30, "4 s of the twin's drive state")
         with lock:
-            s1 = states[-1]
-            recent = [s for s in states if s.stamp > s1.stamp - 1.0]
+            recent = [s for s in states if s1.stamp - 1.0 < s.stamp <= s1.stamp]
         travelled = math.hypot(s1.x - s0.x, s1.y - s0.y)
         print(f"pilot drove {travelled:.2f} m in {s1.stamp - s0.stamp:.1f} s, "
               f"{status[-1].decisions} decisions, {status[-1].commands_sent} commands")
@@ -117,9 +123,13 @@ def test_train_export_install_pilot_drives_the_sim_twin(procs, tmp_path):
         killed = time.time()
         os.killpg(pilot.pid, signal.SIGKILL)
         pilot.wait(10)
-        time.sleep(1.5)
-        with lock:
-            after = [s for s in states if s.stamp > killed]
+
+        def after_kill() -> list[DriveState] | None:  # 1.5 s of the twin's state after the kill
+            with lock:
+                after = [s for s in states if s.stamp > killed]
+            return after if after and after[-1].stamp >= killed + 1.5 else None
+
+        after = wait_until(after_kill, 20, "1.5 s of drive state after the kill")
         # stopped = from the first sample on which the robot stays below 5 cm/s (the abrupt stop rocks
         # the body for a moment) and the odometry stands still
         moving = [i for i, s in enumerate(after) if abs(s.linear) >= 0.05]

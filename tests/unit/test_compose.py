@@ -10,7 +10,7 @@ import shutil
 import pytest
 
 from lookout.deploy import compose
-from lookout.deploy.install import CODE_PACKAGES
+from lookout.deploy.install import RUNTIME_PACKAGES
 from lookout import config as config_mod
 from lookout.cli import COMMANDS
 
@@ -84,7 +84,7 @@ def test_interpolation_like_compose():
 def test_dockerfile_one_image_for_every_role():
     text = compose.DOCKERFILE.read_text()
     assert compose.entrypoint() == ["lookout"]
-    for pkg in CODE_PACKAGES:
+    for pkg in ("lookout", *RUNTIME_PACKAGES):
         assert f"COPY {pkg} ./{pkg}" in text, pkg
     assert "pip install ." in text and "USER lookout" in text
     ignore = (compose.REPO / ".dockerignore").read_text().split()

@@ -55,8 +55,11 @@ def test_target_dir_install(tmp_path, bundle, capsys):
     printed = capsys.readouterr().out
     # --- files where the robot expects them ---
     assert B.verify(root / "opt/lookout/bundle")["policy_version"] == 9
-    for pkg in install.CODE_PACKAGES:
-        assert (root / "opt/lookout/src" / pkg / "__init__.py").exists(), pkg
+    # the code in its installed layout, so PYTHONPATH=/opt/lookout/src imports lookout.<pkg>
+    for pkg in ("", *install.RUNTIME_PACKAGES, "experiments"):
+        assert (root / "opt/lookout/src/lookout" / pkg / "__init__.py").exists(), pkg
+    assert (root / "opt/lookout/src/lookout/bridge/odrive_cansimple.dbc").exists()
+    assert "torch==2.14.1" in (root / "opt/lookout/requirements.txt").read_text().split()
     assert not list((root / "opt/lookout/src").rglob("__pycache__"))
     cfg = config_mod.load(root / "etc/lookout/config.yaml", environ={})
     assert cfg.robot.robot_id == "rover7" and cfg.bridge.can_channel == "can1"
@@ -94,8 +97,8 @@ def test_dry_run_changes_nothing_and_prints_every_step(tmp_path, bundle, capsys)
     assert install.main(["--bundle", str(bundle), "--host", "robot-host", "--user", "ops", "--dry-run"]) == 0
     out = capsys.readouterr().out
     steps = [line for line in out.splitlines() if line.startswith("[")]
-    # mkdir, bundle, config, code, units, venv, start
-    assert len(steps) == 1 + 2 + len(install.CODE_PACKAGES) + len(install.CODE_FILES) + len(install.UNITS) + 2
+    # mkdir, bundle, config, code, requirements, units, venv, start
+    assert len(steps) == 1 + 4 + len(install.UNITS) + 2
     assert "rsync -az --mkpath --delete" in out and "ops@robot-host:/opt/lookout/bundle/" in out
     assert "ops@robot-host:/etc/systemd/system/lookout-pilot.service" in out
     assert "sudo systemctl enable" in out
@@ -186,13 +189,13 @@ def test_remote_deploy_runs_each_step_in_order_and_stops_at_a_failure(tmp_path, 
     assert install.main(["--bundle", str(bundle), "--host", "robot-host", "--user", "ops"]) == 0
     calls = log.read_text().splitlines()
     assert calls[0].startswith("ssh -o BatchMode=yes ops@robot-host sudo mkdir -p /opt/lookout")
-    assert sum(c.startswith("rsync ") for c in calls) == 2 + len(install.CODE_PACKAGES) + len(install.CODE_FILES) \
-        + len(install.UNITS)
+    # bundle, config, the code, its requirements, the units
+    assert sum(c.startswith("rsync ") for c in calls) == 4 + len(install.UNITS)
     assert "pip install" in calls[-2] and "systemctl restart" in calls[-1]
     # a failing step stops the deploy with its exit code: nothing is started
     log.unlink()
     shutil.rmtree(tmp_path / "bin")
-    _fake_tools(tmp_path / "bin", log, fail_on="/opt/lookout/src/deploy/")
+    _fake_tools(tmp_path / "bin", log, fail_on="/opt/lookout/src/lookout/")
     assert install.main(["--bundle", str(bundle), "--host", "robot-host", "--user", "ops"]) == 7
     assert "failed with exit code 7" in capsys.readouterr().out
     assert not any("systemctl" in c for c in log.read_text().splitlines())
