@@ -11,8 +11,10 @@ Lifecycle (ros2_control style)::
     any --estop message--> ESTOP --rearm--> INACTIVE            (latched; commands never clear it)
     INACTIVE/ACTIVE --heartbeat lost, axis error, send failure, bus error--> FAULT --activate--> ACTIVE
 
-Motion commands are accepted only when ACTIVE. Every safety stop (watchdog, e-stop, fault) sends
-zero wheel velocity at once (not ramped); e-stop and faults also put every axis to idle.
+Motion commands pass the command gate (``lookout.gate``, the same as the sim twin's) and are acted
+on only when ACTIVE; wheel speeds come from ``lookout.kinematics``, as in the simulator. Every
+safety stop (watchdog, e-stop, fault) sends zero wheel velocity at once (not ramped); e-stop and
+faults also put every axis to idle.
 """
 
 from __future__ import annotations
@@ -22,17 +24,17 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Callable, TypeVar
+from typing import Callable
 
 import can
 
 from lookout.bridge import protocol as P
-from lookout import codec
+from lookout import codec, kinematics
 from lookout.config import Config, ConfigError
-from lookout.messages import (BridgeControl, BridgeStatus, DriveCommand, DriveState, Estop, Message,
-                              PanTiltCommand, PanTiltState)
+from lookout.gate import CommandCounts, CommandGate
+from lookout.messages import (BridgeControl, BridgeStatus, DriveCommand, DriveState, Estop, PanTiltCommand,
+                              PanTiltState)
 
-M = TypeVar("M", bound=Message)
 log = logging.getLogger(__name__)
 TAU = 2.0 * math.pi
 
@@ -66,17 +68,13 @@ class AxisView:
 
 @dataclass
 class Counters:
-    commands_accepted: int = 0
-    commands_rejected: int = 0
-    commands_malformed: int = 0
-    commands_stale: int = 0
+    commands: CommandCounts = field(default_factory=CommandCounts)
     frames_sent: int = 0
     frames_received: int = 0
     frames_rejected: int = 0
     send_failures: int = 0
     bus_errors: int = 0
     watchdog_stops: int = 0
-    reject_reasons: dict[str, int] = field(default_factory=dict)
 
 
 def check_config(cfg: Config) -> None:
@@ -126,7 +124,8 @@ class Bridge:
         self.changed = True  # status worth publishing now
         self._in_safety_stop = False
         # --- commands and setpoints (rad/s at the wheels, rad at the joints) ---
-        self._last_seq = {"drive": -1, "pan_tilt": -1}
+        self._drive_gate = CommandGate(DriveCommand, self.b, self.counters.commands, wall_clock)
+        self._head_gate = CommandGate(PanTiltCommand, self.b, self.counters.commands, wall_clock)
         self._wheel_target = [0.0, 0.0]
         self._wheel_set = [0.0, 0.0]
         self._last_wheel_send = -math.inf
@@ -146,57 +145,25 @@ class Bridge:
 
     # ------------------------------------------------------------------ inputs: Zenoh
 
-    def _decode(self, data: bytes, cls: type[M]) -> M | None:
-        try:
-            return codec.decode(data, cls, max_bytes=self.b.max_message_bytes)
-        except codec.DecodeError as e:
-            self._reject(f"malformed:{e.reason}", malformed=True)
-            return None
-
-    def _reject(self, reason: str, *, malformed: bool = False, stale: bool = False) -> None:
-        c = self.counters
-        c.commands_rejected += 1
-        c.commands_malformed += malformed
-        c.commands_stale += stale
-        c.reject_reasons[reason] = c.reject_reasons.get(reason, 0) + 1
-
-    def _fresh(self, stream: str, seq: int, stamp: float) -> bool:
-        age = self.wall() - stamp
-        if seq <= self._last_seq[stream]:
-            self._reject("stale:seq", stale=True)
-            return False
-        if abs(age) > self.b.max_command_age_s:
-            self._reject("stale:stamp", stale=True)
-            return False
-        return True
+    def _not_active(self) -> str:
+        return "" if self.state is State.ACTIVE else f"not_active:{self.state.value}"
 
     def on_drive(self, data: bytes) -> None:
         """A DriveCommand: body velocities -> clamped, ramped wheel velocity setpoints."""
-        cmd = self._decode(data, DriveCommand)
-        if cmd is None or not self._fresh("drive", cmd.seq, cmd.stamp):
+        cmd = self._drive_gate.admit(data, refuse=self._not_active())
+        if cmd is None:
             return
-        if self.state is not State.ACTIVE:
-            self._reject(f"not_active:{self.state.value}")
-            return
-        self._last_seq["drive"] = cmd.seq
-        self._wheel_target = list(self.wheel_targets(cmd.linear, cmd.angular))
+        self._wheel_target = list(kinematics.wheel_speeds(self.r, cmd.linear, cmd.angular))
         self._last_drive = self.clock()
         self._watchdog_tripped = False
-        self.counters.commands_accepted += 1
         self._send_wheels()
 
     def on_pan_tilt(self, data: bytes) -> None:
         """A PanTiltCommand: target angles clamped to the joint ranges; the head slews toward them."""
-        cmd = self._decode(data, PanTiltCommand)
-        if cmd is None or not self._fresh("pan_tilt", cmd.seq, cmd.stamp):
+        cmd = self._head_gate.admit(data, refuse=self._not_active())
+        if cmd is None:
             return
-        if self.state is not State.ACTIVE:
-            self._reject(f"not_active:{self.state.value}")
-            return
-        self._last_seq["pan_tilt"] = cmd.seq
-        self._head_target = [_clip(cmd.pan, self.r.pan_min_rad, self.r.pan_max_rad),
-                             _clip(cmd.tilt, self.r.tilt_min_rad, self.r.tilt_max_rad)]
-        self.counters.commands_accepted += 1
+        self._head_target = list(kinematics.clip_head(self.r, cmd.pan, cmd.tilt))
         self._send_head()
 
     def on_estop(self, data: bytes) -> None:
@@ -209,8 +176,10 @@ class Bridge:
 
     def on_control(self, data: bytes) -> None:
         """A lifecycle request: configure | activate | deactivate | rearm."""
-        req = self._decode(data, BridgeControl)
-        if req is None:
+        try:
+            req = codec.decode(data, BridgeControl, max_bytes=self.b.max_message_bytes)
+        except codec.DecodeError as e:
+            self.counters.commands.reject(f"malformed:{e.reason}")
             return
         handler = {"configure": self.configure, "activate": self.activate,
                    "deactivate": self.deactivate, "rearm": self.rearm}.get(req.request)
@@ -275,7 +244,6 @@ class Bridge:
         self._wheel_target, self._wheel_set = [0.0, 0.0], [0.0, 0.0]
         self._head_set = [self.joint_angle("pan"), self.joint_angle("tilt")]
         self._head_target = list(self._head_set)
-        self._last_seq = {k: -1 for k in self._last_seq}  # a new session of the pilot may start at 0
         self._last_drive, self._watchdog_tripped, self._activated_at = now, True, now
         self.refusal = ""
         self._set_state(State.ACTIVE, "")
@@ -407,20 +375,7 @@ class Bridge:
                 if a.state == P.AXIS_STATE_CLOSED_LOOP:
                     self._send(a.node, "Set_Axis_State", Axis_Requested_State=P.AXIS_STATE_IDLE)
 
-    # ------------------------------------------------------------------ kinematics and limits
-
-    def wheel_targets(self, linear: float, angular: float) -> tuple[float, float]:
-        """Body velocity -> (left, right) wheel rad/s, clamped to the speed limits; when a wheel
-        would exceed its limit both are scaled, so the path's curvature is kept."""
-        lin = _clip(linear, -self.r.max_linear_mps, self.r.max_linear_mps)
-        ang = _clip(angular, -self.r.max_angular_rps, self.r.max_angular_rps)
-        half = self.r.track_width_m / 2.0
-        wl, wr = (lin - ang * half) / self.r.wheel_radius_m, (lin + ang * half) / self.r.wheel_radius_m
-        peak = max(abs(wl), abs(wr))
-        if peak > self.r.max_wheel_speed_rps:
-            s = self.r.max_wheel_speed_rps / peak
-            wl, wr = wl * s, wr * s
-        return wl, wr
+    # ------------------------------------------------------------------ setpoints (ramped, slew limited)
 
     def _send_wheels(self) -> None:
         now = self.clock()
@@ -448,7 +403,7 @@ class Bridge:
         try:
             msg = self.proto.encode(node, name, **signals)
         except P.FrameError as e:
-            self._reject(f"frame:{name}")
+            self.counters.commands.reject(f"frame:{name}")
             log.warning("frame not sent: %s", e)
             return False
         try:
@@ -495,10 +450,9 @@ class Bridge:
 
     def drive_state(self) -> DriveState:
         wl, wr = self._wheel_rate(0), self._wheel_rate(1)
-        rr = self.r.wheel_radius_m
-        return DriveState(stamp=self.wall(), left_wheel=wl, right_wheel=wr, linear=rr * (wl + wr) / 2.0,
-                          angular=rr * (wr - wl) / self.r.track_width_m, x=self.odom[0], y=self.odom[1],
-                          yaw=self.odom[2])
+        linear, angular = kinematics.body_velocity(self.r, wl, wr)
+        return DriveState(stamp=self.wall(), left_wheel=wl, right_wheel=wr, linear=linear, angular=angular,
+                          x=self.odom[0], y=self.odom[1], yaw=self.odom[2])
 
     def pan_tilt_state(self) -> PanTiltState:
         return PanTiltState(stamp=self.wall(), pan=self.joint_angle("pan"), tilt=self.joint_angle("tilt"),
@@ -506,14 +460,14 @@ class Bridge:
                             tilt_velocity=self.axes["tilt"].vel * TAU / self.b.tilt_gear_ratio)
 
     def status(self) -> BridgeStatus:
-        c = self.counters
+        c, k = self.counters, self.counters.commands
         self.changed = False
         return BridgeStatus(stamp=self.wall(), state=self.state.value, fault=self.fault,
-                            commands_accepted=c.commands_accepted, commands_rejected=c.commands_rejected,
+                            commands_accepted=k.accepted, commands_rejected=k.rejected,
                             frames_sent=c.frames_sent, frames_received=c.frames_received,
-                            watchdog_stops=c.watchdog_stops, commands_malformed=c.commands_malformed,
-                            commands_stale=c.commands_stale, frames_rejected=c.frames_rejected,
-                            refusal=self.refusal)
+                            watchdog_stops=c.watchdog_stops, commands_malformed=k.malformed,
+                            commands_stale=k.stale, frames_rejected=c.frames_rejected,
+                            refusal=self.refusal, last_rejection=k.last_rejection)
 
     def shutdown(self) -> None:
         """At exit: stop the wheels and idle every axis (best effort)."""

@@ -15,6 +15,7 @@ from lookout.bridge import protocol as P
 from lookout.bridge.core import Bridge
 from lookout import codec, keys
 from lookout.config import Config
+from lookout.gate import new_incarnation
 from lookout.messages import (BridgeControl, BridgeStatus, DriveCommand, DriveState, Estop, Message,
                               PanTiltCommand, PanTiltState)
 from lookout.transport import Bus, LocalBus
@@ -122,6 +123,7 @@ class Rig:
                                         args=(self.cfg, self._bridge_bus, self.zbus, self._stop, self.rid,
                                               self.bridge), daemon=True)
         self._thread.start()
+        self.incarnation = new_incarnation()  # the commands' sender: this rig
         self._seq = {"drive": 0, "pan_tilt": 0}
         self._pubs: dict[str, Any] = {}
 
@@ -144,13 +146,14 @@ class Rig:
 
     def drive(self, linear: float, angular: float = 0.0, seq: int | None = None, stamp: float | None = None) -> None:
         self._seq["drive"] += 1
-        msg = DriveCommand(seq=self._seq["drive"] if seq is None else seq, stamp=time.time() if stamp is None else stamp,
-                           linear=linear, angular=angular)
+        msg = DriveCommand(incarnation=self.incarnation, seq=self._seq["drive"] if seq is None else seq,
+                           stamp=time.time() if stamp is None else stamp, linear=linear, angular=angular)
         self.put(keys.robot_cmd_drive(self.rid), codec.encode(msg))
 
     def pan_tilt(self, pan: float, tilt: float) -> None:
         self._seq["pan_tilt"] += 1
-        msg = PanTiltCommand(seq=self._seq["pan_tilt"], stamp=time.time(), pan=pan, tilt=tilt)
+        msg = PanTiltCommand(incarnation=self.incarnation, seq=self._seq["pan_tilt"], stamp=time.time(), pan=pan,
+                             tilt=tilt)
         self.put(keys.robot_cmd_pan_tilt(self.rid), codec.encode(msg))
 
     def estop(self, reason: str = "test") -> None:

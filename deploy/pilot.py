@@ -8,6 +8,10 @@ current command at ``deploy.command_rate_hz`` so the robot's watchdog stays fed.
 needs is missing or older than ``deploy.max_frame_age_s`` it stops commanding (the bridge's or sim
 twin's watchdog then stops the robot) and says why in the log and in its status. On a clean stop it
 sends one zero drive command. Under systemd it notifies READY=1 and WATCHDOG=1 from the loop.
+
+:class:`Pilot` holds all of that logic and knows nothing of Zenoh or threads: it takes raw message
+bytes and the time (``step(now)``, plus an injected wall clock for stamps and frame ages), so unit
+tests drive it with a fake clock; :class:`RobotLink` is the Zenoh session; :func:`main` wires them.
 """
 
 from __future__ import annotations
@@ -18,22 +22,25 @@ import math
 import time
 import warnings
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import torch
 
 from lookout.deploy import bundle as B
 from lookout.deploy.systemd import Watchdog, sd_notify
 from lookout import codec, keys
-from lookout.lifecycle import Every, StopFlag
+from lookout.config import Config, DeployConfig
+from lookout.gate import new_incarnation
+from lookout.lifecycle import StopFlag
 from lookout.messages import CameraFrame, DriveCommand, DriveState, PanTiltCommand, PilotStatus
-from lookout.transport import Latest, ZenohBus
+from lookout.transport import Latest, Publisher, ZenohBus
 
 log = logging.getLogger("lookout.pilot")
 
 MAX_FRAME_BYTES = 32 * 2**20
 MAX_STATE_BYTES = 4096
 STATUS_PERIOD_S = 0.2
+LOG_PERIOD_S = 5.0
 
 
 class ActionMap:
@@ -81,9 +88,175 @@ def load_policy(bundle: str | Path) -> tuple[dict[str, Any], torch.jit.ScriptMod
     return manifest, model.eval()
 
 
+class Pilot:
+    """The policy driving one robot, with the pilot's safety rules. Not thread-safe: one loop feeds
+    it (``on_frame``, ``on_state``) and calls ``step(now)`` with the monotonic time; it publishes
+    through the three publishers it is given."""
+
+    def __init__(self, manifest: dict[str, Any], model: Callable[..., torch.Tensor], dc: DeployConfig,
+                 drive: Publisher, head: Publisher, status: Publisher, *,
+                 wall_clock: Callable[[], float] = time.time, notify: Callable[[str], object] = lambda _: None):
+        self.manifest, self.model, self.dc = manifest, model, dc
+        self.pub_drive, self.pub_head, self.pub_status = drive, head, status
+        self.wall, self.notify = wall_clock, notify
+        self.decide_period = 1.0 / float(manifest["control_rate_hz"])
+        self.command_period = 1.0 / dc.command_rate_hz
+        self.streams = list(manifest["observation"]["streams"])
+        self.actions = ActionMap(manifest["action"])
+        self.head = (float(manifest["action"]["head"]["pan"]), float(manifest["action"]["head"]["tilt"]))
+        self.policy_version = int(manifest["policy_version"])
+        self.incarnation = new_incarnation()  # a restarted pilot is heard at once (lookout.gate)
+        self.frames: dict[str, CameraFrame | None] = {s: None for s in self.streams}
+        self.drive: DriveState | None = None
+        self.drive_seq = self.head_seq = self.decisions = self.sent = self.rejected = 0
+        self.action = -1
+        self.command: tuple[float, float] | None = None  # (linear, angular) of the current decision; None while holding
+        self.reason = "starting"
+        self.next_decision = self.next_command = self.next_status = -math.inf
+        self.next_log: float | None = None
+        self._empty = torch.zeros((1, 1, 1), dtype=torch.float32)  # stands in for streams the observation does not use
+
+    # --- inputs ---
+
+    def on_frame(self, stream: str, data: bytes) -> None:
+        """A camera message: kept when it is the newest of its stream, counted when it does not decode."""
+        try:
+            frame = codec.decode(data, CameraFrame, max_bytes=MAX_FRAME_BYTES)
+            if (frame.rgb is None) if stream == "rgb" else (frame.image is None):
+                raise codec.DecodeError("field", f"{stream} frame without its image")
+        except codec.DecodeError as e:
+            self.rejected += 1
+            log.warning("rejected a %s frame: %s", stream, e)
+            return
+        old = self.frames.get(stream)
+        if old is None or frame.stamp >= old.stamp:
+            self.frames[stream] = frame
+
+    def on_state(self, data: bytes) -> None:
+        try:
+            self.drive = codec.decode(data, DriveState, max_bytes=MAX_STATE_BYTES)
+        except codec.DecodeError:
+            pass  # odometry is only logged
+
+    # --- the loop ---
+
+    def step(self, now: float) -> float:
+        """Everything due at monotonic time ``now``; returns when the next thing falls due."""
+        self._check_frames(now)
+        if not self.reason and now >= self.next_decision:
+            self.next_decision = max(self.next_decision + self.decide_period, now)
+            self._decide()
+            self.next_command = now
+        # re-send the current decision, feeding the robot's watchdog
+        if self.command is not None and now >= self.next_command:
+            self.next_command = max(self.next_command + self.command_period, now)
+            self._send_drive(*self.command)
+        if now >= self.next_status:
+            self.next_status = now + STATUS_PERIOD_S
+            self._publish_status("HOLDING" if self.reason else "COMMANDING", self.reason)
+        if self.next_log is None:
+            self.next_log = now + LOG_PERIOD_S
+        elif now >= self.next_log:
+            self.next_log = now + LOG_PERIOD_S
+            odo = "" if self.drive is None else (f", odometry x={self.drive.x:.2f} y={self.drive.y:.2f} "
+                                                  f"v={self.drive.linear:.2f}")
+            log.info("decisions %d, commands %d, action %d, frames rejected %d%s%s", self.decisions, self.sent,
+                     self.action, self.rejected, odo, f", holding: {self.reason}" if self.reason else "")
+        return min(self.next_decision if not self.reason else math.inf,
+                   self.next_command if self.command is not None else math.inf, self.next_status)
+
+    def _check_frames(self, now: float) -> None:
+        """Stale or missing frames: stop commanding (the robot's watchdog stops it)."""
+        why = hold_reason(self.frames, self.wall(), self.dc.max_frame_age_s)
+        if why.split(":")[0] != self.reason.split(":")[0]:  # log changes of kind, not of the age
+            if why:
+                log.warning("holding (not commanding; the robot's watchdog stops it): %s", why)
+            else:
+                log.info("frames fresh: commanding")
+                self.next_decision = now  # decide at once on fresh frames, never resend an old decision
+                self.actions.reset()  # the robot stood still: speed-change tasks start from their start speed
+            self.notify(f"STATUS={'holding: ' + why if why else 'commanding'}")
+        self.reason = why
+        if why:
+            self.command = None
+
+    def _decide(self) -> None:
+        def tensor(stream: str, field: str) -> torch.Tensor:
+            frame = self.frames.get(stream)  # decoded arrays are read-only views of the message: copy
+            return torch.from_numpy(getattr(frame, field).copy()) if frame is not None else self._empty
+
+        with torch.no_grad():
+            q = self.model(tensor("rgb", "rgb"), tensor("depth", "image"), tensor("thermal", "image"))
+        self.action = int(q.argmax(dim=1)[0])
+        self.command = self.actions(self.action)
+        self.decisions += 1
+        self.pub_head.put(codec.encode(PanTiltCommand(incarnation=self.incarnation, seq=self.head_seq,
+                                                      stamp=self.wall(), pan=self.head[0], tilt=self.head[1])))
+        self.head_seq += 1
+
+    def _send_drive(self, linear: float, angular: float) -> None:
+        self.pub_drive.put(codec.encode(DriveCommand(incarnation=self.incarnation, seq=self.drive_seq,
+                                                     stamp=self.wall(), linear=linear, angular=angular)))
+        self.drive_seq += 1
+        self.sent += 1
+
+    def _publish_status(self, state: str, reason: str) -> None:
+        self.pub_status.put(codec.encode(PilotStatus(
+            stamp=self.wall(), state=state, reason=reason, policy_version=self.policy_version,
+            decisions=self.decisions, commands_sent=self.sent, action=self.action, frames_rejected=self.rejected)))
+
+    def stop(self, why: str) -> None:
+        """A clean stop: one zero drive command (instead of waiting for the robot's watchdog) when
+        it commanded at all, and a final HOLDING status."""
+        if self.sent:
+            self._send_drive(0.0, 0.0)
+        self.command = None
+        self._publish_status("HOLDING", f"pilot stopped: {why}")
+        log.info("pilot stopping (%s): decisions %d, commands %d", why, self.decisions, self.sent)
+
+
+class RobotLink:
+    """The pilot's Zenoh session: the newest message per camera stream and of the drive state in,
+    its three publishers out. A context manager: the session is closed on exit, after the last
+    messages had a moment to leave."""
+
+    def __init__(self, cfg: Config, robot_id: str, streams: Sequence[str]):
+        self.cfg, self.robot_id, self.streams = cfg, robot_id, list(streams)
+
+    def __enter__(self) -> "RobotLink":
+        rid = self.robot_id
+        self.bus = ZenohBus(self.cfg.transport.router_endpoint, self.cfg.transport.connect_timeout_s)
+        try:
+            self._frames = {s: Latest() for s in self.streams}
+            for s, latest in self._frames.items():
+                self.bus.subscribe(keys.robot_camera(rid, s), latest)
+            self._state = Latest()
+            self.bus.subscribe(keys.robot_state_drive(rid), self._state)
+            self.drive = self.bus.publisher(keys.robot_cmd_drive(rid), block=False)
+            self.head = self.bus.publisher(keys.robot_cmd_pan_tilt(rid), block=False)
+            self.status = self.bus.publisher(keys.robot_pilot_status(rid), block=False)
+        except BaseException:
+            self.bus.close()
+            raise
+        return self
+
+    def deliver(self, pilot: Pilot) -> None:
+        """Hand what arrived since the last call to ``pilot`` (on the caller's thread)."""
+        for s, latest in self._frames.items():
+            item = latest.take()
+            if item is not None:
+                pilot.on_frame(s, item[1])
+        item = self._state.take()
+        if item is not None:
+            pilot.on_state(item[1])
+
+    def __exit__(self, *exc: object) -> None:
+        time.sleep(0.1)  # let the last messages leave
+        self.bus.close()
+
+
 def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bundle", required=True, help="bundle folder written by lookout export")
-    p.add_argument("--robot-id", help="the <id> in robot/<id>/... (default: robot.robot_id)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0 = until signalled)")
 
 
@@ -100,133 +273,33 @@ def main(argv: Sequence[str]) -> int:
     setup_logging("pilot")
     torch.set_num_threads(1)
     manifest, model = load_policy(args.bundle)
-    robot_id = args.robot_id or cfg.robot.robot_id
+    robot_id = cfg.robot.robot_id  # --robot-id: the shared shortcut
     dc = cfg.deploy
-    decide_period = 1.0 / float(manifest["control_rate_hz"])
-    command_period = 1.0 / dc.command_rate_hz
-    if command_period >= cfg.robot.watchdog_timeout_s:
+    if 1.0 / dc.command_rate_hz >= cfg.robot.watchdog_timeout_s:
         log.warning("deploy.command_rate_hz %.1f re-sends slower than the robot's watchdog (%.2f s): it will stop "
                     "between commands", dc.command_rate_hz, cfg.robot.watchdog_timeout_s)
     streams = list(manifest["observation"]["streams"])
-    actions = ActionMap(manifest["action"])
-    head = manifest["action"]["head"]
     log.info("pilot robot %s: %s policy v%d, streams %s, decide %.2f Hz, command %.1f Hz, frames stale after %.2f s "
-             "(bundle %s, code %s)", robot_id, manifest["task"], manifest["policy_version"], streams, 1 / decide_period,
-             dc.command_rate_hz, dc.max_frame_age_s, Path(args.bundle).resolve(), Path(__file__).resolve().parent)
-
-    # --- wiring: the robot keys this process reads and writes ---
-    bus = ZenohBus(cfg.transport.router_endpoint, cfg.transport.connect_timeout_s)
-    frame_in = {s: Latest() for s in streams}
-    for s in streams:
-        bus.subscribe(keys.robot_camera(robot_id, s), frame_in[s])
-    state_in = Latest()
-    bus.subscribe(keys.robot_state_drive(robot_id), state_in)
-    pub_drive = bus.publisher(keys.robot_cmd_drive(robot_id), block=False)
-    pub_head = bus.publisher(keys.robot_cmd_pan_tilt(robot_id), block=False)
-    pub_status = bus.publisher(keys.robot_pilot_status(robot_id), block=False)
+             "(bundle %s, code %s)", robot_id, manifest["task"], manifest["policy_version"], streams,
+             float(manifest["control_rate_hz"]), dc.command_rate_hz, dc.max_frame_age_s,
+             Path(args.bundle).resolve(), Path(__file__).resolve().parent)
 
     stop = StopFlag()
     watchdog = Watchdog()
-    frames: dict[str, CameraFrame | None] = {s: None for s in streams}
-    empty = torch.zeros((1, 1, 1), dtype=torch.float32)  # stands in for streams the observation does not use
-    seq = decisions = sent = rejected = 0
-    action, command = -1, None  # command: (linear, angular) of the current decision; None while holding
-    reason, drive = "starting", None
-    next_decision = next_command = time.monotonic()
-    status_due, log_due = Every(STATUS_PERIOD_S, start_due=True), Every(5.0)
-    t0 = time.monotonic()
-    watchdog.ready(f"robot {robot_id}, policy v{manifest['policy_version']}")
-    try:
-        while not stop:
-            mono = time.monotonic()
-            if args.duration and mono - t0 >= args.duration:
-                break
-
-            # --- receive: newest frame per stream, newest drive state ---
-            for s, latest in frame_in.items():
-                item = latest.take()
-                if item is None:
-                    continue
-                try:
-                    frame = codec.decode(item[1], CameraFrame, max_bytes=MAX_FRAME_BYTES)
-                    if (frame.rgb is None) if s == "rgb" else (frame.image is None):
-                        raise codec.DecodeError("field", f"{s} frame without its image")
-                except codec.DecodeError as e:
-                    rejected += 1
-                    log.warning("rejected a %s frame: %s", s, e)
-                    continue
-                old = frames[s]
-                if old is None or frame.stamp >= old.stamp:
-                    frames[s] = frame
-            item = state_in.take()
-            if item is not None:
-                try:
-                    drive = codec.decode(item[1], DriveState, max_bytes=MAX_STATE_BYTES)
-                except codec.DecodeError:
-                    pass
-
-            # --- freshness: stale or missing frames -> stop commanding ---
-            now = time.time()
-            why = hold_reason(frames, now, dc.max_frame_age_s)
-            if why.split(":")[0] != reason.split(":")[0]:  # log changes of kind, not of the age
-                if why:
-                    log.warning("holding (not commanding; the robot's watchdog stops it): %s", why)
-                else:
-                    log.info("frames fresh: commanding")
-                    next_decision = mono  # decide at once on fresh frames, never resend an old decision
-                    actions.reset()  # the robot stood still: speed-change tasks start from their start speed
-                sd_notify(f"STATUS={'holding: ' + why if why else 'commanding'}")
-            reason = why
-            if reason:
-                command = None
-
-            # --- decide ---
-            if not reason and mono >= next_decision:
-                next_decision = max(next_decision + decide_period, mono)
-                rgb = frames.get("rgb")
-                depth, thermal = frames.get("depth"), frames.get("thermal")
-                with torch.no_grad():  # (decoded arrays are read-only views of the message: copy)
-                    q = model(torch.from_numpy(rgb.rgb.copy()) if rgb is not None else empty,  # type: ignore[union-attr]
-                              torch.from_numpy(depth.image.copy()) if depth is not None else empty,  # type: ignore[union-attr]
-                              torch.from_numpy(thermal.image.copy()) if thermal is not None else empty)  # type: ignore[union-attr]
-                action = int(q.argmax(dim=1)[0])
-                command = actions(action)
-                decisions += 1
-                pub_head.put(codec.encode(PanTiltCommand(seq=decisions, stamp=time.time(), pan=float(head["pan"]),
-                                                         tilt=float(head["tilt"]))))
-                next_command = mono
-
-            # --- command: re-send the current decision, feeding the robot's watchdog ---
-            if command is not None and mono >= next_command:
-                next_command = max(next_command + command_period, mono)
-                pub_drive.put(codec.encode(DriveCommand(seq=seq, stamp=time.time(), linear=command[0],
-                                                        angular=command[1])))
-                seq += 1
-                sent += 1
-
-            # --- status, systemd watchdog, log ---
-            if status_due():
-                pub_status.put(codec.encode(PilotStatus(
-                    stamp=time.time(), state="HOLDING" if reason else "COMMANDING", reason=reason,
-                    policy_version=int(manifest["policy_version"]), decisions=decisions, commands_sent=sent,
-                    action=action, frames_rejected=rejected)))
-            watchdog()
-            if log_due():
-                odo = "" if drive is None else f", odometry x={drive.x:.2f} y={drive.y:.2f} v={drive.linear:.2f}"
-                log.info("decisions %d, commands %d, action %d, frames rejected %d%s%s", decisions, sent, action,
-                         rejected, odo, f", holding: {reason}" if reason else "")
-
-            wake = min(next_decision if not reason else math.inf, next_command if command else math.inf,
-                       mono + STATUS_PERIOD_S)
-            stop.wait(max(0.0, min(wake - time.monotonic(), 0.02)))
-    finally:
-        if sent:  # a clean stop: say so at once instead of waiting for the watchdog
-            pub_drive.put(codec.encode(DriveCommand(seq=seq, stamp=time.time(), linear=0.0, angular=0.0)))
-        pub_status.put(codec.encode(PilotStatus(
-            stamp=time.time(), state="HOLDING", reason=f"pilot stopped: {stop.reason or 'duration'}",
-            policy_version=int(manifest["policy_version"]), decisions=decisions, commands_sent=sent, action=action,
-            frames_rejected=rejected)))
-        log.info("pilot stopping (%s): decisions %d, commands %d", stop.reason or "duration", decisions, sent)
-        time.sleep(0.1)  # let the last messages leave
-        bus.close()
+    with RobotLink(cfg, robot_id, streams) as link:
+        pilot = Pilot(manifest, model, dc, link.drive, link.head, link.status, notify=sd_notify)
+        t0 = time.monotonic()
+        watchdog.ready(f"robot {robot_id}, policy v{manifest['policy_version']}")
+        try:
+            while not stop:
+                now = time.monotonic()
+                if args.duration and now - t0 >= args.duration:
+                    break
+                link.deliver(pilot)
+                wake = pilot.step(now)
+                watchdog()
+                # frames arrive without waking the loop: look again within 20 ms
+                stop.wait(max(0.0, min(wake - time.monotonic(), 0.02)))
+        finally:
+            pilot.stop(stop.reason or "duration")
     return 0

@@ -23,6 +23,7 @@ from typing import NamedTuple
 import numpy as np
 import pybullet as p
 
+from lookout import kinematics
 from lookout.config import RobotConfig
 
 BASE_LENGTH_M = 0.44
@@ -222,7 +223,7 @@ class RobotSim:
             # casters are collision spheres on the base: frictionless; wheels grip
             p.changeDynamics(self.robot, lk, lateralFriction=0.0 if lk == -1 else 1.2, rollingFriction=0.0,
                              spinningFriction=0.0, physicsClientId=c)
-        pan, tilt = self._clip_head(pan, tilt)
+        pan, tilt = kinematics.clip_head(self.rc, pan, tilt)
         for j, a in zip(self._head, (pan, tilt)):
             p.resetJointState(self.robot, j, a, 0.0, physicsClientId=c)
         self._head_target = [pan, tilt]
@@ -281,19 +282,12 @@ class RobotSim:
     # --- commands ---
     def command_drive(self, linear: float, angular: float) -> tuple[float, float]:
         """Body velocity command (m/s, rad/s) -> wheel targets, within the speed limits. Returns the
-        (linear, angular) actually commanded after limiting (curvature is kept when wheels saturate)."""
-        rc = self.rc
+        (linear, angular) actually commanded after limiting (lookout.kinematics, as the bridge)."""
         if not (math.isfinite(linear) and math.isfinite(angular)):
             raise ValueError(f"drive command must be finite, got linear={linear!r} angular={angular!r}")
-        v = min(max(linear, -rc.max_linear_mps), rc.max_linear_mps)
-        w = min(max(angular, -rc.max_angular_rps), rc.max_angular_rps)
-        left = (v - w * rc.track_width_m / 2) / rc.wheel_radius_m
-        right = (v + w * rc.track_width_m / 2) / rc.wheel_radius_m
-        scale = max(abs(left), abs(right)) / rc.max_wheel_speed_rps
-        if scale > 1.0:
-            left, right, v, w = left / scale, right / scale, v / scale, w / scale
+        left, right = kinematics.wheel_speeds(self.rc, linear, angular)
         self._wheel_target = [left, right]
-        return v, w
+        return kinematics.body_velocity(self.rc, left, right)
 
     def stop_drive(self) -> None:
         """Zero the wheel velocity setpoints at once (not ramped), as the bridge's watchdog does;
@@ -308,15 +302,11 @@ class RobotSim:
             raise ValueError(f"wheel command must be finite, got {left!r}, {right!r}")
         self._wheel_target = [min(max(left, -m), m), min(max(right, -m), m)]
 
-    def _clip_head(self, pan: float, tilt: float) -> tuple[float, float]:
-        rc = self.rc
-        return min(max(pan, rc.pan_min_rad), rc.pan_max_rad), min(max(tilt, rc.tilt_min_rad), rc.tilt_max_rad)
-
     def command_pan_tilt(self, pan: float, tilt: float) -> tuple[float, float]:
         """Head target angles (rad); clipped to the joint limits, reached at the slew rate. Returns the clipped target."""
         if not (math.isfinite(pan) and math.isfinite(tilt)):
             raise ValueError(f"pan/tilt command must be finite, got pan={pan!r} tilt={tilt!r}")
-        self._head_target = list(self._clip_head(pan, tilt))
+        self._head_target = list(kinematics.clip_head(self.rc, pan, tilt))
         return self._head_target[0], self._head_target[1]
 
     # --- physics ---
@@ -348,10 +338,8 @@ class RobotSim:
         return pos[0], pos[1], p.getEulerFromQuaternion(orn)[2]
 
     def drive(self) -> DriveReading:
-        rc = self.rc
         (_, wl, _, _), (_, wr, _, _) = p.getJointStates(self.robot, self._wheels, physicsClientId=self.client)
-        v = rc.wheel_radius_m * (wl + wr) / 2
-        w = rc.wheel_radius_m * (wr - wl) / rc.track_width_m
+        v, w = kinematics.body_velocity(self.rc, wl, wr)
         x, y, yaw = self.pose()
         return DriveReading(wl, wr, v, w, x, y, yaw)
 

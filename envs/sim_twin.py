@@ -1,20 +1,19 @@
 """``lookout sim --robot-id R``: one simulated robot in a task scene, serving the real robot's topics.
 
 It consumes ``robot/<id>/cmd/drive`` and ``robot/<id>/cmd/pan_tilt`` and publishes
-``robot/<id>/state/{drive,pan_tilt}`` (at ``robot.state_rate_hz``) and
-``robot/<id>/camera/{rgb,depth,thermal}`` (at ``robot.camera_rate_hz``), in real time. Like the
-bridge, it zeroes the drive (not ramped) when no drive command arrived for
-``robot.watchdog_timeout_s``, and drops commands stamped more than ``bridge.max_command_age_s``
-ago. A pilot cannot tell it from the bridge and the real robot.
+``robot/<id>/state/{drive,pan_tilt}`` (at ``robot.state_rate_hz``),
+``robot/<id>/camera/{rgb,depth,thermal}`` (at ``robot.camera_rate_hz``) and
+``robot/<id>/bridge/status`` (at ``bridge.status_rate_hz``: always ACTIVE, with the command
+counters), in real time. Like the bridge, it admits commands through ``lookout.gate`` and zeroes
+the drive (not ramped) when no drive command arrived for ``robot.watchdog_timeout_s``. A pilot
+cannot tell it from the bridge and the real robot.
 
 One loop, top to bottom: commands -> watchdog -> physics (catch up with the wall clock in fixed
-steps) -> state -> cameras -> stats.
+steps) -> state -> cameras -> status and stats.
 """
 
 from __future__ import annotations
 
-import collections
-import dataclasses
 import logging
 import math
 import signal
@@ -26,50 +25,25 @@ import numpy as np
 
 from lookout import codec, keys
 from lookout.flags import parse_config, setup_logging
-from lookout.messages import CameraFrame, DriveCommand, DriveState, PanTiltCommand, PanTiltState
+from lookout.gate import CommandCounts, CommandGate
+from lookout.messages import (BridgeStatus, CameraFrame, DriveCommand, DriveState, PanTiltCommand,
+                              PanTiltState)
 from lookout.transport import Inbox, ZenohBus
 
 log = logging.getLogger("lookout.sim")
 
-MAX_COMMAND_BYTES = 4096  # a command is a few hundred bytes; anything bigger is rejected unread
 MAX_CATCH_UP_STEPS = 12   # physics steps per loop pass at most (a stalled loop does not spiral)
 
 
-class CommandGate:
-    """Drops stale commands: stamped more than ``max_age_s`` ago, or older than the newest accepted
-    one (a ``seq`` that does not increase with a ``stamp`` that is not newer; a restarted sender
-    starts its seq again but has newer stamps)."""
-
-    def __init__(self, max_age_s: float) -> None:
-        self.max_age_s = max_age_s
-        self.seq, self.stamp = -1, -math.inf
-
-    def accept(self, seq: int, stamp: float, now: float) -> bool:
-        if now - stamp > self.max_age_s or (seq <= self.seq and stamp <= self.stamp):
-            return False
-        self.seq, self.stamp = seq, stamp
-        return True
-
-
-def accepted(inbox, cls, gate, name: str, counts) -> list:
-    """Decoded, in-order, fresh commands from ``inbox``; the rest counted under ``name``."""
-    out = []
-    for _, data in inbox.drain():
-        try:
-            cmd = codec.decode(data, cls, max_bytes=MAX_COMMAND_BYTES)
-        except codec.DecodeError as e:
-            counts[f"{name}_rejected_{e.reason}"] += 1
-            continue
-        if not gate.accept(cmd.seq, cmd.stamp, time.time()):
-            counts[f"{name}_stale"] += 1
-            continue
-        counts[f"{name}_accepted"] += 1
-        out.append(cmd)
-    return out
+def status(counts: CommandCounts, watchdog_stops: int) -> BridgeStatus:
+    """The twin's answer on the bridge's status key: no lifecycle (always ACTIVE), no CAN."""
+    return BridgeStatus(stamp=time.time(), state="ACTIVE", fault="", commands_accepted=counts.accepted,
+                        commands_rejected=counts.rejected, frames_sent=0, frames_received=0,
+                        watchdog_stops=watchdog_stops, commands_malformed=counts.malformed,
+                        commands_stale=counts.stale, last_rejection=counts.last_rejection)
 
 
 def _args(p) -> None:
-    p.add_argument("--robot-id", help="the <id> in robot/<id>/... (default: robot.robot_id)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0 = run until signalled)")
 
 
@@ -79,12 +53,12 @@ def main(argv: Sequence[str]) -> int:
     args, cfg = parse_config("sim", argv, _args)
     setup_logging("sim")
     rc = cfg.robot
-    robot_id = args.robot_id or rc.robot_id
+    robot_id = rc.robot_id  # --robot-id: the shared shortcut for robot.robot_id
     task = cfg.env.task if cfg.env.task in ROBOT_TASKS else "line_tracking"
     log.info("sim twin robot %s, task %s seed %d, config:\n%s", robot_id, task, cfg.run.seed, cfg.to_yaml())
 
     # --- scene: the task's world at its start pose; the twin then drives the RobotSim directly ---
-    env = make_env(dataclasses.replace(cfg.env, task=task), rc)
+    env = make_env(cfg.replace(**{"env.task": task}))
     env.reset(seed=cfg.run.seed)
     sim = env.unwrapped.sim
     noise_rng = np.random.default_rng([cfg.run.seed, 11])
@@ -97,19 +71,23 @@ def main(argv: Sequence[str]) -> int:
     pub_drive = bus.publisher(keys.robot_state_drive(robot_id))
     pub_head = bus.publisher(keys.robot_state_pan_tilt(robot_id))
     pub_cam = {s: bus.publisher(keys.robot_camera(robot_id, s)) for s in keys.CAMERA_STREAMS}
+    pub_status = bus.publisher(keys.robot_bridge_status(robot_id))
 
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
 
-    counts: collections.Counter[str] = collections.Counter()
-    drive_gate, head_gate = CommandGate(cfg.bridge.max_command_age_s), CommandGate(cfg.bridge.max_command_age_s)
+    counts = CommandCounts()
+    drive_gate = CommandGate(DriveCommand, cfg.bridge, counts)
+    head_gate = CommandGate(PanTiltCommand, cfg.bridge, counts)
+    watchdog_stops = overruns = 0
     t0 = time.monotonic()
     last_drive = -math.inf   # monotonic time of the last accepted drive command
     driving = False
     odom = [0.0, 0.0, 0.0]   # x, y, yaw integrated from the wheels, like the real robot's odometry
     state_period, camera_period = 1.0 / rc.state_rate_hz, 1.0 / rc.camera_rate_hz
-    next_state = next_camera = next_stats = t0
+    status_period = 1.0 / cfg.bridge.status_rate_hz
+    next_state = next_camera = next_status = next_stats = t0
     frame_seq = 0
     sim_elapsed = 0.0
     try:
@@ -119,17 +97,19 @@ def main(argv: Sequence[str]) -> int:
                 break
 
             # --- commands ---
-            for cmd in accepted(drive_in, DriveCommand, drive_gate, "drive", counts):
-                sim.command_drive(cmd.linear, cmd.angular)  # limits applied inside
-                last_drive, driving = now, True
-            for hcmd in accepted(head_in, PanTiltCommand, head_gate, "pan_tilt", counts):
-                sim.command_pan_tilt(hcmd.pan, hcmd.tilt)
+            for _, data in drive_in.drain():
+                if (cmd := drive_gate.admit(data)) is not None:
+                    sim.command_drive(cmd.linear, cmd.angular)  # limits applied inside
+                    last_drive, driving = now, True
+            for _, data in head_in.drain():
+                if (hcmd := head_gate.admit(data)) is not None:
+                    sim.command_pan_tilt(hcmd.pan, hcmd.tilt)
 
             # --- watchdog: silence -> zero drive at once (the head holds its target) ---
             if driving and now - last_drive > rc.watchdog_timeout_s:
                 sim.stop_drive()
                 driving = False
-                counts["watchdog_stops"] += 1
+                watchdog_stops += 1
                 log.info("watchdog: no drive command for %.2f s, drive stopped", now - last_drive)
 
             # --- physics: fixed steps until simulated time catches up with the wall clock ---
@@ -144,7 +124,7 @@ def main(argv: Sequence[str]) -> int:
                 steps += 1
             if steps == MAX_CATCH_UP_STEPS:
                 sim_elapsed = max(sim_elapsed, now - t0 - sim.dt)  # fell behind: drop the backlog
-                counts["overruns"] += 1
+                overruns += 1
 
             # --- state ---
             if now >= next_state:
@@ -171,14 +151,18 @@ def main(argv: Sequence[str]) -> int:
                                                                 image=thermal[:, :, None])))
                 frame_seq += 1
 
-            # --- stats ---
+            # --- status and stats ---
+            if now >= next_status:
+                next_status = max(next_status + status_period, now)
+                pub_status.put(codec.encode(status(counts, watchdog_stops)))
             if now >= next_stats:
                 next_stats = now + 5.0
-                log.info("sim t=%.1f s frames=%d %s", sim_elapsed, frame_seq, dict(counts))
+                log.info("sim t=%.1f s frames=%d watchdog_stops=%d overruns=%d commands %s", sim_elapsed,
+                         frame_seq, watchdog_stops, overruns, counts)
 
             time.sleep(max(0.0, t0 + sim_elapsed + sim.dt - time.monotonic()))
     finally:
-        log.info("sim twin stopping: %s", dict(counts))
+        log.info("sim twin stopping: watchdog_stops=%d overruns=%d commands %s", watchdog_stops, overruns, counts)
         bus.close()
         env.close()
     return 0

@@ -45,6 +45,10 @@ def _specs(cls: type[Message]) -> list[tuple[str, Any]]:
     return [(f.name, f.metadata["spec"]) for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
 
 
+def _in_range(value: Any, spec: ScalarSpec) -> bool:
+    return ((spec.low is None or value >= spec.low) and (spec.high is None or value <= spec.high))
+
+
 # --- encode ---
 
 def encode(msg: Message) -> bytes:
@@ -65,6 +69,8 @@ def encode(msg: Message) -> bytes:
                 raise TypeError(f"{type(msg).__name__}.{name} must be {spec.type.__name__}, got {type(value).__name__}")
             if spec.type is float and not math.isfinite(value):
                 raise ValueError(f"{type(msg).__name__}.{name} is not finite")
+            if not _in_range(value, spec):
+                raise ValueError(f"{type(msg).__name__}.{name}={value!r} is outside [{spec.low}, {spec.high}]")
             scalars[name] = value
         elif isinstance(spec, ArraySpec):
             if value is None:
@@ -108,7 +114,7 @@ def _split(data: bytes | memoryview, max_bytes: int) -> tuple[dict[str, Any], me
     view = memoryview(data)
     try:
         header = json.loads(bytes(view[_PREFIX.size:_PREFIX.size + hlen]).decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+    except ValueError as e:  # not UTF-8, not JSON, or an int longer than Python parses (4300 digits)
         raise DecodeError("header", f"header is not JSON: {e}") from None
     if (not isinstance(header, dict) or not isinstance(header.get("kind"), str)
             or not isinstance(header.get("scalars"), dict) or not isinstance(header.get("arrays"), dict)):
@@ -170,6 +176,8 @@ def decode(data: bytes | memoryview, cls: type[M], *, max_bytes: int,
                 raise DecodeError("field", f"{name} must be {spec.type.__name__}")
             if spec.type is float and not math.isfinite(v):
                 raise DecodeError("nonfinite", f"{name} is not finite")
+            if not _in_range(v, spec):
+                raise DecodeError("range", f"{name} is outside [{spec.low}, {spec.high}]")
             values[name] = v
         elif isinstance(spec, ArraySpec):
             if name not in arrays:

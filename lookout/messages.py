@@ -2,7 +2,8 @@
 
 Each message is a dataclass whose fields say what the codec checks on decode:
 
-- ``scalar(type)``: an int, float, str or bool (``optional=True`` allows None);
+- ``scalar(type)``: an int, float, str or bool (``optional=True`` allows None; ``low``/``high``
+  bound numbers);
 - ``array(dtype, shape)``: a numpy array of exactly that dtype. Shape entries are ints (fixed) or
   names (symbolic dims): one name has one size across the message, and a receiver can pin it
   (``decode(..., dims={"C": 3})``). ``finite`` rejects NaN/inf, ``low``/``high`` bound values;
@@ -20,13 +21,16 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: robot commands carry their sender's incarnation
+INT63 = 2**63 - 1  # the largest id or counter a receiver needs to handle
 
 
 @dataclass(frozen=True)
 class ScalarSpec:
     type: type
     optional: bool = False
+    low: float | None = None
+    high: float | None = None
 
 
 @dataclass(frozen=True)
@@ -47,10 +51,11 @@ class ArrayMapSpec:
     max_ndim: int = 6
 
 
-def scalar(typ: type, doc: str, optional: bool = False, default: Any = dataclasses.MISSING) -> Any:
+def scalar(typ: type, doc: str, optional: bool = False, default: Any = dataclasses.MISSING, *,
+           low: float | None = None, high: float | None = None) -> Any:
     if optional and default is dataclasses.MISSING:
         default = None
-    return field(default=default, metadata={"spec": ScalarSpec(typ, optional), "doc": doc})
+    return field(default=default, metadata={"spec": ScalarSpec(typ, optional, low, high), "doc": doc})
 
 
 def array(dtype: str, shape: tuple[int | str, ...], doc: str, *, finite: bool = True,
@@ -206,7 +211,10 @@ class DriveCommand(Message):
     """Body velocity command for the differential drive."""
 
     KIND = "drive_command"
-    seq: int = scalar(int, "per-sender increasing sequence number; older ones are dropped")
+    incarnation: int = scalar(int, "sender's time.time_ns() at process start (lookout.gate.new_incarnation)",
+                              low=0, high=INT63)
+    seq: int = scalar(int, "per-incarnation counter from 0; (incarnation, seq) must increase (lookout.gate)",
+                      low=0, high=INT63)
     stamp: float = scalar(float, "sender's time.time() when sent")
     linear: float = scalar(float, "forward speed, m/s")
     angular: float = scalar(float, "yaw rate, rad/s (positive = left)")
@@ -217,7 +225,10 @@ class PanTiltCommand(Message):
     """Target angles for the pan-tilt head (the head slews at its maximum rate)."""
 
     KIND = "pan_tilt_command"
-    seq: int = scalar(int, "per-sender increasing sequence number")
+    incarnation: int = scalar(int, "sender's time.time_ns() at process start (lookout.gate.new_incarnation)",
+                              low=0, high=INT63)
+    seq: int = scalar(int, "per-incarnation counter from 0; (incarnation, seq) must increase (lookout.gate)",
+                      low=0, high=INT63)
     stamp: float = scalar(float, "sender's time.time() when sent")
     pan: float = scalar(float, "target pan angle, rad (positive = left)")
     tilt: float = scalar(float, "target tilt angle, rad (positive = up)")
@@ -283,7 +294,8 @@ class BridgeControl(Message):
 
 @message
 class BridgeStatus(Message):
-    """The bridge's lifecycle state, latched faults and counters."""
+    """The bridge's lifecycle state, latched faults and counters. The sim twin publishes it too
+    (always ACTIVE, no CAN frames), so command decisions read the same on both."""
 
     KIND = "bridge_status"
     stamp: float = scalar(float, "time of report")
@@ -295,9 +307,11 @@ class BridgeStatus(Message):
     frames_received: int = scalar(int, "CAN frames received")
     watchdog_stops: int = scalar(int, "times the command watchdog zeroed the drive")
     commands_malformed: int = scalar(int, "of the rejected: undecodable, non-finite, wrong type or oversized", default=0)
-    commands_stale: int = scalar(int, "of the rejected: old stamp or sequence number not increasing", default=0)
+    commands_stale: int = scalar(int, "of the rejected: stamp too old or in the future, or (incarnation, seq) "
+                                 "not after the last accepted", default=0)
     frames_rejected: int = scalar(int, "received CAN frames that failed to decode (garbage, wrong length)", default=0)
     refusal: str = scalar(str, "why the last lifecycle request was refused, '' when none", default="")
+    last_rejection: str = scalar(str, "reason of the last rejected command (lookout.gate), '' when none", default="")
 
 
 @message

@@ -12,23 +12,15 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import socket
-import subprocess
-import sys
+import tempfile
 import time
 from typing import Sequence
 
 from lookout.bridge.testing import Rig
+from lookout.procs import Group, start_router
 from lookout.transport import ZenohBus
 
 TAU = 2 * math.pi
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _percentile(xs: list[float], q: float) -> float:
@@ -72,11 +64,10 @@ def main(argv: Sequence[str]) -> int:
     p.add_argument("--latency-commands", type=int, default=1000, help="commands of the 100 Hz latency run")
     args = p.parse_args(list(argv))
 
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    router = subprocess.Popen([sys.executable, "-m", "lookout.cli", "router", "--router", endpoint],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    procs = Group(tempfile.mkdtemp(prefix="lookout-bench-bridge-"))
     rig = None
     try:
+        _, endpoint = start_router(procs)
         zb, client = ZenohBus(endpoint, timeout_s=20), ZenohBus(endpoint, timeout_s=20)
         rig = Rig({"robot.max_wheel_accel_rps2": 1e6}, zbus=zb, client=client)
         rig.activate()
@@ -101,7 +92,7 @@ def main(argv: Sequence[str]) -> int:
         sent0 = rig.bridge.counters.frames_sent
         t1 = time.time()
         stamps2 = _paced(n2, 1000.0, lambda i: rig.drive(lin2[i]))
-        rig.wait(lambda: rig.bridge.counters.commands_accepted >= n + n2, timeout=10, what="the last commands")
+        rig.wait(lambda: rig.bridge.counters.commands.accepted >= n + n2, timeout=10, what="the last commands")
         time.sleep(0.1)
         frames_sent = rig.bridge.counters.frames_sent - sent0
         hits2 = _match(_left_frames(rig, t1), wheel2, stamps2)
@@ -116,18 +107,14 @@ def main(argv: Sequence[str]) -> int:
             "control_period_ms": rig.cfg.bridge.control_period_s * 1e3,
             "commands_1khz": n2, "achieved_rate_hz": round(achieved, 1), "duration_s": args.duration,
             "frames_sent": frames_sent, "frames_lost": lost,
-            "commands_rejected": rig.bridge.counters.commands_rejected,
+            "commands_rejected": rig.bridge.counters.commands.rejected,
         }
     finally:
         if rig is not None:
             rig.close()
             rig.zbus.close()
             rig.client.close()
-        router.terminate()
-        try:
-            router.wait(5)
-        except subprocess.TimeoutExpired:
-            os.killpg(router.pid, 9)
+        procs.close()
     print("bridge bench (virtual CAN, emulated axes, Zenoh router on loopback, one process):")
     for k, v in fig.items():
         print(f"  {k:22s} {v}")

@@ -13,8 +13,9 @@ import time
 
 import pytest
 
-from helpers import REPO, lookout_cmd, wait_until
+from helpers import lookout_cmd, wait_until
 from lookout import codec, keys
+from lookout.gate import new_incarnation
 from lookout.messages import (BridgeControl, BridgeStatus, DriveCommand, DriveState, Estop, PanTiltCommand,
                               PanTiltState)
 from lookout.transport import ZenohBus
@@ -26,13 +27,10 @@ RID = "rp"
 class CanSim:
     """``lookout can-sim --slcan-pty`` with pipes: fault commands in, reports out."""
 
-    def __init__(self, procs, log_dir):
-        log = (log_dir / "can-sim.log").open("ab")
-        self.p = subprocess.Popen(lookout_cmd("can-sim", "--slcan-pty"), stdin=subprocess.PIPE,
-                                  stdout=subprocess.PIPE, stderr=log, cwd=REPO, start_new_session=True,
-                                  env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        log.close()
-        procs.procs.append(("can-sim", self.p))  # killed with the others at teardown
+    def __init__(self, procs):
+        # in the test's group: killed with the others at teardown
+        self.p = procs.start("can-sim", lookout_cmd("can-sim", "--slcan-pty"), stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE).proc
         first = self._line(20)
         assert first.startswith("pty "), first
         self.pty = first.split()[1]
@@ -52,7 +50,7 @@ class CanSim:
 
 
 def test_bridge_and_emulator_over_slcan_pty_with_zenoh(procs, router, tmp_path):
-    sim = CanSim(procs, procs.log_dir)
+    sim = CanSim(procs)
     bridge = procs.start("bridge", lookout_cmd(
         "bridge", "--robot-id", RID, "--router", router, "--can-interface", "slcan", "--can-channel", sim.pty))
     client = ZenohBus(router, timeout_s=20)
@@ -69,6 +67,7 @@ def test_bridge_and_emulator_over_slcan_pty_with_zenoh(procs, router, tmp_path):
     pub_control = client.publisher(keys.robot_bridge_control(RID))
     pub_estop = client.publisher(keys.robot_estop(RID))
     seq = iter(range(1, 10**6))
+    inc = new_incarnation()
 
     def status() -> BridgeStatus | None:
         return latest.get("bridge_status")  # type: ignore[return-value]
@@ -85,8 +84,9 @@ def test_bridge_and_emulator_over_slcan_pty_with_zenoh(procs, router, tmp_path):
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             n = next(seq)
-            pub_drive.put(codec.encode(DriveCommand(seq=n, stamp=time.time(), linear=linear, angular=0.0)))
-            pub_head.put(codec.encode(PanTiltCommand(seq=n, stamp=time.time(), pan=pan, tilt=0.1)))
+            pub_drive.put(codec.encode(DriveCommand(incarnation=inc, seq=n, stamp=time.time(), linear=linear,
+                                                    angular=0.0)))
+            pub_head.put(codec.encode(PanTiltCommand(incarnation=inc, seq=n, stamp=time.time(), pan=pan, tilt=0.1)))
             time.sleep(0.02)
 
     try:

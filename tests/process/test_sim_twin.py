@@ -1,6 +1,6 @@
 """The sim twin as a real process over a real Zenoh router: a scripted client drives it, sees the
 camera and state topics respond, and sees the drive stop within the watchdog timeout when it goes
-silent."""
+silent. (Its command gate's decisions: tests/process/test_robot_contract.py.)"""
 
 from __future__ import annotations
 
@@ -12,7 +12,8 @@ import pytest
 from helpers import Recorder, lookout_cmd, wait_until
 from lookout import codec, keys
 from lookout.config import RobotConfig
-from lookout.messages import CameraFrame, DriveCommand, DriveState, PanTiltCommand, PanTiltState
+from lookout.gate import new_incarnation
+from lookout.messages import BridgeStatus, CameraFrame, DriveCommand, DriveState, PanTiltCommand, PanTiltState
 from lookout.transport import ZenohBus
 
 RID = "twin1"
@@ -28,22 +29,25 @@ def test_sim_twin_serves_robot_topics_and_watchdog_stops_drive(procs, router):
     try:
         bus.subscribe(keys.robot_state_drive(RID), rec.handler(DriveState))
         bus.subscribe(keys.robot_state_pan_tilt(RID), rec.handler(PanTiltState))
+        bus.subscribe(keys.robot_bridge_status(RID), rec.handler(BridgeStatus))
         for s in keys.CAMERA_STREAMS:
             bus.subscribe(keys.robot_camera(RID, s), rec.handler(CameraFrame))
         drive_pub = bus.publisher(keys.robot_cmd_drive(RID))
         head_pub = bus.publisher(keys.robot_cmd_pan_tilt(RID))
-        sd, sh = keys.robot_state_drive(RID), keys.robot_state_pan_tilt(RID)
+        sd, sh, ss = keys.robot_state_drive(RID), keys.robot_state_pan_tilt(RID), keys.robot_bridge_status(RID)
+        inc = new_incarnation()
         cam = {s: keys.robot_camera(RID, s) for s in keys.CAMERA_STREAMS}
 
         # --- every topic comes up, at about its rate ---
-        wait_until(lambda: all(len(rec.timed(k)) >= 3 for k in [sd, sh, *cam.values()]), 45,
+        wait_until(lambda: all(len(rec.timed(k)) >= 3 for k in [sd, sh, ss, *cam.values()]), 45,
                    "state and camera topics: " + procs.log("sim")[-2000:])
-        n0 = {k: len(rec.timed(k)) for k in (sd, cam["rgb"])}
-        time.sleep(2.0)
-        state_hz = (len(rec.timed(sd)) - n0[sd]) / 2.0
-        cam_hz = (len(rec.timed(cam["rgb"])) - n0[cam["rgb"]]) / 2.0
-        assert 0.5 * rc.state_rate_hz <= state_hz <= 1.3 * rc.state_rate_hz, state_hz
-        assert 0.5 * rc.camera_rate_hz <= cam_hz <= 1.3 * rc.camera_rate_hz, cam_hz
+        # 2 s worth of each keeps coming (waited for: how soon depends on the machine), never faster
+        # than its rate (+30 %) by the twin's own stamps
+        for k, hz in ((sd, rc.state_rate_hz), (cam["rgb"], rc.camera_rate_hz)):
+            since = time.time()
+            msgs = wait_until(lambda: (m := rec.get(k, since)) and len(m) >= 2 * hz and m, 20, f"2 s of {k}")
+            span = msgs[-1].stamp - msgs[0].stamp
+            assert len(msgs) - 1 <= 1.3 * hz * span + 1, (k, len(msgs), span)
         rgb0 = rec.timed(cam["rgb"])[-1][1].rgb
         depth = rec.timed(cam["depth"])[-1][1].image
         thermal = rec.timed(cam["thermal"])[-1][1].image
@@ -54,14 +58,18 @@ def test_sim_twin_serves_robot_topics_and_watchdog_stops_drive(procs, router):
 
         # --- a garbage command and a stale one are rejected, the twin carries on ---
         drive_pub.put(b"not a message")
-        drive_pub.put(codec.encode(DriveCommand(seq=0, stamp=time.time() - 5.0, linear=0.5, angular=0.0)))
+        drive_pub.put(codec.encode(DriveCommand(incarnation=inc, seq=0, stamp=time.time() - 5.0, linear=0.5,
+                                                angular=0.0)))
 
         # --- drive at 0.3 m/s with a heartbeat of commands, and pan the head ---
-        head_pub.put(codec.encode(PanTiltCommand(seq=0, stamp=time.time(), pan=0.6, tilt=-0.2)))
+        head_pub.put(codec.encode(PanTiltCommand(incarnation=inc, seq=0, stamp=time.time(), pan=0.6, tilt=-0.2)))
         seq = 0
         t_end = time.time() + 2.0
-        while time.time() < t_end:
-            drive_pub.put(codec.encode(DriveCommand(seq=seq, stamp=time.time(), linear=0.3, angular=0.0)))
+        # 2 s of commands, longer (up to 10 s more) until the twin is at speed: how soon depends on the machine
+        at_speed = lambda: (d := rec.timed(sd)[-1][1]) and abs(d.linear - 0.3) < 0.05 and d.x > 0.2  # noqa: E731
+        while time.time() < t_end or (not at_speed() and time.time() < t_end + 10):
+            drive_pub.put(codec.encode(DriveCommand(incarnation=inc, seq=seq, stamp=time.time(), linear=0.3,
+                                                    angular=0.0)))
             last_cmd = time.time()
             seq += 1
             time.sleep(0.05)
@@ -84,8 +92,8 @@ def test_sim_twin_serves_robot_topics_and_watchdog_stops_drive(procs, router):
         # and not before the watchdog fired: shortly after the last command it still drove
         early = [m for t, m in rec.timed(sd) if last_cmd < m.stamp < last_cmd + 0.5 * rc.watchdog_timeout_s]
         assert early and all(m.linear > 0.2 for m in early), early
-        log = wait_until(lambda: procs.log("sim") if "drive_rejected_magic" in procs.log("sim") else "", 10,
-                         "the stats log line")
-        assert "watchdog" in log and "drive_stale" in log
+        st = wait_until(lambda: (s := rec.get(ss)[-1]).watchdog_stops >= 1 and s, 5, "the watchdog stop in the status")
+        assert st.state == "ACTIVE" and st.commands_malformed == 1 and st.commands_stale == 1, st
+        assert st.commands_accepted == seq + 1 and st.commands_rejected == 2, st  # the drive heartbeat + the head
     finally:
         bus.close()

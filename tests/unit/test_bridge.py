@@ -13,7 +13,7 @@ from lookout.bridge import protocol as P
 from lookout.bridge.core import Bridge, State
 from lookout.bridge.emulator import Emulator
 from lookout.bridge.testing import FakeClock, RecordingBus, Rig, active_bridge, healthy_frames
-from lookout import codec
+from lookout import codec, kinematics
 from lookout.config import Config
 from lookout.messages import DriveCommand, PanTiltCommand
 
@@ -30,8 +30,11 @@ def rig():
         r.close()
 
 
-def _cmd(cls, **kw) -> bytes:
-    return codec.encode(cls(stamp=time.time(), **kw))
+INC = 1_000
+
+
+def _cmd(cls, incarnation: int = INC, stamp: float | None = None, **kw) -> bytes:
+    return codec.encode(cls(incarnation=incarnation, stamp=time.time() if stamp is None else stamp, **kw))
 
 
 # --- the DBC ---
@@ -124,7 +127,7 @@ def test_speed_acceleration_range_and_slew_limits():
     assert all(b - a <= r.max_wheel_accel_rps2 * period + 1e-5 for a, b in zip(vels, vels[1:]))
     assert vels[0] <= r.max_wheel_accel_rps2 * period + 1e-5
     # a turn that would exceed the wheel limit is scaled, keeping the curvature
-    wl, wr = br.wheel_targets(1.0, 2.0)
+    wl, wr = kinematics.wheel_speeds(r, 1.0, 2.0)
     assert max(abs(wl), abs(wr)) <= r.max_wheel_speed_rps + 1e-9
     # the head: range clamped, slew limited
     bus.sent.clear()
@@ -139,22 +142,31 @@ def test_speed_acceleration_range_and_slew_limits():
 
 def test_stale_out_of_order_and_inactive_commands_send_nothing():
     br, bus, clock = active_bridge()
+    counts = br.counters.commands
     br.on_drive(_cmd(DriveCommand, seq=5, linear=0.2, angular=0.0))
-    assert len(bus.sent) == 2 and br.counters.commands_accepted == 1
+    assert len(bus.sent) == 2 and counts.accepted == 1
     bus.sent.clear()
     br.on_drive(_cmd(DriveCommand, seq=5, linear=0.9, angular=0.0))  # repeated
     br.on_drive(_cmd(DriveCommand, seq=3, linear=0.9, angular=0.0))  # out of order
-    old = DriveCommand(seq=9, stamp=time.time() - 5.0, linear=0.9, angular=0.0)  # replayed after a reconnect
-    br.on_drive(codec.encode(old))
-    future = DriveCommand(seq=10, stamp=time.time() + 5.0, linear=0.9, angular=0.0)
-    br.on_drive(codec.encode(future))
-    assert bus.sent == [] and br.counters.commands_stale == 4
+    br.on_drive(_cmd(DriveCommand, seq=9, stamp=time.time() - 5.0, linear=0.9, angular=0.0))  # replayed late
+    br.on_drive(_cmd(DriveCommand, seq=10, stamp=time.time() + 5.0, linear=0.9, angular=0.0))  # clock ahead
+    assert bus.sent == [] and counts.stale == 4
+    assert counts.reasons == {"stale:seq": 2, "stale:stamp": 1, "future:stamp": 1}
+    br.on_drive(_cmd(DriveCommand, incarnation=INC + 1, seq=0, linear=0.2, angular=0.0))  # a restarted pilot
+    assert len(bus.sent) == 2 and counts.accepted == 2
     br.deactivate()
     bus.sent.clear()
-    br.on_drive(_cmd(DriveCommand, seq=11, linear=0.2, angular=0.0))
+    br.on_drive(_cmd(DriveCommand, incarnation=INC + 1, seq=1, linear=0.2, angular=0.0))
     br.on_pan_tilt(_cmd(PanTiltCommand, seq=1, pan=0.2, tilt=0.0))
-    assert bus.sent == [] and br.counters.commands_rejected == 6
-    assert br.counters.reject_reasons["not_active:INACTIVE"] == 2
+    assert bus.sent == [] and counts.rejected == 6 and counts.reasons["not_active:INACTIVE"] == 2
+    # re-activation leaves the gate alone: the order it saw while inactive still holds
+    for f in healthy_frames(br.proto, br.cfg):
+        br.on_frame(f)
+    assert br.activate()
+    br.on_drive(_cmd(DriveCommand, incarnation=INC + 1, seq=1, linear=0.2, angular=0.0))
+    assert counts.last_rejection == "stale:seq" and br.status().last_rejection == "stale:seq"
+    br.on_drive(_cmd(DriveCommand, incarnation=INC + 1, seq=2, linear=0.2, angular=0.0))
+    assert counts.accepted == 3
 
 
 # --- watchdogs ---
@@ -166,15 +178,15 @@ def test_watchdog_zero_velocity_frame_within_timeout_plus_one_period(rig):
         rig.drive(0.5)
         t_last = time.time()  # LocalBus delivers synchronously: the bridge has it queued now
         time.sleep(0.01)
-    time.sleep(rig.cfg.robot.watchdog_timeout_s + 0.3)
     timeout, period = rig.cfg.robot.watchdog_timeout_s, rig.cfg.bridge.control_period_s
-    zeros = [t for t, s in rig.sent("left", "Set_Input_Vel", t_last) if s["Input_Vel"] == 0.0]
-    assert zeros, "no zero-velocity frame after the last command"
+    zeros = rig.wait(lambda: [t for t, s in rig.sent("left", "Set_Input_Vel", t_last) if s["Input_Vel"] == 0.0],
+                     timeout=timeout + 5, what="a zero-velocity frame after the last command")
     stop = zeros[0] - t_last
     assert timeout - 0.005 <= stop <= timeout + period + 0.02, stop  # 20 ms scheduling allowance (shared cores)
     assert rig.wait(lambda: rig.status().watchdog_stops == 1, what="watchdog stop counted")
     assert rig.status().state == "ACTIVE"  # a watchdog stop is not a fault
     # the head holds its position: after the stop its setpoints no longer change
+    rig.wait(lambda: rig.sent("pan", "Set_Input_Pos", zeros[0] + 0.3), what="0.3 s of head setpoints after the stop")
     heads = [s["Input_Pos"] for t, s in rig.sent("pan", "Set_Input_Pos", zeros[0] + 0.02)]
     assert heads and max(heads) - min(heads) < 1e-9
 
@@ -256,12 +268,12 @@ def test_activation_refused_while_axis_silent_or_in_error(rig):
     assert rig.status().state == "INACTIVE"
     rig.emu.inject("clear", rig.nodes["pan"])
     rig.emu.inject("error", rig.nodes["tilt"])
-    time.sleep(0.25)
+    rig.wait(lambda: rig.bridge.axes["tilt"].error, what="the bridge to see the tilt error")  # not a sleep
     rig.control("activate")
     rig.wait(lambda: "tilt (node 3) in error" in rig.status().refusal, what="refusal for the axis in error")
     assert rig.status().state == "INACTIVE"
     rig.control("rearm")  # clears the axes' errors
-    time.sleep(0.25)
+    rig.wait(lambda: not rig.bridge.unhealthy(), what="healthy axes after rearm")
     rig.control("activate")
     rig.wait_state("ACTIVE")
 
@@ -283,7 +295,7 @@ def test_fault_silent_axis_while_active_stops_motion(rig):
     time.sleep(0.05)
     assert rig.status().state == "FAULT"  # commands do not recover it
     rig.emu.inject("clear", rig.nodes["right"])
-    time.sleep(0.2)
+    rig.wait(lambda: not rig.bridge.unhealthy(), what="the right axis heard again")
     rig.control("activate")  # recovery only by re-activation
     rig.wait_state("ACTIVE")
 
@@ -297,7 +309,7 @@ def test_fault_axis_error_while_active(rig):
     rig.control("activate")
     rig.wait(lambda: "left (node 0) in error" in rig.status().refusal, what="refused while in error")
     rig.control("rearm")
-    time.sleep(0.25)
+    rig.wait(lambda: not rig.bridge.unhealthy(), what="healthy axes after rearm")
     rig.control("activate")
     rig.wait_state("ACTIVE")
 
@@ -311,7 +323,7 @@ def test_garbage_frames_are_counted_and_the_bridge_stays_up(rig):
         rig.drive(0.2)
         time.sleep(0.01)
     assert rig.status().state == "ACTIVE" and rig.status().fault == ""
-    assert rig.latest["drive_state"].linear > 0.0
+    rig.wait(lambda: (d := rig.latest.get("drive_state")) is not None and d.linear > 0.0, what="the robot moving")
 
 
 def test_bus_off_error_frame_faults_transient_errors_are_counted():

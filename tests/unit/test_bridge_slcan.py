@@ -78,7 +78,7 @@ def test_bridge_send_on_a_stalled_serial_line_is_bounded_and_faults():
         while br.state is State.ACTIVE and seq < 20_000:
             seq += 1
             t = time.monotonic()
-            br.on_drive(codec.encode(DriveCommand(seq=seq, stamp=time.time(), linear=0.2, angular=0.0)))
+            br.on_drive(codec.encode(DriveCommand(incarnation=1, seq=seq, stamp=time.time(), linear=0.2, angular=0.0)))
             worst = max(worst, time.monotonic() - t)
         assert br.state is State.FAULT and "send failed" in br.fault
         # one command: its failing frame, then the first failing stop frame -- each one period at most

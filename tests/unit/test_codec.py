@@ -81,6 +81,10 @@ def test_rejects_with_reasons():
     assert reason(codec.encode(batch(reward=np.zeros(3, np.float32)))) == "shape"
     # a different message kind on the transitions key
     assert reason(codec.encode(Control(command="stop", reason="x"))) == "kind"
+    # an int longer than Python parses (4300 digits): a rejection, not a ValueError out of json
+    _, _, hlen = struct.unpack_from("<3sHI", good)
+    header = good[9:9 + hlen].replace(b'"seq":3', b'"seq":' + b"9" * 5000)
+    assert reason(good[:5] + struct.pack("<I", len(header)) + header + good[9 + hlen:]) == "header"
 
 
 def test_rejects_wrong_dtype_in_header():
