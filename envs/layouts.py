@@ -22,11 +22,11 @@ WALL_RGBA = (0.78, 0.78, 0.74, 1.0)
 BORDER_RGBA = (0.1, 0.1, 0.1, 1.0)
 OBSTACLE_RGBA = (0.55, 0.38, 0.22, 1.0)
 DECOY_RGBA = (0.7, 0.2, 0.15, 1.0)
-# 2.4 m (was 1.6 m): with yaw rates of +-20 deg/s per 0.5 s step the robot turns on a 1.15 m
-# radius at 0.4 m/s, and in 1.6 m corridors (0.75 m gaps beside the obstacles for a 0.5 m robot)
-# only the privileged planner got through; a teleoperator steering by the camera image
-# (envs.expert.VisualTeleop, with 5 s of memory) finished 0/10 corridors at 1.6 m and 18/20 train,
-# 17/20 eval at 2.4 m.
+# With yaw rates of +-20 deg/s per 0.5 s step the robot turns on a 1.15 m radius at 0.4 m/s; a
+# corridor must leave room for that beside its obstacles. At 2.4 m a teleoperator steering by the
+# camera image (envs.expert.VisualTeleop, with 5 s of memory) finished 18/20 train and 17/20 eval
+# corridors; at 1.6 m (0.75 m gaps for a 0.5 m robot) it finished 0/10 and only the privileged
+# planner got through.
 CORRIDOR_WIDTH_M = 2.4
 
 

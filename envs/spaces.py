@@ -143,13 +143,9 @@ LINE_END_MARGIN_M = 0.5   # the episode succeeds this far before the end of the 
 OBSTACLE_REWARD_AREA = RewardArea(top=0.4, bottom=1.0, left=0.2, right=0.8)
 OBSTACLE_SPEED_REF_MPS = 0.5  # r = (N_{t-1} - N_t) + (v_t - 0.5) - 0.02 |w_t|  (w in deg/s)
 OBSTACLE_TURN_COST = 0.02
-# added on the step that collides (the paper's r has no terminal term). With -10 an early crash
-# paid better than a full corridor (measured over 6 seeds: driving straight into the first box
-# -7, random -17, the corridor planner's successful runs -33), so nothing could learn to avoid
-# obstacles; -50 restored planner -33 > fast crash -47 > random -57 on the old 2.5-3.5 m
-# segments. The corridors now have 3.5-4.2 m segments, two obstacles each and corners up to a
-# right angle; over train seeds 0-7 the planner's (all successful) runs return -51 at -50, no
-# better than driving straight into the first box (-49), so the penalty is -100: planner -51 >
-# straight crash -99 > random -107.
+# added on the step that collides (the paper's r has no terminal term). It must make a crash
+# worse than any full corridor: over train seeds 0-7 the corridor planner's (all successful) runs
+# return -51 before the penalty term, driving straight into the first box -99 and a random policy
+# -107 with it; a smaller penalty (-50) lets the straight crash (-49) pay as well as the planner.
 OBSTACLE_COLLISION_PENALTY = -100.0
 OBSTACLE_END_MARGIN_M = 0.3
