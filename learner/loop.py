@@ -289,8 +289,9 @@ class Learner:
 
         # --- end of run ---
         lc, rc = self.cfg.learner, self.cfg.run
-        if rc.env_steps and self.env_steps() >= rc.env_steps:
-            self.end_run(f"env_steps {self.env_steps()} >= {rc.env_steps}")
+        if rc.env_steps and self.env_steps() >= rc.env_steps and self.c.updates >= lc.min_updates:
+            self.end_run(f"env_steps {self.env_steps()} >= {rc.env_steps}"
+                         + (f", updates {self.c.updates} >= {lc.min_updates}" if lc.min_updates else ""))
         elif lc.max_updates and self.c.updates >= lc.max_updates:
             self.end_run(f"updates {self.c.updates} >= {lc.max_updates}")
 

@@ -45,9 +45,11 @@ def router_main(argv: Sequence[str]) -> int:
     from lookout.lifecycle import StopFlag
     from lookout.transport import run_router
 
-    _, cfg = parse_config("router", argv)
+    args, cfg = parse_config("router", argv, lambda p: p.add_argument(
+        "--ready-file", help="once listening, write the endpoint listened on here (port 0: the port the "
+                             "kernel picked; lookout.procs)"))
     setup_logging("router")
-    run_router(cfg.transport.router_endpoint, StopFlag())
+    run_router(cfg.transport.router_endpoint, StopFlag(), ready_file=args.ready_file)
     return 0
 
 

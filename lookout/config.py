@@ -122,6 +122,7 @@ class LearnerConfig:
     keep_checkpoints: int = doc(2, "checkpoints kept in run_dir/checkpoints")
     max_grad_norm: float = doc(10.0, "gradient norm clip")
     max_updates: int = doc(0, "stop after this many updates (0 = never)")
+    min_updates: int = doc(0, "the run does not end at run.env_steps before this many updates (0 = no minimum): ends a short run on progress, not on how fast actors are next to the learner")
     trimmed_candidates: int = doc(2, "trimmed Q: C, the top-C actions of Q^U searched by Q^P (1..num_actions; num_actions = clipped double Q)")
     tabular_lr: float = doc(0.2, "tabular_q: learning rate alpha of the per-sample Q-learning update")
     tabular_lr_decay_updates: int = doc(0, "tabular_q: alpha falls linearly from tabular_lr to tabular_lr_final over this many updates, then stays (0 = constant tabular_lr)")
@@ -308,6 +309,9 @@ class Config:
             (self.env.width >= 8 and self.env.height >= 8, "env.width and env.height must be >= 8"),
             (0.0 <= self.env.corridor_min_corner_deg <= 90.0, "env.corridor_min_corner_deg must be in [0, 90]"),
             (self.run.env_steps >= 0, "run.env_steps must be >= 0"),
+            (self.learner.min_updates >= 0, "learner.min_updates must be >= 0"),
+            (not self.learner.max_updates or self.learner.min_updates <= self.learner.max_updates,
+             "learner.min_updates must be <= learner.max_updates"),
             (self.transport.router_endpoint.startswith(("tcp/", "udp/", "unixsock-stream/")),
              "transport.router_endpoint must be an explicit endpoint like tcp/127.0.0.1:7447"),
         ]

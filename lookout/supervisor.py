@@ -9,7 +9,10 @@ loopback, supervise them, show progress, and stop when the learner ends the run.
 - Children get ``LOOKOUT_SUPERVISOR_PID`` so they stop by themselves if this process dies.
 
 Child logs go to ``<run_dir>/logs/<name>.log``. This module starts processes by name only
-(``python -m lookout.cli <role>``), so it imports nothing outside ``lookout``.
+(``python -m lookout.cli <role>``, through lookout.procs), so it imports nothing outside ``lookout``.
+The router may listen on port 0 (``--router tcp/127.0.0.1:0``): it reports the port it got, which
+the learner and actors are then given (config.yaml) and which is left in
+``<run_dir>/router.endpoint`` for clients from outside (lookout.procs explains why).
 """
 
 from __future__ import annotations
@@ -18,8 +21,6 @@ import json
 import logging
 import os
 import signal
-import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -29,84 +30,12 @@ from lookout import codec, keys
 from lookout.config import Config
 from lookout.lifecycle import SUPERVISED_ENV, Every, StopFlag
 from lookout.messages import LearnerStats
+from lookout.procs import ROUTER_ENDPOINT_FILE, Child, Group, lookout_argv, port_is_free, wait_for_endpoint
 from lookout.transport import Latest, ZenohBus
 
 log = logging.getLogger("lookout.train")
 
 MAX_RESTARTS = 50
-
-
-class Child:
-    def __init__(self, name: str, argv: list[str], run_dir: Path):
-        self.name, self.argv = name, argv
-        self.log_path = run_dir / "logs" / f"{name}.log"
-        self.proc: subprocess.Popen | None = None
-        self.restarts = 0
-
-    def start(self, extra: Sequence[str] = ()) -> None:
-        self.log_path.parent.mkdir(parents=True, exist_ok=True)
-        # children run exactly the resolved config.yaml: LOOKOUT_<SECTION>__<FIELD> variables were
-        # applied once, here, and must not override the flags that overrode them
-        env = {k: v for k, v in os.environ.items() if not (k.startswith("LOOKOUT_") and "__" in k)}
-        env.update({SUPERVISED_ENV: str(os.getpid()), "PYTHONUNBUFFERED": "1"})
-        with self.log_path.open("ab") as out:
-            # own session: a terminal's Ctrl-C reaches only the supervisor, which stops the
-            # children in order (actors and learner first, the router last)
-            self.proc = subprocess.Popen([sys.executable, "-m", "lookout.cli", *self.argv, *extra],
-                                         stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
-                                         start_new_session=True)
-
-    def poll(self) -> int | None:
-        return None if self.proc is None else self.proc.poll()
-
-    def signal(self, sig: int) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            try:
-                self.proc.send_signal(sig)
-            except ProcessLookupError:
-                pass
-
-    def wait(self, timeout: float) -> int | None:
-        if self.proc is None:
-            return None
-        try:
-            return self.proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            return None
-
-    def stop(self, timeout: float = 5.0) -> None:
-        """SIGTERM, then SIGKILL after ``timeout``."""
-        self.signal(signal.SIGTERM)
-        if self.wait(timeout) is None:
-            self.signal(signal.SIGKILL)
-            self.wait(5.0)
-
-
-def wait_for_port(endpoint: str, timeout_s: float) -> None:
-    """Block until the router's TCP endpoint accepts connections."""
-    host_port = endpoint.split("/", 1)[1]
-    host, _, port = host_port.rpartition(":")
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            with socket.create_connection((host.strip("[]"), int(port)), timeout=0.5):
-                return
-        except OSError:
-            time.sleep(0.1)
-    raise ConnectionError(f"router did not open {endpoint} within {timeout_s:.0f} s")
-
-
-def port_is_free(endpoint: str) -> bool:
-    """True when nothing listens on a tcp/ endpoint (other transports: assume free)."""
-    if not endpoint.startswith("tcp/"):
-        return True
-    host, _, port = endpoint[4:].rpartition(":")
-    with socket.socket(socket.AF_INET6 if host.startswith("[") else socket.AF_INET) as s:
-        try:
-            s.bind((host.strip("[]"), int(port)))
-        except OSError:
-            return False
-    return True
 
 
 def progress_line(s: LearnerStats | None, t0: float) -> str:
@@ -120,14 +49,24 @@ def progress_line(s: LearnerStats | None, t0: float) -> str:
 
 class Supervisor:
     def __init__(self, cfg: Config, config_path: Path):
-        self.cfg = cfg
+        self.cfg, self.config_path = cfg, config_path
         self.run_dir = Path(cfg.run.run_dir)
+        # children run exactly the resolved config.yaml: LOOKOUT_<SECTION>__<FIELD> variables were
+        # applied once, here, and must not override the flags that overrode them
+        env: dict[str, str | None] = {k: None for k in os.environ if k.startswith("LOOKOUT_") and "__" in k}
+        env[SUPERVISED_ENV] = str(os.getpid())
+        self.group = Group(self.run_dir / "logs", env)
         conf = ["--config", str(config_path)]
-        self.router = Child("router", ["router", *conf], self.run_dir)
-        self.learner = Child("learner", ["learner", *conf], self.run_dir)
-        self.actors = [Child(f"actor{k}", ["actor", "--id", str(k), *conf], self.run_dir)
-                       for k in range(cfg.actor.num_actors)]
-        self.prep = Child("prepare", ["prepare", *conf], self.run_dir)
+        self.endpoint_file = self.run_dir / ROUTER_ENDPOINT_FILE
+
+        def child(name: str, *argv: str) -> Child:
+            return self.group.add(Child(name, lookout_argv(*argv, *conf), self.group.log_dir / f"{name}.log",
+                                        self.group.env))
+
+        self.router = child("router", "router", "--ready-file", str(self.endpoint_file))
+        self.learner = child("learner", "learner")
+        self.actors = [child(f"actor{k}", "actor", "--id", str(k)) for k in range(cfg.actor.num_actors)]
+        self.prep = child("prepare", "prepare")
         self.stop = StopFlag()
 
     def prepare(self) -> bool:
@@ -158,12 +97,26 @@ class Supervisor:
         child.start(extra)
 
     def run(self) -> int:
+        with self.group:  # whatever happens, no child outlives the supervisor
+            return self._run()
+
+    def start_router(self) -> str:
+        """Start the router; once it listens, the endpoint it listens on (port 0: the port it got,
+        then written into config.yaml for the learner and actors, and kept for its restarts)."""
+        self.endpoint_file.unlink(missing_ok=True)
+        self.router.start()
+        endpoint = wait_for_endpoint(self.endpoint_file, self.router, self.cfg.transport.connect_timeout_s)
+        if endpoint != self.cfg.transport.router_endpoint:
+            self.cfg.transport.router_endpoint = endpoint
+            self.cfg.save(self.config_path)
+            self.router.argv += ["--router", endpoint]  # a restarted router binds the same port
+        return endpoint
+
+    def _run(self) -> int:
         if not self.prepare():
             return 1
         t0 = time.monotonic()
-        endpoint = self.cfg.transport.router_endpoint
-        self.router.start()
-        wait_for_port(endpoint, self.cfg.transport.connect_timeout_s)
+        endpoint = self.start_router()
         bus = ZenohBus(endpoint, self.cfg.transport.connect_timeout_s)
         latest_stats = Latest()
         bus.subscribe(keys.learner_stats(self.cfg.run.name), latest_stats)
@@ -210,7 +163,7 @@ class Supervisor:
     def shutdown(self, learner_rc: int | None) -> None:
         if learner_rc is None:  # we are stopping the run: the learner drains and checkpoints
             for c in [*self.actors, self.learner]:
-                c.signal(signal.SIGINT)
+                c.send_signal(signal.SIGINT)
             if self.learner.wait(120.0) is None:
                 print("learner did not stop within 120 s; killing it", flush=True)
         for c in [*self.actors, self.learner]:
@@ -243,7 +196,7 @@ def main(argv: Sequence[str]) -> int:
     endpoint = cfg.transport.router_endpoint
     if not port_is_free(endpoint):
         print(f"lookout train: {endpoint} is already in use (another run?); pass --router "
-              f"tcp/127.0.0.1:<free port>", file=sys.stderr)
+              f"tcp/127.0.0.1:<free port>, or tcp/127.0.0.1:0 for one the kernel picks", file=sys.stderr)
         return 2
     if not cfg.run.resume and (run_dir / "checkpoints" / "LATEST").exists():
         print(f"lookout train: {run_dir} already holds a run; pass --resume to continue it or choose "
@@ -253,6 +206,6 @@ def main(argv: Sequence[str]) -> int:
     cfg.save(config_path)
     try:
         return Supervisor(cfg, config_path).run()
-    except (ConnectionError, RuntimeError) as e:
+    except (ConnectionError, TimeoutError, RuntimeError) as e:
         print(f"lookout train: {e}", file=sys.stderr)
         return 1

@@ -230,12 +230,18 @@ class Latest:
         return item
 
 
-def run_router(endpoint: str, stop: "threading.Event | StopFlag | None" = None) -> None:
-    """Run a Zenoh router (zenoh-python in router mode) until ``stop`` is set."""
+def run_router(endpoint: str, stop: "threading.Event | StopFlag | None" = None, ready_file: str | None = None) -> None:
+    """Run a Zenoh router (zenoh-python in router mode) until ``stop`` is set. Port 0 listens on a
+    port the kernel picks; ``ready_file`` receives the endpoint listened on (lookout.procs)."""
+    from lookout import procs
+
     session = zenoh.open(zenoh_config("router", endpoint))
-    log.info("zenoh router %s listening on %s (multicast scouting disabled)", session.zid(), endpoint)
     stop = stop if stop is not None else threading.Event()
     try:
+        bound = procs.bound_endpoint(endpoint)
+        log.info("zenoh router %s listening on %s (multicast scouting disabled)", session.zid(), bound)
+        if ready_file:
+            procs.report_endpoint(ready_file, bound)
         while not stop.wait(0.5):
             pass
     finally:

@@ -5,25 +5,30 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from helpers import Procs, endpoint, lookout_cmd  # noqa: E402
+from helpers import REPO, Group  # noqa: E402
+
+PROCESS_DIR = Path(__file__).resolve().parent / "process"
+
+
+def pytest_collection_modifyitems(config, items):
+    """Every test under tests/process starts processes: marked ``process`` (``-m "not process"``
+    runs the unit tests alone)."""
+    for item in items:
+        if PROCESS_DIR in Path(str(item.path)).resolve().parents:
+            item.add_marker(pytest.mark.process)
 
 
 @pytest.fixture
 def procs(tmp_path):
-    """Process manager that kills everything it started at teardown."""
-    p = Procs(tmp_path / "proc-logs")
-    try:
-        yield p
-    finally:
-        p.close()
+    """The test's child processes (lookout.procs.Group, run from the repository root): every one
+    it started is killed, whole process group, at teardown."""
+    with Group(tmp_path / "proc-logs", cwd=REPO) as group:
+        yield group
 
 
 @pytest.fixture
 def router(procs):
-    """A Zenoh router (lookout router) on a free 127.0.0.1 port; yields its endpoint."""
-    from lookout.supervisor import wait_for_port
+    """A Zenoh router (lookout router) on a port the kernel picks; yields its endpoint once it listens."""
+    from lookout.procs import start_router
 
-    ep = endpoint()
-    procs.start("router", lookout_cmd("router", "--router", ep))
-    wait_for_port(ep, 20)
-    return ep
+    return start_router(procs, timeout_s=20)[1]

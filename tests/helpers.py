@@ -1,95 +1,30 @@
-"""Shared helpers for process tests: free loopback ports, and child processes that are always
-killed (whole process group) at teardown, even when the test fails."""
+"""Shared helpers for process tests. Child processes are started through lookout.procs (a Group
+per test, the ``procs`` fixture, kills every process group it started at teardown, even when the
+test fails); routers listen on port 0 and report the port they got (no free-port race)."""
 
 from __future__ import annotations
 
 import json
-import os
-import signal
-import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable
+
+from lookout.procs import ANY_ENDPOINT, ROUTER_ENDPOINT_FILE, Child, Group, lookout_argv, wait_for_endpoint
+
+__all__ = ["ANY_ENDPOINT", "Child", "Group", "REPO", "Recorder", "lookout_cmd", "read_jsonl", "train_endpoint",
+           "wait_until"]
 
 REPO = Path(__file__).resolve().parent.parent
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def endpoint(port: int | None = None) -> str:
-    return f"tcp/127.0.0.1:{port or free_port()}"
-
-
 def lookout_cmd(*args: str) -> list[str]:
-    return [sys.executable, "-m", "lookout.cli", *args]
+    return lookout_argv(*args)
 
 
-class Procs:
-    """Starts processes in their own sessions and kills every group at ``close()``."""
-
-    def __init__(self, log_dir: Path):
-        self.log_dir = log_dir
-        self.procs: list[tuple[str, subprocess.Popen]] = []
-
-    def start(self, name: str, argv: Sequence[str], env: dict | None = None,
-              cwd: Path | None = None) -> subprocess.Popen:
-        self.log_dir.mkdir(parents=True, exist_ok=True)
-        out = (self.log_dir / f"{name}.log").open("ab")
-        p = subprocess.Popen(list(argv), stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                             cwd=cwd or REPO, start_new_session=True,
-                             env={k: v for k, v in {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}.items()
-                                  if v is not None})  # env={"NAME": None} unsets NAME
-        out.close()
-        self.procs.append((name, p))
-        return p
-
-    def log(self, name: str) -> str:
-        path = self.log_dir / f"{name}.log"
-        return path.read_text(errors="replace") if path.exists() else ""
-
-    def close(self) -> None:
-        """SIGTERM every group, then SIGKILL groups and every descendant (children that started
-        their own sessions, like lookout train's router, learner and actors)."""
-        import psutil
-
-        descendants = []
-        for _, p in self.procs:
-            try:
-                descendants += psutil.Process(p.pid).children(recursive=True)
-            except psutil.NoSuchProcess:
-                pass
-        for _, p in self.procs:
-            if p.poll() is None:
-                try:
-                    os.killpg(p.pid, signal.SIGTERM)
-                except ProcessLookupError:
-                    pass
-        deadline = time.monotonic() + 5
-        for _, p in self.procs:
-            try:
-                p.wait(max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
-            try:  # the group may hold children (lookout train's router, learner, actors)
-                os.killpg(p.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            try:
-                p.wait(5)
-            except subprocess.TimeoutExpired:
-                pass
-        for d in descendants:
-            try:
-                d.kill()
-            except psutil.NoSuchProcess:
-                pass
-        psutil.wait_procs(descendants, timeout=5)
+def train_endpoint(run_dir: Path, train: Child, timeout: float = 60.0) -> str:
+    """The endpoint of the router that ``lookout train --run-dir run_dir --router tcp/127.0.0.1:0``
+    started, once it listens (lookout.procs)."""
+    return wait_for_endpoint(Path(run_dir) / ROUTER_ENDPOINT_FILE, train, timeout)
 
 
 def wait_until(pred: Callable[[], object], timeout: float, what: str, interval: float = 0.1):

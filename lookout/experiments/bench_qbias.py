@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Sequence
@@ -21,22 +19,18 @@ from typing import Sequence
 ALGORITHMS = ("dqn", "double_dqn", "clipped_double_q", "trimmed")
 
 
-def free_endpoint() -> str:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
 def train(run_dir: Path, algorithm: str, args: argparse.Namespace) -> float:
-    cmd = [sys.executable, "-m", "lookout.cli", "train", "--run-dir", str(run_dir), "--algorithm", algorithm,
-           "--task", args.task, "--env-steps", str(args.env_steps), "--actors", str(args.actors),
-           "--seed", str(args.seed), "--router", free_endpoint(), *sum((["--set", s] for s in args.set), [])]
+    from lookout.procs import ANY_ENDPOINT, Child, lookout_argv
+
+    # port 0: the router takes a port the kernel gives it (lookout.procs)
+    cmd = lookout_argv("train", "--run-dir", str(run_dir), "--algorithm", algorithm,
+                       "--task", args.task, "--env-steps", str(args.env_steps), "--actors", str(args.actors),
+                       "--seed", str(args.seed), "--router", ANY_ENDPOINT, *sum((["--set", s] for s in args.set), []))
     t0 = time.monotonic()
-    done = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, timeout=3600)
-    if done.returncode != 0:
-        raise RuntimeError(f"training {algorithm} failed ({done.returncode}): {done.stderr[-2000:]}")
+    with Child(f"train-{algorithm}", cmd, run_dir.parent / f"train-{algorithm}.log") as proc:
+        rc = proc.wait(timeout=3600)
+    if rc != 0:
+        raise RuntimeError(f"training {algorithm} failed ({rc}): {proc.log()[-2000:]}")
     return time.monotonic() - t0
 
 

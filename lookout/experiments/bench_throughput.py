@@ -29,8 +29,6 @@ import multiprocessing as mp
 import os
 import signal
 import statistics
-import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -160,31 +158,22 @@ def _wait_for(pred, timeout: float, what: str) -> None:
 
 # --- lookout: the real processes ---
 
-def _free_endpoint() -> str:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
 def run_lookout(cfg, n: int, warmup: float, seconds: float, overrides: list[str]) -> dict[str, Any]:
     from lookout import codec, keys
     from lookout.messages import LearnerStats
-    from lookout.supervisor import wait_for_port
+    from lookout.procs import ANY_ENDPOINT, ROUTER_ENDPOINT_FILE, Child, lookout_argv, wait_for_endpoint
     from lookout.transport import Latest, ZenohBus
 
-    ep = _free_endpoint()
     run_dir = Path(tempfile.mkdtemp(prefix="lookout-bench-"))
-    cmd = [sys.executable, "-m", "lookout.cli", "train", "--run-dir", str(run_dir / "run"), "--router", ep,
+    cmd = lookout_argv("train", "--run-dir", str(run_dir / "run"), "--router", ANY_ENDPOINT,
            "--actors", str(n), "--env-steps", "0", "--run-name", "bench", "--task", cfg.env.task,
            "--algorithm", cfg.learner.algorithm,
            "--set", "run.stats_interval_s=0.5", "--set", "run.rerun=false",
-           "--set", "learner.checkpoint_interval_s=100000", *sum((["--set", o] for o in overrides), [])]
-    train = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+           "--set", "learner.checkpoint_interval_s=100000", *sum((["--set", o] for o in overrides), []))
+    train = Child("train", cmd, run_dir / "train.log").start()
     bus = None
     try:
-        wait_for_port(ep, 60)
+        ep = wait_for_endpoint(run_dir / "run" / ROUTER_ENDPOINT_FILE, train, 60)
         bus = ZenohBus(ep, 30)
         latest = Latest()
         bus.subscribe(keys.learner_stats("bench"), latest)
@@ -214,12 +203,9 @@ def run_lookout(cfg, n: int, warmup: float, seconds: float, overrides: list[str]
     finally:
         if bus is not None:
             bus.close()
-        if train.poll() is None:
-            train.send_signal(signal.SIGINT)
-        try:
-            train.wait(120)
-        except subprocess.TimeoutExpired:
-            os.killpg(train.pid, signal.SIGKILL)
+        train.send_signal(signal.SIGINT)  # Ctrl-C: the learner drains and writes summary.json
+        if train.wait(120) is None:
+            train.stop()
     summary = json.loads((run_dir / "run" / "summary.json").read_text())
     out["transitions_lost"] = summary["transitions_published"] - summary["transitions_accepted"] + summary["seq_gaps"]
     return out

@@ -25,9 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -35,17 +32,13 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from lookout.procs import ANY_ENDPOINT, Child
+
 TASKS = {"line_tracking": "vision_line", "obstacle_avoidance": "vision_obstacle"}
 SMOOTH = 5
 VALIDATION_SEED = 90_000
 PAPER = {"line_tracking": {"subset": [2, 5, 7, 8], "saturation_episodes": "about 15", "teleop_samples": 110},
          "obstacle_avoidance": {"subset": [7, 8, 9, 10], "saturation_episodes": "17-35", "teleop_samples": 518}}
-
-
-def free_endpoint() -> str:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
 # Obstacle avoidance: alpha 0.02, gamma 0.98 and 8-step returns for 60000 env steps
@@ -254,17 +247,14 @@ def run_task(name: str, args: argparse.Namespace, out: Path) -> dict[str, Any]:
     # checkpoints every --checkpoint-interval-s, all kept: the candidates for validation
     extra = [f"learner.checkpoint_interval_s={args.checkpoint_interval_s}", "learner.keep_checkpoints=100000"]
     extra += args.set_line if name == "line_tracking" else args.set_obstacle
-    cmd = train_command(task, run_dir, str(rec_path), str(log_path), env_steps, args.seed, free_endpoint(), extra)
+    # port 0: the router takes a port the kernel gives it (lookout.procs)
+    cmd = train_command(task, run_dir, str(rec_path), str(log_path), env_steps, args.seed, ANY_ENDPOINT, extra)
     print("$ " + " ".join(cmd), flush=True)
     t1 = time.monotonic()
-    with open(out / f"train_{task}.log", "wb") as logf:
-        proc = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, start_new_session=True,
-                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        try:
-            rc = proc.wait(timeout=args.train_timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.terminate()
-            rc = proc.wait(timeout=30)
+    with Child(f"train_{task}", cmd, out / f"train_{task}.log") as proc:
+        rc = proc.wait(timeout=args.train_timeout_s)
+        if rc is None:  # too long: stop it (SIGTERM, the final checkpoint), SIGKILL after 30 s
+            rc = proc.stop(grace=30)
     t2 = time.monotonic()
     summary = json.loads((run_dir / "summary.json").read_text()) if (run_dir / "summary.json").exists() else {}
     ckpts = checkpoint.complete(run_dir)

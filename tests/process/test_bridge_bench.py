@@ -3,20 +3,19 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
 
-from helpers import REPO
+from helpers import lookout_cmd
 
 
 @pytest.mark.timeout(90)
-def test_bridge_bench_writes_its_figures(tmp_path):
+def test_bridge_bench_writes_its_figures(procs, tmp_path):
     out = tmp_path / "bench.json"
-    subprocess.run([sys.executable, "-m", "lookout.cli", "bench", "bridge", "--duration", "1",
-                    "--latency-commands", "100", "--json", str(out)], cwd=REPO, check=True, timeout=80,
-                   capture_output=True)
+    # in the test's process group: the bench and the router it starts are killed even on a timeout
+    bench = procs.start("bench", lookout_cmd("bench", "bridge", "--duration", "1", "--latency-commands", "100",
+                                             "--json", str(out)))
+    assert bench.wait(80) == 0, procs.log("bench")[-3000:]
     fig = json.loads(out.read_text())
     for key in ("latency_ms_p50", "latency_ms_p99", "watchdog_timeout_ms", "watchdog_stop_ms",
                 "frames_sent", "frames_lost"):

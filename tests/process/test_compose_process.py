@@ -1,23 +1,27 @@
 """The compose topology as local processes: compose.yaml's commands and environment for the
 router, the learner and 2 actor replicas, with service hosts mapped to 127.0.0.1, the router's port
-to a free one and the /runs volume to a temporary folder. A short run completes (the learner stops
-at env_steps and writes summary.json), and the healthchecks pass. Where a Docker engine answers,
-a real ``docker compose up`` smoke test runs too."""
+to the one it got listening on port 0 and the /runs volume to a temporary folder. A short run
+completes (the learner stops at env_steps once it made learner.min_updates updates, however fast
+the actors are next to it, and writes summary.json), and the healthchecks pass. Where a Docker
+engine answers, a real ``docker compose up`` smoke test runs too."""
 
 from __future__ import annotations
 
 import json
 import shutil
 import subprocess
-import time
 
 import pytest
 
 from lookout.deploy import compose
-from helpers import free_port, wait_until
+from lookout.procs import free_port, wait_for_endpoint
+from helpers import wait_until
 
 ENV_STEPS = 800
-SHORT = {"LOOKOUT_LEARNER__LEARNING_STARTS": "200"}  # a short run: first updates sooner
+MIN_UPDATES = 20
+# a short run: first updates sooner; and it ends on progress (env_steps and MIN_UPDATES), not on
+# whether the actors reach env_steps before the learner's first update
+SHORT = {"LOOKOUT_LEARNER__LEARNING_STARTS": "200", "LOOKOUT_LEARNER__MIN_UPDATES": str(MIN_UPDATES)}
 
 
 def _local(value: str, port: int, runs: str) -> str:
@@ -41,21 +45,27 @@ def _argv(argv: list[str], port: int, runs: str) -> list[str]:
 @pytest.mark.timeout(120)
 def test_compose_topology_as_local_processes(procs, tmp_path):
     spec = compose.load({"LOOKOUT_ENV_STEPS": str(ENV_STEPS), "LOOKOUT_ENVS_PER_ACTOR": "2"})
-    port, runs = free_port(), str(tmp_path / "runs")
+    runs = str(tmp_path / "runs")
+    port = free_port()  # nothing listens there: only for the negative healthcheck below
     svc = spec["services"]
 
-    def start(name: str, service: str, extra_env: dict | None = None):
+    def start(name: str, service: str, extra_env: dict | None = None, extra_argv: tuple = ()):
         env = {k: _local(v, port, runs) for k, v in compose.environment(svc[service]).items()}
-        return procs.start(name, _argv(compose.argv(svc[service]), port, runs), env={**env, **SHORT, **(extra_env or {})})
+        return procs.start(name, [*_argv(compose.argv(svc[service]), port, runs), *extra_argv],
+                           env={**env, **SHORT, **(extra_env or {})})
 
     def healthy(service: str) -> bool:
         hc = _argv(svc[service]["healthcheck"]["test"][1:], port, runs)
         return subprocess.run(hc, capture_output=True, timeout=10).returncode == 0
 
-    # --- router, healthy before anything depends on it (depends_on: service_healthy) ---
+    # --- router, healthy before anything depends on it (depends_on: service_healthy); it listens
+    # on port 0 and reports the port it got (lookout.procs: no race for a free port) ---
     assert not healthy("router")
-    start("router", "router")
-    wait_until(lambda: healthy("router"), 20, "router healthcheck: " + procs.log("router"))
+    ready = tmp_path / "router.endpoint"
+    router = start("router", "router", {"LOOKOUT_TRANSPORT__ROUTER_ENDPOINT": "tcp/127.0.0.1:0"},
+                   ("--ready-file", str(ready)))
+    port = int(wait_for_endpoint(ready, router, 20).rpartition(":")[2])
+    wait_until(lambda: healthy("router"), 20, "router healthcheck: " + procs.log("router")[-2000:])
     # --- learner and the actor replicas (one command; the replica number stands in for the
     # container name that --id auto reads inside Docker) ---
     learner = start("learner", "learner")
@@ -65,17 +75,15 @@ def test_compose_topology_as_local_processes(procs, tmp_path):
     wait_until(lambda: (run_dir / "metrics.jsonl").exists(), 60, "metrics: " + procs.log("learner")[-2000:])
     assert healthy("learner")
 
-    # --- the learner ends the run at env_steps: exit 0, summary; actors stop on its broadcast ---
-    deadline = time.monotonic() + 90
-    while learner.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.2)
-    assert learner.returncode == 0, procs.log("learner")[-3000:]
+    # --- the learner ends the run at env_steps and MIN_UPDATES: exit 0, summary; actors stop on
+    # its broadcast ---
+    assert learner.wait(90) == 0, procs.log("learner")[-3000:]
     for a in actors:
         assert a.wait(20) == 0
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["env_steps"] >= ENV_STEPS, summary
     assert summary["transitions_accepted"] == summary["transitions_published"] > 0, summary
-    assert summary["seq_gaps"] == 0 and summary["updates"] > 0
+    assert summary["seq_gaps"] == 0 and summary["updates"] >= MIN_UPDATES, summary
     assert sorted(summary["actors"]) == [str(i) for i in range(replicas)]  # distinct ids
     assert (run_dir / "checkpoints" / "LATEST").exists()
 

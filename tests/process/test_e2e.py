@@ -8,7 +8,6 @@ from __future__ import annotations
 import configparser
 import json
 import math
-import os
 import shlex
 import signal
 import sys
@@ -49,6 +48,7 @@ def unit_command(root: Path, name: str) -> tuple[list[str], dict[str, str], Path
     return argv, env, Path(here(s["WorkingDirectory"]))
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(150)
 def test_train_export_install_pilot_drives_the_sim_twin(procs, tmp_path):
     # --- a short training run on line tracking ---
@@ -121,7 +121,7 @@ def test_train_export_install_pilot_drives_the_sim_twin(procs, tmp_path):
 
         # --- the pilot dies (no goodbye command): the twin's watchdog stops the robot ---
         killed = time.time()
-        os.killpg(pilot.pid, signal.SIGKILL)
+        pilot.signal_group(signal.SIGKILL)
         pilot.wait(10)
 
         def after_kill() -> list[DriveState] | None:  # 1.5 s of the twin's state after the kill

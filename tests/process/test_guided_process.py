@@ -10,11 +10,10 @@ import json
 import numpy as np
 import pytest
 
-from helpers import Procs, endpoint, lookout_cmd, wait_until
+from helpers import ANY_ENDPOINT, Group, lookout_cmd, train_endpoint, wait_until
 from lookout import codec, keys
 from lookout.config import load
 from lookout.messages import TransitionBatch
-from lookout.supervisor import wait_for_port
 from lookout.transport import Inbox, ZenohBus
 
 pytestmark = pytest.mark.timeout(150)
@@ -22,21 +21,20 @@ RUN = "guided"
 
 
 def test_guided_run_publishes_finite_relative_targets(tmp_path):
-    procs = Procs(tmp_path / "logs")
-    ep = endpoint()
+    procs = Group(tmp_path / "logs")
     run_dir = tmp_path / "run"
     bus = None
     try:
+        # ends at 240 env steps once the learner made 5 updates (however fast the actor is next to it)
         train = procs.start("train", lookout_cmd(
-            "train", "--run-dir", str(run_dir), "--router", ep, "--run-name", RUN, "--env-steps", "240",
-            "--seed", "0", "--actors", "1",
+            "train", "--run-dir", str(run_dir), "--router", ANY_ENDPOINT, "--run-name", RUN, "--env-steps", "240",
+            "--seed", "0", "--actors", "1", "--set", "learner.min_updates=5",
             "--set", "actor.envs_per_actor=1", "--set", "actor.publish_batch=16",
             "--set", "victim.gain_mode=ground_truth", "--set", "victim.scene_pool=4",
             "--set", "learner.learning_starts=32", "--set", "learner.batch_size=16",
             "--set", "learner.replay_capacity=1000", "--set", "run.rerun=false"),
             env={"LOOKOUT_ENV__TASK": None, "LOOKOUT_LEARNER__ALGORITHM": None})  # the real defaults
-        wait_for_port(ep, 30)
-        bus = ZenohBus(ep, 20)
+        bus = ZenohBus(train_endpoint(run_dir, train, 30), 20)
         # subscribe to transitions only once the learner has (it reports after subscribing): a
         # subscriber of ours alone would let the actor start publishing before the learner listens
         learner_in = Inbox()
@@ -69,4 +67,4 @@ def test_guided_run_publishes_finite_relative_targets(tmp_path):
     assert cfg.actor.follow_expert_steps == int(0.8 * 240)  # decays over 80% of the one actor's run
     assert "nothing to prepare" in (run_dir / "logs" / "prepare.log").read_text()  # ground-truth gains
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["updates"] > 0 and summary["transitions_rejected"] == 0, summary
+    assert summary["updates"] >= 5 and summary["transitions_rejected"] == 0, summary

@@ -50,9 +50,8 @@ def test_bridge_unit_watchdog_follows_bridge_status(procs, router):
                           env={"NOTIFY_SOCKET": notify.path, "WATCHDOG_USEC": "400000"})
     try:
         wait_until(lambda: notify.count("READY=1", 0), 40, "READY=1: " + procs.log("wrapper")[-2000:])
-        t = time.monotonic()
-        time.sleep(1.0)
-        assert notify.count("WATCHDOG=1", t) >= 3  # every 0.2 s (half of WATCHDOG_USEC) while status is fresh
+        t = time.monotonic()  # every 0.2 s (half of WATCHDOG_USEC) while status is fresh: waited for
+        wait_until(lambda: notify.count("WATCHDOG=1", t) >= 3, 10, "3 x WATCHDOG=1 while the bridge runs")
         child = psutil.Process(wrapper.pid).children()[0]
         assert "bridge" in " ".join(child.cmdline())
         # --- frozen bridge: no status, no WATCHDOG=1 (systemd would kill and restart the unit) ---

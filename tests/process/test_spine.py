@@ -12,16 +12,17 @@ import struct
 import numpy as np
 import pytest
 
-from helpers import Procs, endpoint, lookout_cmd, wait_until
+from helpers import ANY_ENDPOINT, Group, lookout_cmd, train_endpoint, wait_until
 from lookout import codec, keys
 from lookout.messages import ActorStats, LearnerStats, TransitionBatch, WeightsUpdate
-from lookout.supervisor import wait_for_port
+from lookout.procs import start_router
 from lookout.transport import Inbox, Latest, ZenohBus
 
-pytestmark = pytest.mark.timeout(240)
+pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]  # a 24 000-step run and four more
 
 RUN = "spine"
 MAX = 1 << 26
+MIN_UPDATES = 1500  # of the shared run: 75 weight broadcasts; the actors' throttle makes them >= 15 s
 
 
 class Watch:
@@ -48,8 +49,9 @@ class Watch:
         self.bus.close()
 
 
-def train_cmd(run_dir, ep, env_steps, *extra):
-    return lookout_cmd("train", "--run-dir", str(run_dir), "--router", ep, "--run-name", RUN,
+def train_cmd(run_dir, env_steps, *extra):
+    """``lookout train`` whose router listens on port 0 (its endpoint: helpers.train_endpoint)."""
+    return lookout_cmd("train", "--run-dir", str(run_dir), "--router", ANY_ENDPOINT, "--run-name", RUN,
                        "--env-steps", str(env_steps), "--seed", "0", "--task", "seek", *extra)  # the fast spine task
 
 
@@ -86,23 +88,24 @@ def hostile_messages() -> list[bytes]:
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("trained")
-    procs = Procs(tmp / "logs")
-    ep = endpoint()
+    procs = Group(tmp / "logs")
     run_dir = tmp / "run"
     watch = None
     try:
-        # 2 actors, throttled so the learner gets CPU on a 2-core machine
-        train = procs.start("train", train_cmd(run_dir, ep, 24_000, "--actors", "2",
-                                               "--set", "actor.max_steps_per_s=400"))
-        wait_for_port(ep, 30)
-        watch = Watch(ep)
+        # 2 actors, throttled so the learner gets CPU on a 2-core machine; the run ends at 24 000
+        # env steps once the learner made MIN_UPDATES updates, however fast each side runs (the
+        # weights, hostile-input and learning checks below need updates, not wall time)
+        train = procs.start("train", train_cmd(run_dir, 24_000, "--actors", "2",
+                                               "--set", "actor.max_steps_per_s=400",
+                                               "--set", f"learner.min_updates={MIN_UPDATES}"))
+        watch = Watch(train_endpoint(run_dir, train, 30))
         wait_until(lambda: (s := watch.last_learner()) is not None and s.updates > 0, 90, "the first update")
         stray = watch.bus.publisher(keys.transitions(RUN, 99))
         hostile = hostile_messages()
         for data in hostile:
             stray.put(data)
         updates_after_hostile = watch.last_learner().updates
-        rc = train.wait(timeout=180)
+        rc = train.wait(timeout=200)
         watch.poll()
         summary = json.loads((run_dir / "summary.json").read_text())
         yield {"rc": rc, "summary": summary, "watch": watch, "run_dir": run_dir, "hostile": len(hostile),
@@ -119,7 +122,7 @@ def test_run_ends_cleanly_with_summary(trained):
     for key in ("env_steps", "transitions_published", "transitions_accepted", "transitions_rejected", "updates",
                 "policy_version", "actor_restarts", "wall_seconds", "final_return_mean"):
         assert key in s, key
-    assert s["env_steps"] >= 24_000 and s["actor_restarts"] == 0
+    assert s["env_steps"] >= 24_000 and s["updates"] >= MIN_UPDATES and s["actor_restarts"] == 0
     run_dir = trained["run_dir"]
     assert (run_dir / "config.yaml").exists() and (run_dir / "recording.rrd").stat().st_size > 0
     assert (run_dir / "checkpoints" / "LATEST").exists()
@@ -156,8 +159,9 @@ def test_hostile_input_is_rejected_and_counted(trained):
     # nothing of it entered replay: what was accepted is exactly what the two actors published
     assert s["transitions_accepted"] == s["transitions_published"]
     assert "99" not in s["actors"]
-    # and the learner kept training after it
-    assert s["updates"] > trained["updates_after_hostile"]
+    # and the learner kept training after it (the run ends at MIN_UPDATES at the earliest; the
+    # actors' throttle holds the learner to <= 100 updates/s, so it cannot get there before this)
+    assert trained["updates_after_hostile"] < MIN_UPDATES <= s["updates"]
 
 
 def test_it_learns(trained):
@@ -172,12 +176,10 @@ def test_it_learns(trained):
 # --- crash: kill -9 of one actor mid-run ---
 
 def test_actor_crash_is_restarted_with_current_weights(procs, tmp_path):
-    ep = endpoint()
-    train = procs.start("train", train_cmd(tmp_path / "run", ep, 0, "--actors", "2",
+    train = procs.start("train", train_cmd(tmp_path / "run", 0, "--actors", "2",
                                            "--set", "actor.max_steps_per_s=300",
                                            "--set", "learner.checkpoint_interval_s=1000"))
-    wait_for_port(ep, 30)
-    watch = Watch(ep)
+    watch = Watch(train_endpoint(tmp_path / "run", train, 30))
     try:
         def actor0():
             watch.poll()
@@ -196,7 +198,7 @@ def test_actor_crash_is_restarted_with_current_weights(procs, tmp_path):
         wait_until(lambda: (s := watch.last_learner()) and s.updates > at_kill.updates and s.actor_restarts == 1,
                    60, "learner progress after the crash")
         assert train.poll() is None
-        os.killpg(train.pid, signal.SIGINT)  # Ctrl-C
+        train.signal_group(signal.SIGINT)  # Ctrl-C
         assert train.wait(timeout=90) == 0
         s = json.loads((tmp_path / "run" / "summary.json").read_text())
         assert s["actor_restarts"] == 1 and s["actors"]["0"]["incarnations"] == 2
@@ -208,12 +210,10 @@ def test_actor_crash_is_restarted_with_current_weights(procs, tmp_path):
 def test_learner_crash_is_restarted_from_its_checkpoint_and_actors_carry_on(procs, tmp_path):
     import psutil
 
-    ep = endpoint()
-    train = procs.start("train", train_cmd(tmp_path / "run", ep, 0, "--actors", "2",
+    train = procs.start("train", train_cmd(tmp_path / "run", 0, "--actors", "2",
                                            "--set", "actor.max_steps_per_s=300",
                                            "--set", "learner.checkpoint_interval_s=2"))
-    wait_for_port(ep, 30)
-    watch = Watch(ep)
+    watch = Watch(train_endpoint(tmp_path / "run", train, 30))
     try:
         wait_until(lambda: (s := watch.last_learner()) is not None and s.updates > 20
                    and (tmp_path / "run" / "checkpoints" / "LATEST").exists(), 90, "training and a checkpoint")
@@ -229,7 +229,7 @@ def test_learner_crash_is_restarted_from_its_checkpoint_and_actors_carry_on(proc
         watch.poll()
         assert {st.actor_id: st.incarnation for st in watch.actor_stats[-4:]}.items() <= actors_before.items()
         assert watch.last_learner().actor_restarts == 0
-        os.killpg(train.pid, signal.SIGINT)
+        train.signal_group(signal.SIGINT)
         assert train.wait(timeout=90) == 0
         log = (tmp_path / "run" / "logs" / "learner.log").read_text()
         assert "resumed from ckpt-" in log
@@ -241,15 +241,12 @@ def test_learner_crash_is_restarted_from_its_checkpoint_and_actors_carry_on(proc
 
 def test_learner_resume_restores_replay_counters_priorities_version(procs, tmp_path):
     run_dir = tmp_path / "run"
-    ep = endpoint()
-    first = procs.start("first", train_cmd(run_dir, ep, 3000, "--actors", "1"))
+    first = procs.start("first", train_cmd(run_dir, 3000, "--actors", "1", "--set", "learner.min_updates=50"))
     assert first.wait(timeout=150) == 0, procs.log("first")[-3000:]
     s = json.loads((run_dir / "summary.json").read_text())
-    assert s["replay_size"] > 0 and s["updates"] > 0
+    assert s["replay_size"] > 0 and s["updates"] >= 50
 
-    ep2 = endpoint()
-    procs.start("router", lookout_cmd("router", "--router", ep2))
-    wait_for_port(ep2, 20)
+    _, ep2 = start_router(procs, timeout_s=20)
     watch = Watch(ep2)
     try:
         # learning_starts out of reach: this learner only restores and reports, it does not train on
@@ -276,18 +273,18 @@ def test_learner_resume_restores_replay_counters_priorities_version(procs, tmp_p
 
 @pytest.mark.parametrize("algorithm", ["trimmed"])
 def test_other_loss_trains_without_nans_and_publishes_weights(procs, tmp_path, algorithm):
-    ep = endpoint()
     run_dir = tmp_path / "run"
-    train = procs.start("train", train_cmd(run_dir, ep, 4000, "--actors", "1", "--algorithm", algorithm))
-    wait_for_port(ep, 30)
-    watch = Watch(ep)
+    # ends at 4000 env steps once it made 100 updates (5 weight broadcasts), however fast each side is
+    train = procs.start("train", train_cmd(run_dir, 4000, "--actors", "1", "--algorithm", algorithm,
+                                           "--set", "learner.min_updates=100"))
+    watch = Watch(train_endpoint(run_dir, train, 30))
     try:
         assert train.wait(timeout=150) == 0, procs.log("train")[-3000:]
         watch.poll()
     finally:
         watch.close()
     s = json.loads((run_dir / "summary.json").read_text())
-    assert s["updates"] > 0 and s["policy_version"] == s["updates"]
+    assert s["updates"] >= 100 and s["policy_version"] == s["updates"]
     rows = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
     # metrics.jsonl writes a non-finite loss as null: every interval with updates must have a real one
     trained = [r for r in rows if r["charts/updates_per_s"] > 0]

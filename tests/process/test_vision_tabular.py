@@ -10,19 +10,19 @@ import numpy as np
 import pytest
 import torch
 
-from helpers import Procs, endpoint, lookout_cmd
+from helpers import Group, lookout_cmd, train_endpoint
 from lookout.envs.vision_nav import Recognizer
 from lookout import checkpoint
 from lookout.experiments.eval_vision_nav import train_settings
 from lookout import codec, keys
 from lookout.messages import ActorStats, WeightsUpdate
-from lookout.supervisor import wait_for_port
 from lookout.transport import Inbox, ZenohBus
 
 pytestmark = pytest.mark.timeout(150)
 
 RUN = "vision-tabular"
 MAX = 1 << 26
+MIN_UPDATES = 100
 
 
 def tiny_recognizer(path) -> None:
@@ -37,8 +37,7 @@ def test_tabular_q_weights_reach_the_actors(tmp_path):
     torch.set_num_threads(1)
     rec = tmp_path / "rec.npz"
     tiny_recognizer(rec)
-    procs = Procs(tmp_path / "logs")
-    ep = endpoint()
+    procs = Group(tmp_path / "logs")
     run_dir = tmp_path / "run"
     bus = None
     try:
@@ -46,10 +45,14 @@ def test_tabular_q_weights_reach_the_actors(tmp_path):
                 for x in ("--set", s)]
         sets += ["--set", "actor.num_actors=2", "--set", "run.stats_interval_s=0.5",
                  "--set", "learner.checkpoint_interval_s=1", "--set", "learner.keep_checkpoints=1000"]
-        train = procs.start("train", lookout_cmd("train", "--run-dir", str(run_dir), "--router", ep, "--run-name", RUN,
-                                                 "--env-steps", "1200", "--seed", "0", "--actors", "2", *sets))
-        wait_for_port(ep, 30)
-        bus = ZenohBus(ep, 20)
+        # not on speed: the throttle makes the run >= 4 s (checkpoints at 1, 2, 3 s and the final
+        # one) and holds the learner to <= 75 updates/s (32-transition batches at 8 samples per
+        # insert), so the first checkpoint has fewer than MIN_UPDATES, which the run waits for
+        sets += ["--set", "actor.max_steps_per_s=150", "--set", f"learner.min_updates={MIN_UPDATES}"]
+        train = procs.start("train", lookout_cmd("train", "--run-dir", str(run_dir), "--router", "tcp/127.0.0.1:0",
+                                                 "--run-name", RUN, "--env-steps", "1200", "--seed", "0",
+                                                 "--actors", "2", *sets))
+        bus = ZenohBus(train_endpoint(run_dir, train, 30), 20)
         weights_in, stats_in = Inbox(), Inbox()
         bus.subscribe(keys.weights(RUN), weights_in)
         bus.subscribe(keys.actor_stats(RUN), stats_in)
@@ -63,7 +66,7 @@ def test_tabular_q_weights_reach_the_actors(tmp_path):
         procs.close()
 
     # the learner published Q-tables: one (7 states x 5 actions) tensor, and it moved
-    assert len(updates) > 5
+    assert len(updates) > 5  # published every update (learner.publish_interval=1), >= MIN_UPDATES of them
     assert all(set(u.tensors) == {"q"} and u.tensors["q"].shape == (7, 5) and u.algorithm == "tabular_q"
                for u in updates)
     assert np.abs(updates[-1].tensors["q"]).sum() > 0
@@ -86,4 +89,4 @@ def test_tabular_q_weights_reach_the_actors(tmp_path):
     kept = checkpoint.complete(run_dir)
     assert len(kept) >= 2 and kept[-1] == checkpoint.latest(run_dir)
     counts = [checkpoint.load_state(c)["counters"]["updates"] for c in kept]
-    assert counts == sorted(counts) and counts[0] < counts[-1]
+    assert counts == sorted(counts) and counts[0] < MIN_UPDATES <= counts[-1]
