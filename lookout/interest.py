@@ -1,0 +1,265 @@
+"""Visual interestingness with a memory that loses interest (Wang et al., ECCV 2020, "Visual
+Memorability for Robotic Interestingness via Unsupervised Online Learning"; the memory half of
+Ali et al.'s memorability paper, docs/interestingness.md).
+
+Three stages:
+
+- **long-term**: a small conv autoencoder; its encoder turns an RGB frame into a feature map
+  (C, H, W) (:class:`ConvAutoencoder`, trained by :func:`train_autoencoder`);
+- **short-term**: the :class:`VisualMemory` written with the codes of event-free frames
+  (:meth:`InterestModel.short_term`);
+- **online**: each new frame is read *then* written (:meth:`InterestModel.online`), so a scene
+  that stays becomes familiar and stops being interesting.
+
+Torch only, so the robot process (lookout.deploy.interest), ``lookout prepare`` and the eval all
+use the same code.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+#: similarities are clamped this far inside [-1, 1] so tan(pi/2 s) stays finite (tan(pi/2 (1 - 1e-6))
+#: ~ 6e5: the best-matching cube still takes all of the softmax)
+_SIM_EPS = 1e-6
+_NORM_EPS = 1e-8
+
+
+def _tan_weights(sim: torch.Tensor, gamma: float) -> torch.Tensor:
+    """softmax(gamma * tan(pi/2 * s)) over the last dim: tan stretches similarities near 1, so a
+    near-copy dominates the weights while dissimilar cubes share what is left."""
+    s = sim.clamp(-1 + _SIM_EPS, 1 - _SIM_EPS)
+    return torch.softmax(gamma * torch.tan(0.5 * math.pi * s), dim=-1)
+
+
+def circular_similarity(key: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
+    """Normalised circular cross-correlation of ``key`` (C, H, W) with each cube of ``memory``
+    (N, C, H, W) over every 2-D shift, by FFT: ``out[i, s] = sum_x key[x] M_i[x + s] / (|key| |M_i|)``,
+    clamped to [-1, 1]. A cube that is ``key`` rolled by s (``torch.roll(key, s)``) scores 1 at s."""
+    h, w = key.shape[-2:]
+    k = torch.fft.rfftn(key, dim=(-2, -1))
+    m = torch.fft.rfftn(memory, dim=(-2, -1))
+    g = torch.fft.irfftn(torch.conj(k).unsqueeze(0) * m, s=(h, w), dim=(-2, -1)).sum(dim=1)
+    norm = key.norm() * memory.flatten(1).norm(dim=1)
+    return (g / norm.clamp_min(_NORM_EPS).view(-1, 1, 1)).clamp(-1.0, 1.0)
+
+
+def cosine_to_cubes(key: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
+    """Cosine similarity of the flattened key with each flattened cube, (N,)."""
+    return F.cosine_similarity(memory.flatten(1), key.flatten().unsqueeze(0), dim=1, eps=_NORM_EPS)
+
+
+def map_interest(code: torch.Tensor, read: torch.Tensor) -> float:
+    """1 - cos(code, read) per map position (cosine over channels), averaged over the map. A position
+    where both are zero (ReLU codes often are) counts as the same (cos 1), where one is, as unlike."""
+    cos = F.cosine_similarity(code, read, dim=0, eps=_NORM_EPS)
+    both_zero = (code.norm(dim=0) < 1e-6) & (read.norm(dim=0) < 1e-6)
+    return float((1.0 - torch.where(both_zero, torch.ones_like(cos), cos)).mean())
+
+
+class VisualMemory:
+    """N cubes (C, H, W). ``read`` is translation invariant (the best circular shift of each cube by
+    FFT, unless ``translation`` is off: plain cosine, no shift); ``write`` blends the key into the
+    cubes that resemble it, damped by how much each cube was used (unless ``usage`` is off)."""
+
+    def __init__(self, n: int, c: int, h: int, w: int, *, gamma_r: float = 5.0, gamma_w: float = 5.0,
+                 usage: bool = True, translation: bool = True, seed: int = 0):
+        if min(n, c, h, w) < 1:
+            raise ValueError("memory dims must be >= 1")
+        self.n, self.c, self.h, self.w = n, c, h, w
+        self.gamma_r, self.gamma_w = gamma_r, gamma_w
+        self.use_usage, self.translation = usage, translation
+        gen = torch.Generator().manual_seed(seed)
+        # small random cubes (the anchor's kaiming-uniform start): an empty memory finds nothing familiar
+        self.memory = (torch.rand(n, c, h, w, generator=gen) * 2 - 1) * math.sqrt(6.0 / (c * h * w))
+        self.usage = torch.zeros(n)
+
+    def clone(self) -> VisualMemory:
+        return copy.deepcopy(self)
+
+    def address(self, key: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(read weights (N,), best similarity per cube (N,), its shift (N, 2) as (dy, dx))."""
+        if self.translation:
+            g = circular_similarity(key, self.memory)
+            best, idx = g.flatten(1).max(dim=1)
+            shifts = torch.stack((idx // self.w, idx % self.w), dim=1)
+        else:
+            best = cosine_to_cubes(key, self.memory)
+            shifts = torch.zeros(self.n, 2, dtype=torch.long)
+        return _tan_weights(best, self.gamma_r), best, shifts
+
+    def read(self, key: torch.Tensor) -> torch.Tensor:
+        """sum_i w_i roll(M_i, -shift_i): each cube moved onto the key, blended by the read weights."""
+        w, _, shifts = self.address(key)
+        if not self.translation:
+            return torch.einsum("n,nchw->chw", w, self.memory)
+        out = torch.zeros_like(key)
+        # only the cubes that carry weight are rolled: the softmax of tan puts ~all of it on a few
+        for i in torch.nonzero(w > 1e-6).flatten().tolist():
+            dy, dx = int(shifts[i, 0]), int(shifts[i, 1])
+            out += w[i] * torch.roll(self.memory[i], shifts=(-dy, -dx), dims=(-2, -1))
+        return out
+
+    def write_weights(self, key: torch.Tensor) -> torch.Tensor:
+        """The write weights of ``key`` after usage damping (without changing the memory)."""
+        w = _tan_weights(cosine_to_cubes(key, self.memory), self.gamma_w)
+        if self.use_usage:
+            # a cube already used a lot takes less of a key that it is not the best match for, so
+            # one long scene does not overwrite everything the memory holds
+            damp = w < self.usage
+            w = torch.where(damp, w * (1.0 - self.usage), w)
+            w = w / w.sum().clamp_min(_NORM_EPS)
+        return w
+
+    def write(self, key: torch.Tensor) -> torch.Tensor:
+        """M <- (1 - w) M + w key; usage <- w + (1 - w) usage. Returns the weights used."""
+        w = self.write_weights(key)
+        if self.use_usage:
+            self.usage = w + (1.0 - w) * self.usage
+        wv = w.view(-1, 1, 1, 1)
+        self.memory = (1.0 - wv) * self.memory + wv * key.unsqueeze(0)
+        return w
+
+    def interest(self, key: torch.Tensor) -> float:
+        return map_interest(key, self.read(key))
+
+
+class ConvAutoencoder(nn.Module):
+    """RGB (3, 96, 96) in [0, 1] -> code (C, 12, 12) -> reconstruction. ReLU codes, so the cosine of
+    two codes is in [0, 1] and the interest in [0, 1]."""
+
+    def __init__(self, channels: int = 32, width: int = 32):
+        super().__init__()
+        self.channels, self.width = channels, width
+        self.encoder = nn.Sequential(
+            nn.Conv2d(3, width, 4, 2, 1), nn.ReLU(),
+            nn.Conv2d(width, width, 4, 2, 1), nn.ReLU(),
+            nn.Conv2d(width, channels, 4, 2, 1), nn.ReLU())
+        self.decoder = nn.Sequential(
+            nn.ConvTranspose2d(channels, width, 4, 2, 1), nn.ReLU(),
+            nn.ConvTranspose2d(width, width, 4, 2, 1), nn.ReLU(),
+            nn.ConvTranspose2d(width, 3, 4, 2, 1), nn.Sigmoid())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.decoder(self.encoder(x))
+
+
+def to_tensor(frames: np.ndarray) -> torch.Tensor:
+    """uint8 (B, H, W, 3) or (H, W, 3) -> float (B, 3, H, W) in [0, 1]."""
+    a = np.asarray(frames)
+    if a.ndim == 3:
+        a = a[None]
+    if a.dtype != np.uint8 or a.ndim != 4 or a.shape[-1] != 3:
+        raise ValueError(f"frames must be uint8 (B, H, W, 3), got {a.dtype} {a.shape}")
+    return torch.from_numpy(np.ascontiguousarray(a)).permute(0, 3, 1, 2).float() / 255.0
+
+
+FRAME_SIZE = 96  # frames are encoded at 96 x 96 (the tunnels renderer's size; the robot process resizes)
+_AE_FORMAT = "lookout-interest-autoencoder-1"
+
+
+def train_autoencoder(frames: np.ndarray, *, steps: int = 1500, batch: int = 32, lr: float = 2e-3,
+                      seed: int = 0, channels: int = 32) -> tuple[ConvAutoencoder, dict]:
+    """Train the long-term stage on uint8 (B, 96, 96, 3) frames (MSE reconstruction)."""
+    torch.manual_seed(seed)
+    model = ConvAutoencoder(channels)
+    x = to_tensor(frames)
+    n_val = max(1, len(x) // 10)
+    xv, xt = x[:n_val], x[n_val:]
+    gen = torch.Generator().manual_seed(seed)
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    for _ in range(steps):
+        i = torch.randint(0, len(xt), (batch,), generator=gen)
+        loss = F.mse_loss(model(xt[i]), xt[i])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    model.eval()
+    with torch.no_grad():
+        val = float(F.mse_loss(model(xv), xv))
+    return model, {"val_mse": val, "train_frames": len(xt), "steps": steps}
+
+
+def save_autoencoder(model: ConvAutoencoder, path: str | Path) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    torch.save({"format": _AE_FORMAT, "channels": model.channels, "width": model.width,
+                "state_dict": model.state_dict()}, tmp)
+    tmp.replace(path)  # atomic: a reader never sees half a file
+
+
+def load_autoencoder(path: str | Path) -> ConvAutoencoder:
+    """A saved autoencoder, validated: the format tag, the sizes and every tensor's shape."""
+    blob = torch.load(Path(path), weights_only=True, map_location="cpu")
+    if not isinstance(blob, dict) or blob.get("format") != _AE_FORMAT:
+        raise ValueError(f"{path}: not a Lookout interest autoencoder")
+    ch, width = blob.get("channels"), blob.get("width")
+    if not (isinstance(ch, int) and isinstance(width, int) and 1 <= ch <= 256 and 1 <= width <= 256):
+        raise ValueError(f"{path}: bad autoencoder sizes {ch!r}, {width!r}")
+    model = ConvAutoencoder(ch, width)
+    model.load_state_dict(blob["state_dict"], strict=True)  # raises on a missing key or a wrong shape
+    for t in model.state_dict().values():
+        if not torch.isfinite(t).all():
+            raise ValueError(f"{path}: non-finite weights")
+    model.eval()
+    return model
+
+
+@dataclass
+class InterestOptions:
+    memory_size: int = 100
+    gamma_r: float = 5.0
+    gamma_w: float = 5.0
+    usage: bool = True
+    translation: bool = True
+    online_write: bool = True
+    seed: int = 0
+
+
+class InterestModel:
+    """Encoder + memory: ``short_term(frames)`` writes event-free frames, ``online(frame)`` scores a
+    new frame (read, then write unless ``online_write`` is off)."""
+
+    def __init__(self, autoencoder: ConvAutoencoder, options: InterestOptions | None = None):
+        self.ae = autoencoder.eval()
+        self.opt = options or InterestOptions()
+        c = autoencoder.channels
+        s = FRAME_SIZE // 8
+        o = self.opt
+        self.memory = VisualMemory(o.memory_size, c, s, s, gamma_r=o.gamma_r, gamma_w=o.gamma_w,
+                                   usage=o.usage, translation=o.translation, seed=o.seed)
+
+    @torch.no_grad()
+    def encode(self, frames: np.ndarray, batch: int = 256) -> torch.Tensor:
+        """uint8 (B, 96, 96, 3) -> codes (B, C, 12, 12)."""
+        x = to_tensor(frames)
+        return torch.cat([self.ae.encoder(x[i:i + batch]) for i in range(0, len(x), batch)])
+
+    def short_term(self, frames: np.ndarray | None = None, codes: torch.Tensor | None = None) -> None:
+        for code in (self.encode(frames) if codes is None else codes):
+            self.memory.write(code)
+
+    def online_code(self, code: torch.Tensor) -> float:
+        level = self.memory.interest(code)
+        if self.opt.online_write:
+            self.memory.write(code)
+        return level
+
+    def online(self, frame: np.ndarray) -> float:
+        """The interest of one uint8 (96, 96, 3) frame, then (online_write) remembered."""
+        return self.online_code(self.encode(frame)[0])
+
+    def mark_uninteresting(self, code: torch.Tensor, times: int = 1) -> None:
+        """Write a feature map someone else has seen enough of (the fleet channel)."""
+        for _ in range(times):
+            self.memory.write(code)

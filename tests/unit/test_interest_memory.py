@@ -1,0 +1,118 @@
+"""The visual memory of lookout.interest: translation-invariant read by FFT, write with usage damping,
+and losing interest under repeated writes."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from lookout.interest import (
+    ConvAutoencoder,
+    InterestModel,
+    InterestOptions,
+    VisualMemory,
+    circular_similarity,
+    load_autoencoder,
+    save_autoencoder,
+)
+
+
+def _mem(**kw) -> VisualMemory:
+    return VisualMemory(8, 4, 6, 7, seed=1, **kw)
+
+
+def test_translated_copy_reads_back_with_similarity_one_and_its_shift():
+    m = _mem(usage=False)
+    cube = torch.randn(4, 6, 7, generator=torch.Generator().manual_seed(3))
+    m.memory[5] = cube
+    key = torch.roll(cube, shifts=(2, -3), dims=(-2, -1))
+    w, best, shifts = m.address(key)
+    assert math.isclose(float(best[5]), 1.0, abs_tol=1e-5)
+    # M_5 = roll(key, (-2, 3)), so the best shift of cube 5 is (-2, 3) mod (6, 7)
+    assert shifts[5].tolist() == [(-2) % 6, 3 % 7]
+    assert int(w.argmax()) == 5
+    read = m.read(key)
+    assert torch.allclose(read, key, atol=1e-4)
+
+
+def test_read_weights_sum_to_one():
+    m = _mem()
+    for seed in range(3):
+        key = torch.randn(4, 6, 7, generator=torch.Generator().manual_seed(seed))
+        for translation in (True, False):
+            m.translation = translation
+            w, _, _ = m.address(key)
+            assert math.isclose(float(w.sum()), 1.0, rel_tol=1e-5)
+            assert (w >= 0).all()
+
+
+def test_fft_similarity_equals_brute_force_circular_correlation():
+    gen = torch.Generator().manual_seed(0)
+    key = torch.randn(3, 5, 6, generator=gen, dtype=torch.float64)
+    mem = torch.randn(4, 3, 5, 6, generator=gen, dtype=torch.float64)
+    g = circular_similarity(key, mem)
+    k, m = key.numpy(), mem.numpy()
+    for i in range(4):
+        for dy in range(5):
+            for dx in range(6):
+                # sum_x key[x] M_i[x + s]
+                brute = (k * np.roll(m[i], shift=(-dy, -dx), axis=(-2, -1))).sum()
+                brute /= np.linalg.norm(k) * np.linalg.norm(m[i])
+                assert math.isclose(float(g[i, dy, dx]), float(np.clip(brute, -1, 1)), abs_tol=1e-9)
+
+
+def test_usage_damping_equals_a_hand_computation():
+    m = VisualMemory(3, 1, 2, 2, gamma_w=5.0, seed=0)
+    m.memory = torch.tensor([[[[1.0, 0.0], [0.0, 0.0]]], [[[0.0, 1.0], [0.0, 0.0]]], [[[0.0, 0.0], [1.0, 1.0]]]])
+    m.usage = torch.tensor([0.9, 0.0, 0.5])
+    key = torch.tensor([[[0.0, 1.0], [0.2, 0.0]]])
+    # by hand: cosines of the key with each cube, softmax(5 tan(pi/2 c)), damping where w < usage
+    kn = math.sqrt(1.0 + 0.04)
+    c = [0.0, 1.0 / kn, 0.2 / (kn * math.sqrt(2))]
+    logits = [5 * math.tan(math.pi / 2 * min(ci, 1 - 1e-6)) for ci in c]
+    mx = max(logits)
+    e = [math.exp(x - mx) for x in logits]
+    w = [x / sum(e) for x in e]
+    u = [0.9, 0.0, 0.5]
+    damped = [wi * (1 - ui) if wi < ui else wi for wi, ui in zip(w, u)]
+    damped = [d / sum(damped) for d in damped]
+    mem0 = m.memory.clone()
+    got = m.write(key)
+    assert np.allclose(got.numpy(), damped, atol=1e-6)
+    assert np.allclose(m.usage.numpy(), [d + (1 - d) * ui for d, ui in zip(damped, u)], atol=1e-6)
+    want = [(1 - d) * mem0[i] + d * key for i, d in enumerate(damped)]
+    assert torch.allclose(m.memory, torch.stack(want), atol=1e-6)
+
+
+def test_repeated_writes_drive_a_keys_interest_to_about_zero():
+    gen = torch.Generator().manual_seed(4)
+    key = torch.relu(torch.randn(4, 6, 7, generator=gen))
+    for usage in (True, False):
+        m = _mem(usage=usage)
+        first = m.interest(key)
+        for _ in range(30):
+            m.write(key)
+        assert first > 0.3
+        assert m.interest(key) < 0.01, usage
+
+
+def test_online_loses_interest_in_a_frame_that_stays_and_autoencoder_round_trip(tmp_path):
+    torch.manual_seed(0)
+    ae = ConvAutoencoder(channels=8, width=8)
+    path = tmp_path / "ae.pt"
+    save_autoencoder(ae, path)
+    ae2 = load_autoencoder(path)
+    frame = np.random.default_rng(0).integers(0, 255, (96, 96, 3), dtype=np.uint8)
+    model = InterestModel(ae2, InterestOptions(memory_size=10))
+    levels = [model.online(frame) for _ in range(20)]
+    assert all(math.isfinite(v) for v in levels)
+    assert levels[-1] < 0.05 < levels[0]
+    frozen = InterestModel(ae2, InterestOptions(memory_size=10, online_write=False))
+    same = [frozen.online(frame) for _ in range(3)]
+    assert max(same) - min(same) < 1e-6
+    path.write_bytes(b"not a model")
+    with pytest.raises((ValueError, RuntimeError, OSError, EOFError)):
+        load_autoencoder(path)
