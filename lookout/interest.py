@@ -20,6 +20,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+import pickle
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -200,7 +201,10 @@ def save_autoencoder(model: ConvAutoencoder, path: str | Path) -> None:
 
 def load_autoencoder(path: str | Path) -> ConvAutoencoder:
     """A saved autoencoder, validated: the format tag, the sizes and every tensor's shape."""
-    blob = torch.load(Path(path), weights_only=True, map_location="cpu")
+    try:
+        blob = torch.load(Path(path), weights_only=True, map_location="cpu")
+    except (RuntimeError, EOFError, pickle.UnpicklingError) as e:
+        raise ValueError(f"{path}: unreadable autoencoder file ({type(e).__name__})") from None
     if not isinstance(blob, dict) or blob.get("format") != _AE_FORMAT:
         raise ValueError(f"{path}: not a Lookout interest autoencoder")
     ch, width = blob.get("channels"), blob.get("width")

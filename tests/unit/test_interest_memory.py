@@ -114,5 +114,5 @@ def test_online_loses_interest_in_a_frame_that_stays_and_autoencoder_round_trip(
     same = [frozen.online(frame) for _ in range(3)]
     assert max(same) - min(same) < 1e-6
     path.write_bytes(b"not a model")
-    with pytest.raises((ValueError, RuntimeError, OSError, EOFError)):
+    with pytest.raises(ValueError):
         load_autoencoder(path)
