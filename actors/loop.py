@@ -47,7 +47,7 @@ class Actor:
         run, E = cfg.run.name, cfg.actor.envs_per_actor
 
         # --- environments and exploration ---
-        self.envs = [make_env(cfg.env, cfg.robot) for _ in range(E)]
+        self.envs = [make_env(cfg) for _ in range(E)]
         self.obs_shape = tuple(self.envs[0].observation_space.shape)
         self.num_actions = int(self.envs[0].action_space.n)
         slots = apex_epsilons(max(cfg.actor.num_actors, actor_id + 1) * E, cfg.actor.eps_base, cfg.actor.eps_alpha)

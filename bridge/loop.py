@@ -136,19 +136,14 @@ def run(cfg: Config, can_bus: can.BusABC, zbus: Bus, stop: threading.Event, robo
 
 
 def main(argv: Sequence[str]) -> int:
-    from lookout.flags import parse_config, setup_logging
+    from lookout.flags import add_shortcut, parse_config, setup_logging
     from lookout.transport import ZenohBus
 
     def extra(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--robot-id", help="robot.robot_id: the <id> in robot/<id>/... keys")
-        p.add_argument("--can-interface", help="bridge.can_interface (socketcan | slcan | virtual)")
-        p.add_argument("--can-channel", help="bridge.can_channel (can0, /dev/ttyACM0, a pty path)")
+        add_shortcut(p, "--can-interface", "bridge.can_interface", "(socketcan | slcan | virtual)")
+        add_shortcut(p, "--can-channel", "bridge.can_channel", "(can0, /dev/ttyACM0, a pty path)")
 
-    args, cfg = parse_config("bridge", argv, extra)
-    for attr, dotted in (("robot_id", "robot.robot_id"), ("can_interface", "bridge.can_interface"),
-                         ("can_channel", "bridge.can_channel")):
-        if getattr(args, attr) is not None:
-            cfg = cfg.replace(**{dotted: getattr(args, attr)})
+    _, cfg = parse_config("bridge", argv, extra)
     try:
         check_config(cfg)
     except ConfigError as e:

@@ -75,7 +75,6 @@ def to_rgb(bgr: np.ndarray, width: int, height: int) -> np.ndarray:
 
 def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", help="V4L2 device, video file or image folder (default: deploy.camera_device)")
-    p.add_argument("--robot-id", help="the <id> in robot/<id>/... (default: robot.robot_id)")
     p.add_argument("--fps", type=float, default=0.0, help="frames per second (default: robot.camera_rate_hz)")
     p.add_argument("--loop", action="store_true", help="replay a video file or image folder forever")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0 = until done)")
@@ -88,7 +87,7 @@ def main(argv: Sequence[str]) -> int:
     setup_logging("camera")
     dc = cfg.deploy
     device = args.device or dc.camera_device
-    robot_id = args.robot_id or cfg.robot.robot_id
+    robot_id = cfg.robot.robot_id  # --robot-id: the shared shortcut
     width, height = dc.camera_width or cfg.env.width, dc.camera_height or cfg.env.height
     period = 1.0 / (args.fps or cfg.robot.camera_rate_hz)
     log.info("camera %s -> robot %s rgb %dx%d at %.1f Hz", device, robot_id, width, height, 1 / period)

@@ -84,7 +84,7 @@ def task_layout(cfg: Config) -> tuple[S.ObsLayout, dict[str, Any]]:
     if cfg.env.task not in classes:
         raise ValueError(f"export: task {cfg.env.task!r} does not run on the robot; robot tasks: {', '.join(classes)}")
     cls = classes[cfg.env.task]
-    obs = S.ObsLayout(S.parse_channels(cfg.env.obs_channels, cls.default_channels), cfg.env.height, cfg.env.width)
+    obs = S.ObsLayout(S.parse_channels(cfg.nav.obs_channels, cls.default_channels), cfg.env.height, cfg.env.width)
     head = {"pan": 0.0, "tilt": float(cls.camera_tilt_rad)}
     if cfg.env.task == "line_tracking":
         action = {"mode": "absolute", "num_actions": len(S.LINE_ACTIONS_DEG_S), "head": head,
@@ -156,7 +156,7 @@ def export_bundle(cfg: Config, policy: nn.Module, policy_version: int, out: str 
 
         # --- manifest ---
         dc = cfg.deploy
-        control_rate = dc.control_rate_hz or 1.0 / cfg.env.control_period_s
+        control_rate = dc.control_rate_hz or 1.0 / cfg.nav.control_period_s
         files = [B.POLICY_TS, B.CONFIG] + ([] if onnx_skipped else [B.POLICY_ONNX])
         manifest = {
             "format": B.FORMAT, "format_version": B.FORMAT_VERSION,

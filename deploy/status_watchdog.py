@@ -34,13 +34,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     split = argv.index("--")
     p = argparse.ArgumentParser(prog="python -m lookout.deploy.status_watchdog")
-    p.add_argument("--robot-id", help="the <id> in robot/<id>/bridge/status (default: robot.robot_id)")
     p.add_argument("--max-age", type=float, default=2.0, help="a status older than this does not count")
     add_config_args(p)
     args = p.parse_args(argv[:split])
     cfg = config_from_args(args)
     setup_logging("status-watchdog")
-    robot_id = args.robot_id or cfg.robot.robot_id
+    robot_id = cfg.robot.robot_id  # --robot-id: the shared shortcut
 
     # the child first: no fork after the Zenoh session is open
     child = subprocess.Popen(argv[split + 1:])

@@ -23,7 +23,7 @@ import numpy as np
 from lookout.envs import spaces as S
 from lookout.envs.layouts import CorridorLayout, LineLayout, corridor_layout, line_layout
 from lookout.envs.robot import CameraSpec, Frame, RobotSim
-from lookout.config import EnvConfig, RobotConfig
+from lookout.config import Config
 
 
 class NavEnv(gym.Env):
@@ -36,19 +36,20 @@ class NavEnv(gym.Env):
     camera_tilt_rad: float = 0.0
     num_actions: int = 1
 
-    def __init__(self, cfg: EnvConfig | None = None, robot: RobotConfig | None = None):
-        self.cfg = cfg = cfg or EnvConfig()
-        self.rc = robot or RobotConfig()
-        if cfg.layout not in ("train", "eval"):
-            raise ValueError(f"env.layout must be 'train' or 'eval', got {cfg.layout!r}")
-        self.layout_kind = cfg.layout
-        self.obs_layout = S.ObsLayout(S.parse_channels(cfg.obs_channels, self.default_channels), cfg.height, cfg.width)
+    def __init__(self, cfg: Config | None = None):
+        cfg = cfg or Config()
+        self.cfg, self.nav, self.rc = cfg.env, cfg.nav, cfg.robot  # camera and physics, the task's own, the robot
+        e, nav = cfg.env, cfg.nav
+        if nav.layout not in ("train", "eval"):
+            raise ValueError(f"nav.layout must be 'train' or 'eval', got {nav.layout!r}")
+        self.layout_kind = nav.layout
+        self.obs_layout = S.ObsLayout(S.parse_channels(nav.obs_channels, self.default_channels), e.height, e.width)
         self.observation_space = gym.spaces.Box(0, 255, self.obs_layout.shape, np.uint8)
         self.action_space = gym.spaces.Discrete(self.num_actions)
-        self.max_steps = cfg.nav_episode_steps or self.default_episode_steps
-        self.period = cfg.control_period_s
-        self.sim = RobotSim(self.rc, CameraSpec(cfg.width, cfg.height, cfg.fov_deg),
-                            CameraSpec(cfg.width, cfg.height, cfg.thermal_fov_deg), physics_hz=cfg.physics_hz)
+        self.max_steps = e.episode_steps or self.default_episode_steps
+        self.period = nav.control_period_s
+        self.sim = RobotSim(self.rc, CameraSpec(e.width, e.height, e.fov_deg),
+                            CameraSpec(e.width, e.height, e.thermal_fov_deg), physics_hz=e.physics_hz)
         self._rng = np.random.default_rng()
         self._seed = 0
         self.t = 0
@@ -176,7 +177,7 @@ class ObstacleAvoidanceEnv(NavEnv):
     speed_range_mps: tuple[float, float] = S.OBSTACLE_SPEED_RANGE_MPS  # vision_obstacle raises the floor
 
     def _build(self, seed: int) -> None:
-        self.corridor: CorridorLayout = corridor_layout(seed, self.layout_kind, self.cfg.corridor_min_corner_deg)
+        self.corridor: CorridorLayout = corridor_layout(seed, self.layout_kind, self.nav.corridor_min_corner_deg)
         self.sim.reset(self.corridor.start_pose, pan=0.0, tilt=self.camera_tilt_rad)
         self.bodies = self.corridor.spawn(self.sim)
         b = self.bodies

@@ -2,29 +2,29 @@
 features -> the neural environment recognizer -> a discrete state for tabular Q-learning.
 
 - ``vision_line`` wraps :class:`lookout.envs.tasks.LineTrackingEnv`: the state is the recognizer's output
-  (the angular velocity a teleoperator would command, in [-1, 1]) in ``env.vision_line_states``
+  (the angular velocity a teleoperator would command, in [-1, 1]) in ``vision.line_states``
   (7) equal bins; observation uint8 (1, 1, 1) = [state]; the 5 yaw-rate actions and the task's
   rewards (+1 / -10).
 - ``vision_obstacle`` wraps :class:`lookout.envs.tasks.ObstacleAvoidanceEnv`: visual state = recognizer
-  output in ``env.vision_visual_states`` (5) bins, velocity state = the current speed 0..1 m/s
-  in 0.2 m/s steps (``env.vision_speed_states`` = 6); observation uint8 (2, 1, 1) =
+  output in ``vision.visual_states`` (5) bins, velocity state = the current speed 0..1 m/s
+  in 0.2 m/s steps (``vision.speed_states`` = 6); observation uint8 (2, 1, 1) =
   [visual, velocity]; the 9 actions and the task's reward.
 
-The camera renders at ``env.vision_width`` x ``env.vision_height`` (80 x 40) and is resized to
+The camera renders at ``vision.width`` x ``vision.height`` (80 x 40) and is resized to
 40 x 30 by :mod:`lookout.envs.vision_features`. ``vision_obstacle`` looks through a wide-angle camera
-(``env.vision_obstacle_fov_deg`` 90, pitched ``env.vision_obstacle_tilt_deg`` -30): the
+(``vision.obstacle_fov_deg`` 90, pitched ``vision.obstacle_tilt_deg`` -30): the
 recognizer sees one frame, so what it must react to has to be in that frame. Measured with the
 visual teleoperator steering from the current frame only (20 unseen corridors): 0.15 of them
 finished through the obstacle task's own 60-degree camera pitched -20, 0.80 at 90 / -30 and 1.00
 at 120 / -30; with the 90-degree camera the recognizer explained 0.61 of the teleoperator's
 command variance on held-out corridors (0.33 at 120 / -30), and the Q-table on its state did best
 (``lookout eval vision-nav`` measures it). Its speed never drops below
-``env.vision_obstacle_min_speed_mps`` (0.2 m/s): under the paper's reward a stopped robot pays
+``vision.obstacle_min_speed_mps`` (0.2 m/s): under the paper's reward a stopped robot pays
 -0.5 a step and is truncated, not terminated, so with gamma 0.98 standing by a wall is worth
 -25 and never risks the -100 of a collision, and tabular Q learned to stop (measured with
 the 90-degree camera, recognizer state, 60000 steps: training success over the last third of the
 episodes 0.08 with the floor at 0, 0.63 at 0.2 m/s). The recognizer (a 10-5 MLP, trained by
-:mod:`lookout.experiments.recognizer_training`) is a numpy forward pass loaded from ``env.vision_recognizer``; it is
+:mod:`lookout.experiments.recognizer_training`) is a numpy forward pass loaded from ``vision.recognizer``; it is
 loaded at the first ``reset`` so ``env_spec`` needs no file.
 """
 
@@ -41,7 +41,7 @@ import gymnasium as gym
 import numpy as np
 
 from lookout.envs import vision_features as vf
-from lookout.config import EnvConfig, RobotConfig
+from lookout.config import Config
 
 BASE_TASK = {"vision_line": "line_tracking", "vision_obstacle": "obstacle_avoidance"}
 SPEED_STEP_MPS = 0.2
@@ -118,10 +118,10 @@ def speed_state(speed_mps: float, n: int) -> int:
 
 # --- the env ---
 
-def make_base_env(vision_task: str, cfg: EnvConfig, robot: RobotConfig | None = None, **changes: Any):
-    """The robot task under a vision task, with the vision camera (gray, ``vision_width`` x
-    ``vision_height``; obstacles: the wide-angle camera and its pitch). ``changes`` replace
-    further ``EnvConfig`` fields (e.g. ``layout``)."""
+def make_base_env(vision_task: str, cfg: Config, **changes: Any):
+    """The robot task under a vision task, with the vision camera (gray, ``vision.width`` x
+    ``vision.height``; obstacles: the wide-angle camera and its pitch). ``changes`` are further
+    ``section.field`` overrides (e.g. ``{"nav.layout": "eval"}``)."""
     import math
 
     from lookout.envs.tasks import LineTrackingEnv, ObstacleAvoidanceEnv
@@ -130,44 +130,47 @@ def make_base_env(vision_task: str, cfg: EnvConfig, robot: RobotConfig | None = 
         raise ValueError(f"vision task must be one of {sorted(BASE_TASK)}, got {vision_task!r}")
     obstacle = vision_task == "vision_obstacle"
     top = ObstacleAvoidanceEnv.speed_range_mps[1]
-    if obstacle and not 0.0 <= cfg.vision_obstacle_min_speed_mps <= top:
-        raise ValueError(f"env.vision_obstacle_min_speed_mps must be in [0, {top}], got {cfg.vision_obstacle_min_speed_mps}")
-    base_cfg = dataclasses.replace(cfg, width=cfg.vision_width, height=cfg.vision_height, obs_channels="gray",
-                                   fov_deg=cfg.vision_obstacle_fov_deg if obstacle else cfg.fov_deg, **changes)
-    env = (ObstacleAvoidanceEnv if obstacle else LineTrackingEnv)(base_cfg, robot)
+    v = cfg.vision
+    if obstacle and not 0.0 <= v.obstacle_min_speed_mps <= top:
+        raise ValueError(f"vision.obstacle_min_speed_mps must be in [0, {top}], got {v.obstacle_min_speed_mps}")
+    base_cfg = cfg.replace(**{"env.width": v.width, "env.height": v.height, "nav.obs_channels": "gray",
+                              "env.fov_deg": v.obstacle_fov_deg if obstacle else cfg.env.fov_deg, **changes})
+    env = (ObstacleAvoidanceEnv if obstacle else LineTrackingEnv)(base_cfg)
     if obstacle:
-        env.camera_tilt_rad = math.radians(cfg.vision_obstacle_tilt_deg)  # used from the next reset on
+        env.camera_tilt_rad = math.radians(v.obstacle_tilt_deg)  # used from the next reset on
         lo, hi = env.speed_range_mps
-        env.speed_range_mps = (max(lo, cfg.vision_obstacle_min_speed_mps), hi)
+        env.speed_range_mps = (max(lo, v.obstacle_min_speed_mps), hi)
     return env
 
 
 class VisionNavEnv(gym.Wrapper):
     """A robot task whose observation is the discretized recognizer state, uint8 (C, 1, 1)."""
 
-    def __init__(self, task: str, cfg: EnvConfig | None = None, robot: RobotConfig | None = None):
-        self.cfg = cfg = cfg or EnvConfig()
+    def __init__(self, task: str, cfg: Config | None = None):
+        cfg = cfg or Config()
+        self.cfg = cfg
         self.vision_task = task
-        base = make_base_env(task, cfg, robot)
+        base = make_base_env(task, cfg)
         super().__init__(base)
+        v = cfg.vision
         if task == "vision_line":
-            self.state_dims: tuple[int, ...] = (cfg.vision_line_states,)
+            self.state_dims: tuple[int, ...] = (v.line_states,)
         else:
-            self.state_dims = (cfg.vision_visual_states, cfg.vision_speed_states)
+            self.state_dims = (v.visual_states, v.speed_states)
         if max(self.state_dims) > 256:
             raise ValueError(f"{task}: at most 256 states per channel (uint8), got {self.state_dims}")
         self.observation_space = gym.spaces.Box(0, 255, (len(self.state_dims), 1, 1), np.uint8)
         self.action_space = base.action_space
-        self.recognizer_path = cfg.vision_recognizer or default_recognizer_path(task)
+        self.recognizer_path = v.recognizer or default_recognizer_path(task)
         self.recognizer: Recognizer | None = None
-        self.episode_log = cfg.vision_episode_log
+        self.episode_log = v.episode_log
         self._steps, self._return, self._seed = 0, 0.0, None
 
     def _load(self) -> Recognizer:
         if self.recognizer is None:
             if not Path(self.recognizer_path).exists():
                 raise FileNotFoundError(f"{self.vision_task}: no recognizer at {self.recognizer_path}; train one with "
-                                        "`lookout eval vision-nav` (or set env.vision_recognizer)")
+                                        "`lookout eval vision-nav` (or set vision.recognizer)")
             self.recognizer = Recognizer.load(self.recognizer_path)
         return self.recognizer
 
@@ -201,7 +204,7 @@ class VisionNavEnv(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
     def log_episode(self, info: dict[str, Any]) -> None:
-        sim_s = self._steps * self.cfg.control_period_s
+        sim_s = self._steps * self.cfg.nav.control_period_s
         row = {"time": time.time(), "pid": os.getpid(), "task": self.vision_task, "seed": self._seed,
                "steps": self._steps, "sim_s": sim_s, "return": self._return,
                "reward_per_s": self._return / max(sim_s, 1e-9), "success": bool(info.get("success", False))}

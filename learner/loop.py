@@ -71,7 +71,7 @@ class Learner:
         self.stop = stop if stop is not None else StopFlag(install_signals=False)
         self.run_dir = Path(cfg.resolve_run_dir().run.run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        self.obs_shape, self.num_actions = env_spec(cfg.env)
+        self.obs_shape, self.num_actions = env_spec(cfg)
         c, h, w = self.obs_shape
         self.dims = {"C": c, "H": h, "W": w, "NUM_ACTIONS": self.num_actions}
         self.algo = make_algorithm(cfg, self.obs_shape, self.num_actions)

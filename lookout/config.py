@@ -3,8 +3,14 @@
 Every process parses the same :class:`Config` (CleanRL's ``Args``, Acme's per-agent config):
 defaults here, then a YAML file (``--config``), then environment variables
 (``LOOKOUT_<SECTION>__<FIELD>=value``, used by compose), then CLI flags (``--set
-section.field=value`` and the named shortcuts in ``cli.py``). Every field has a type, a default
-and a one-line doc. Unknown keys and values that do not parse are a :class:`ConfigError`.
+section.field=value`` and the named shortcuts, declared once in :mod:`lookout.flags`). Every field
+has a type, a default and a one-line doc. Unknown keys and values that do not parse are a
+:class:`ConfigError`.
+
+Sections: the shared ones (run, transport, env, net, actor, learner, robot, bridge, deploy), then
+one per task and one per algorithm, the ones in use selected by ``env.task`` (:data:`TASK_SECTIONS`:
+seek, nav, vision, victim) and ``learner.algorithm`` (:data:`ALGORITHM_SECTIONS`: trimmed, tabular,
+guided). Keys renamed by that split are in :data:`RENAMED`.
 """
 
 from __future__ import annotations
@@ -55,31 +61,51 @@ class TransportConfig:
 
 @dataclass
 class EnvConfig:
-    task: str = doc("victim_search", "task name in envs.registry (victim_search: the flagship, guided Q for a pan-tilt thermal camera; seek: pan a camera onto a red target, the fast spine task)")
+    """What every task shares: the task, the cameras and the physics. A task's own settings live in
+    its section (TASK_SECTIONS: seek, nav, vision, victim)."""
+
+    task: str = doc("victim_search", "the task: a name in envs.registry (victim_search: the flagship, guided Q for a pan-tilt thermal camera; seek: pan a camera onto a red target, the fast spine task; line_tracking, obstacle_avoidance, vision_line, vision_obstacle), 'module:callable' (your own make_env(cfg) -> env) or 'gym:<id>' (a registered Gymnasium id); the env contract: envs/registry.py, docs/user-envs.md")
     width: int = doc(48, "camera image width in pixels")
     height: int = doc(24, "camera image height in pixels")
     fov_deg: float = doc(60.0, "horizontal field of view of the camera")
-    episode_steps: int = doc(24, "steps per episode before truncation")
-    pan_step_deg: float = doc(15.0, "pan change per turn action (seek task)")
-    distractors: int = doc(2, "coloured decoy objects in the scene (seek task)")
-    layout: str = doc("train", "robot tasks: 'train' layouts, or 'eval' (unseen seeds, sharper corners, two obstacles)")
-    corridor_min_corner_deg: float = doc(20.0, "obstacle tasks: training corridors' corners are drawn from this to 90 degrees (eval corridors: one right angle, one of 50-75)")
-    nav_episode_steps: int = doc(0, "robot tasks: steps before truncation (0 = the task's own default)")
-    obs_channels: str = doc("", "robot tasks: observation channels from gray,rgb,depth,thermal ('' = task default)")
-    control_period_s: float = doc(0.5, "robot tasks: simulated seconds per env step (the paper's control period)")
+    episode_steps: int = doc(0, "steps per episode before truncation (0 = the task's own: seek 24, line_tracking 120, obstacle_avoidance 200; victim_search: victim.positions)")
     physics_hz: float = doc(60.0, "robot tasks and sim twin: physics steps per simulated second")
     thermal_fov_deg: float = doc(24.0, "horizontal field of view of the thermal camera (narrower than fov_deg)")
     thermal_noise_c: float = doc(0.2, "thermal sensor noise (NETD), standard deviation in degrees C")
-    vision_recognizer: str = doc("", "vision tasks: recognizer file (.npz from lookout eval vision-nav; '' = runs/vision_nav/recognizer_<task>.npz)")
-    vision_width: int = doc(80, "vision tasks: camera width before the 40x30 resize")
-    vision_height: int = doc(40, "vision tasks: camera height before the 40x30 resize")
-    vision_obstacle_fov_deg: float = doc(90.0, "vision_obstacle: horizontal field of view of its wide-angle camera")
-    vision_obstacle_tilt_deg: float = doc(-30.0, "vision_obstacle: camera pitch in degrees (negative = down)")
-    vision_obstacle_min_speed_mps: float = doc(0.2, "vision_obstacle: the speed actions never go below this (0 = the robot may stop)")
-    vision_line_states: int = doc(7, "vision_line: states = bins of the recognizer output in [-1, 1]")
-    vision_visual_states: int = doc(5, "vision_obstacle: visual states = bins of the recognizer output in [-1, 1]")
-    vision_speed_states: int = doc(6, "vision_obstacle: velocity states = speed 0..1 m/s in 0.2 m/s steps")
-    vision_episode_log: str = doc("", "vision tasks: append one JSON line per finished episode to this file ('' = off)")
+
+
+@dataclass
+class SeekConfig:
+    """The seek task: pan a camera onto a red target (envs/seek.py)."""
+
+    pan_step_deg: float = doc(15.0, "pan change per turn action")
+    distractors: int = doc(2, "coloured decoy objects in the scene")
+
+
+@dataclass
+class NavConfig:
+    """The simulated robot's navigation tasks (envs/tasks.py: line_tracking, obstacle_avoidance; the vision tasks wrap them)."""
+
+    layout: str = doc("train", "'train' layouts, or 'eval' (unseen seeds, sharper corners, two obstacles)")
+    corridor_min_corner_deg: float = doc(20.0, "obstacle tasks: training corridors' corners are drawn from this to 90 degrees (eval corridors: one right angle, one of 50-75)")
+    obs_channels: str = doc("", "observation channels from gray,rgb,depth,thermal ('' = task default)")
+    control_period_s: float = doc(0.5, "simulated seconds per env step (the paper's control period; the pilot decides at this rate)")
+
+
+@dataclass
+class VisionConfig:
+    """The vision tasks vision_line / vision_obstacle (envs/vision_nav.py): recognizer state -> tabular Q."""
+
+    recognizer: str = doc("", "recognizer file (.npz from lookout eval vision-nav; '' = runs/vision_nav/recognizer_<task>.npz)")
+    width: int = doc(80, "camera width before the 40x30 resize")
+    height: int = doc(40, "camera height before the 40x30 resize")
+    obstacle_fov_deg: float = doc(90.0, "vision_obstacle: horizontal field of view of its wide-angle camera")
+    obstacle_tilt_deg: float = doc(-30.0, "vision_obstacle: camera pitch in degrees (negative = down)")
+    obstacle_min_speed_mps: float = doc(0.2, "vision_obstacle: the speed actions never go below this (0 = the robot may stop)")
+    line_states: int = doc(7, "vision_line: states = bins of the recognizer output in [-1, 1]")
+    visual_states: int = doc(5, "vision_obstacle: visual states = bins of the recognizer output in [-1, 1]")
+    speed_states: int = doc(6, "vision_obstacle: velocity states = speed 0..1 m/s in 0.2 m/s steps")
+    episode_log: str = doc("", "append one JSON line per finished episode to this file ('' = off)")
 
 
 @dataclass
@@ -123,11 +149,32 @@ class LearnerConfig:
     max_grad_norm: float = doc(10.0, "gradient norm clip")
     max_updates: int = doc(0, "stop after this many updates (0 = never)")
     min_updates: int = doc(0, "the run does not end at run.env_steps before this many updates (0 = no minimum): ends a short run on progress, not on how fast actors are next to the learner")
-    trimmed_candidates: int = doc(2, "trimmed Q: C, the top-C actions of Q^U searched by Q^P (1..num_actions; num_actions = clipped double Q)")
-    tabular_lr: float = doc(0.2, "tabular_q: learning rate alpha of the per-sample Q-learning update")
-    tabular_lr_decay_updates: int = doc(0, "tabular_q: alpha falls linearly from tabular_lr to tabular_lr_final over this many updates, then stays (0 = constant tabular_lr)")
-    tabular_lr_final: float = doc(0.002, "tabular_q: alpha after tabular_lr_decay_updates updates")
-    trimmed_use_target: bool = doc(True, "trimmed / clipped double Q: bootstrap from hard-copied target twins (else from the online twins)")
+
+
+@dataclass
+class TrimmedConfig:
+    """trimmed and clipped_double_q (learner/losses/trimmed.py; guided_q's trimmed rows too)."""
+
+    candidates: int = doc(2, "C, the top-C actions of Q^U searched by Q^P (1..num_actions; num_actions = clipped double Q)")
+    use_target: bool = doc(True, "bootstrap from hard-copied target twins (else from the online twins)")
+
+
+@dataclass
+class TabularConfig:
+    """tabular_q (learner/losses/tabular_q.py): a Q-table over the vision tasks' discrete states."""
+
+    lr: float = doc(0.2, "learning rate alpha of the per-sample Q-learning update")
+    lr_decay_updates: int = doc(0, "alpha falls linearly from lr to lr_final over this many updates, then stays (0 = constant lr)")
+    lr_final: float = doc(0.002, "alpha after lr_decay_updates updates")
+
+
+@dataclass
+class GuidedConfig:
+    """guided_q (learner/losses/guided.py): guided Q-learning from the planner's targets (victim search)."""
+
+    gain_net_path: str = doc("", "weights of a pretrained gain sub-network g(x) to start from ('' = none)")
+    freeze_gain_updates: int = doc(0, "updates with g(x) frozen before fine-tuning g and q together")
+    trimmed_mix: bool = doc(False, "trimmed-Q TD targets (trimmed.candidates) for transitions without planner targets (guided + trimmed)")
 
 
 @dataclass
@@ -212,9 +259,6 @@ class VictimConfig:
     state_gain: str = doc("map", "state plane 0: 'map' (gain of the mapped voxels, as greedy and optimal-incomplete see it) or 'rgbd' (S_theta entropy: RGB-D only)")
     features: str = doc("dH+D+dH_cog", "state planes the policy sees: 'dH', 'dH+D' or 'dH+D+dH_cog' (see envs/victim/env.py)")
     reward_scale: float = doc(0.1, "reward = reward_scale * gain (nats) of the newly covered voxels")
-    gain_net_path: str = doc("", "guided_q: weights of a pretrained gain sub-network g(x) to start from ('' = none)")
-    freeze_gain_updates: int = doc(0, "guided_q: updates with g(x) frozen before fine-tuning g and q together")
-    trimmed_mix: bool = doc(False, "guided_q: trimmed-Q TD targets for transitions without planner targets (guided + trimmed)")
     astar_max_nodes: int = doc(100_000, "A* baseline: expanded-node limit")
     min_gain: float = doc(0.05, "voxel gains below this (nats) count as 0: the noise floor of near-certain background")
     solver: str = doc("auto", "exact horizon planner: 'milp' (HiGHS), 'enumerate' (vectorized), 'auto' (enumerate when <= 200k sequences)")
@@ -224,6 +268,21 @@ class VictimConfig:
 
 #: learner.algorithm "auto" -> the algorithm of the task (any task not named here: double_dqn)
 TASK_ALGORITHM: dict[str, str] = {"victim_search": "guided_q", "vision_line": "tabular_q", "vision_obstacle": "tabular_q"}
+
+
+#: env.task -> the sections of its own settings (every task also reads env and robot)
+TASK_SECTIONS: dict[str, tuple[str, ...]] = {
+    "seek": ("seek",), "line_tracking": ("nav",), "obstacle_avoidance": ("nav",),
+    "vision_line": ("nav", "vision"), "vision_obstacle": ("nav", "vision"), "victim_search": ("victim",)}
+#: learner.algorithm -> the sections of its own settings (every algorithm also reads learner)
+ALGORITHM_SECTIONS: dict[str, tuple[str, ...]] = {
+    "trimmed": ("trimmed",), "clipped_double_q": ("trimmed",), "tabular_q": ("tabular",),
+    "guided_q": ("guided", "trimmed")}
+
+
+def selected_sections(cfg: "Config") -> tuple[str, ...]:
+    """The task and algorithm sections that cfg.env.task and cfg.learner.algorithm select."""
+    return TASK_SECTIONS.get(cfg.env.task, ()) + ALGORITHM_SECTIONS.get(algorithm_of(cfg), ())
 
 
 def algorithm_of(cfg: "Config") -> str:
@@ -236,18 +295,20 @@ def algorithm_of(cfg: "Config") -> str:
 class Config:
     run: RunConfig = field(default_factory=RunConfig, metadata={"doc": "the run"})
     transport: TransportConfig = field(default_factory=TransportConfig, metadata={"doc": "Zenoh transport"})
-    env: EnvConfig = field(default_factory=EnvConfig, metadata={"doc": "the simulated task"})
+    env: EnvConfig = field(default_factory=EnvConfig, metadata={"doc": "the task and what every task shares: cameras, physics, episode length"})
     net: NetConfig = field(default_factory=NetConfig, metadata={"doc": "network shapes"})
     actor: ActorConfig = field(default_factory=ActorConfig, metadata={"doc": "actor processes"})
     learner: LearnerConfig = field(default_factory=LearnerConfig, metadata={"doc": "the learner"})
     robot: RobotConfig = field(default_factory=RobotConfig, metadata={"doc": "robot constants and limits"})
     bridge: BridgeConfig = field(default_factory=BridgeConfig, metadata={"doc": "hardware bridge (Zenoh <-> CAN)"})
     deploy: DeployConfig = field(default_factory=DeployConfig, metadata={"doc": "the policy on the robot: pilot, camera, systemd units"})
-    victim: VictimConfig = field(default_factory=VictimConfig, metadata={"doc": "victim search (guided Q-learning)"})
-
-    def __post_init__(self) -> None:
-        # make_env(cfg.env, ...) sees only EnvConfig: the victim task reads its section from here
-        object.__setattr__(self.env, "victim", self.victim)
+    seek: SeekConfig = field(default_factory=SeekConfig, metadata={"doc": "task seek"})
+    nav: NavConfig = field(default_factory=NavConfig, metadata={"doc": "tasks line_tracking, obstacle_avoidance, vision_line, vision_obstacle"})
+    vision: VisionConfig = field(default_factory=VisionConfig, metadata={"doc": "tasks vision_line, vision_obstacle"})
+    victim: VictimConfig = field(default_factory=VictimConfig, metadata={"doc": "task victim_search"})
+    trimmed: TrimmedConfig = field(default_factory=TrimmedConfig, metadata={"doc": "algorithms trimmed, clipped_double_q (and guided.trimmed_mix)"})
+    tabular: TabularConfig = field(default_factory=TabularConfig, metadata={"doc": "algorithm tabular_q"})
+    guided: GuidedConfig = field(default_factory=GuidedConfig, metadata={"doc": "algorithm guided_q"})
 
     # --- conversions ---
     def to_dict(self) -> dict[str, Any]:
@@ -305,9 +366,10 @@ class Config:
             (self.learner.replay_capacity >= self.learner.batch_size, "learner.replay_capacity must be >= batch_size"),
             (self.learner.samples_per_insert > 0, "learner.samples_per_insert must be > 0"),
             (self.learner.publish_interval >= 1, "learner.publish_interval must be >= 1"),
-            (self.learner.trimmed_candidates >= 1, "learner.trimmed_candidates must be >= 1"),
+            (self.trimmed.candidates >= 1, "trimmed.candidates must be >= 1"),
             (self.env.width >= 8 and self.env.height >= 8, "env.width and env.height must be >= 8"),
-            (0.0 <= self.env.corridor_min_corner_deg <= 90.0, "env.corridor_min_corner_deg must be in [0, 90]"),
+            (0.0 <= self.nav.corridor_min_corner_deg <= 90.0, "nav.corridor_min_corner_deg must be in [0, 90]"),
+            (self.env.episode_steps >= 0, "env.episode_steps must be >= 0"),
             (self.run.env_steps >= 0, "run.env_steps must be >= 0"),
             (self.learner.min_updates >= 0, "learner.min_updates must be >= 0"),
             (not self.learner.max_updates or self.learner.min_updates <= self.learner.max_updates,
@@ -372,8 +434,29 @@ def _parse(value: Any, typ: Any, where: str) -> Any:
     raise ConfigError(f"{where}: unsupported field type {typ!r}")
 
 
+#: keys renamed when the task and algorithm settings got their own sections (old -> new). A stored
+#: config (a run dir's config.yaml, a checkpoint) is read with them migrated; a flag or an environment
+#: variable that names an old key is an error naming the new one.
+RENAMED: dict[str, str] = {
+    "env.pan_step_deg": "seek.pan_step_deg", "env.distractors": "seek.distractors",
+    "env.nav_episode_steps": "env.episode_steps", "env.layout": "nav.layout",
+    "env.corridor_min_corner_deg": "nav.corridor_min_corner_deg", "env.obs_channels": "nav.obs_channels",
+    "env.control_period_s": "nav.control_period_s",
+    **{f"env.vision_{k}": f"vision.{k}" for k in (
+        "recognizer", "width", "height", "obstacle_fov_deg", "obstacle_tilt_deg", "obstacle_min_speed_mps",
+        "line_states", "visual_states", "speed_states", "episode_log")},
+    "learner.trimmed_candidates": "trimmed.candidates", "learner.trimmed_use_target": "trimmed.use_target",
+    "learner.tabular_lr": "tabular.lr", "learner.tabular_lr_decay_updates": "tabular.lr_decay_updates",
+    "learner.tabular_lr_final": "tabular.lr_final",
+    "victim.gain_net_path": "guided.gain_net_path", "victim.freeze_gain_updates": "guided.freeze_gain_updates",
+    "victim.trimmed_mix": "guided.trimmed_mix",
+}
+
+
 def set_value(cfg: Config, dotted: str, value: Any) -> None:
     """Set ``section.field`` on cfg from a raw value, with type checking."""
+    if dotted in RENAMED:
+        raise ConfigError(f"config key {dotted!r} is now {RENAMED[dotted]!r}")
     section, _, name = dotted.partition(".")
     types_ = _section_types()
     if section not in types_ or not name:
@@ -387,12 +470,29 @@ def set_value(cfg: Config, dotted: str, value: Any) -> None:
 
 
 def from_dict(data: Mapping[str, Any] | None, base: Config | None = None) -> Config:
+    """A config from a ``{section: {field: value}}`` mapping (YAML, a checkpoint); keys renamed since
+    it was written (:data:`RENAMED`) are read under their new names."""
     cfg = base if base is not None else Config()
+    env = dict((data or {}).get("env") or {})
+    if "nav_episode_steps" in env:  # before: env.episode_steps was seek's, env.nav_episode_steps the robot tasks'
+        nav = env.pop("nav_episode_steps")
+        if env.get("task", EnvConfig.task) != "seek":
+            env["episode_steps"] = nav
+        data = {**(data or {}), "env": env}
+    old: list[tuple[str, Any]] = []
     for section, values in (data or {}).items():
         if not isinstance(values, Mapping):
             raise ConfigError(f"config section {section!r} must be a mapping")
         for name, value in values.items():
-            set_value(cfg, f"{section}.{name}", value)
+            key = f"{section}.{name}"
+            if key in RENAMED:
+                old.append((RENAMED[key], value))
+            else:
+                set_value(cfg, key, value)
+    written = {f"{s}.{n}" for s, values in (data or {}).items() for n in values}
+    for key, value in old:
+        if key not in written:  # a file with both the old and the new key: the new one wins
+            set_value(cfg, key, value)
     return cfg
 
 
@@ -418,16 +518,37 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None,
         from_dict(data, cfg)
     from_env(cfg, environ)
     for item in overrides or []:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise ConfigError(f"override {item!r} must look like section.field=value")
-        set_value(cfg, key.strip(), yaml.safe_load(value) if value.strip() else value)
+        apply_override(cfg, item)
     return cfg.resolve_auto().validate()
+
+
+def apply_override(cfg: Config, item: str) -> None:
+    """Apply one ``section.field=value`` override (``--set``): the value is YAML (``true``, ``[16, 32]``),
+    except for a string field, which takes the text as written (a robot id ``007`` stays ``007``)."""
+    key, sep, value = item.partition("=")
+    key = key.strip()
+    if not sep:
+        raise ConfigError(f"override {item!r} must look like section.field=value")
+    section, _, name = key.partition(".")
+    sec = getattr(cfg, section, None) if section in SECTIONS else None
+    typ = typing.get_type_hints(type(sec)).get(name) if sec is not None else None
+    if typ is str or not value.strip():
+        set_value(cfg, key, value)
+        return
+    try:
+        parsed = yaml.safe_load(value)
+    except yaml.YAMLError as e:
+        raise ConfigError(f"override {item!r}: {e}") from None
+    set_value(cfg, key, parsed)
 
 
 def describe() -> str:
     """Every field with its type, default and doc (``lookout config --doc``)."""
-    lines = []
+    lines = ["# shared sections: run transport env net actor learner robot bridge deploy; a task's own settings are",
+             "# in the sections env.task selects, an algorithm's in those learner.algorithm selects:",
+             "#   " + ", ".join(f"{t} -> {'+'.join(s)}" for t, s in TASK_SECTIONS.items()),
+             "#   " + ", ".join(f"{a} -> {'+'.join(s)}" for a, s in ALGORITHM_SECTIONS.items()),
+             "# set any field with --set section.field=value or LOOKOUT_<SECTION>__<FIELD>=value"]
     for sec in dataclasses.fields(Config):
         lines.append(f"{sec.name}:  # {sec.metadata.get('doc', '')}")
         for f in dataclasses.fields(sec.default_factory()):  # type: ignore[misc]

@@ -69,8 +69,8 @@ class TabularQ(nn.Module):
 
     @classmethod
     def from_config(cls, cfg: Config, obs_shape: tuple[int, ...], num_actions: int) -> "TabularQ":
-        e = cfg.env
-        dims = {1: (e.vision_line_states,), 2: (e.vision_visual_states, e.vision_speed_states)}.get(obs_shape[0])
+        v = cfg.vision
+        dims = {1: (v.line_states,), 2: (v.visual_states, v.speed_states)}.get(obs_shape[0])
         if dims is None or tuple(obs_shape[1:]) != (1, 1):
             raise ValueError(f"tabular_q needs a (1|2, 1, 1) state observation (a vision task), got {obs_shape}")
         return cls(dims, num_actions)

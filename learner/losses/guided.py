@@ -6,15 +6,15 @@ envs/victim/env.py) and the learner regresses every action's value to them,
 
 (w_b the prioritized replay's importance weights). New priorities: the mean |error| over actions.
 
-Guided + trimmed (``victim.trimmed_mix``): rows without a planner target get the trimmed-Q TD
+Guided + trimmed (``guided.trimmed_mix``): rows without a planner target get the trimmed-Q TD
 target (learner/losses/trimmed.py) with the online network as Q^P and the hard-copied target
 network as Q^U, y = r + gamma^k (1 - terminated) min(Q^U(s', a*_C), max_a Q^P(s', a)). Without
 it, such rows are skipped.
 
 Staged training (the paper's schedule, as config): the gain sub-network g(x) of
 ``GainQNetwork`` is pretrained supervised (``pretrain_gain``: per-cell dH or the KL estimate,
-saved to a file) and loaded from ``victim.gain_net_path``; it is then frozen for the first
-``victim.freeze_gain_updates`` updates while q(g(x), X) learns, and fine-tuned with it after.
+saved to a file) and loaded from ``guided.gain_net_path``; it is then frozen for the first
+``guided.freeze_gain_updates`` updates while q(g(x), X) learns, and fine-tuned with it after.
 """
 
 from __future__ import annotations
@@ -45,16 +45,16 @@ class GuidedQ(Algorithm):
 
     def __init__(self, cfg: Config, obs_shape: tuple[int, ...], num_actions: int):
         super().__init__(cfg, obs_shape, num_actions)
-        self.vc = cfg.victim
+        self.gc = cfg.guided
         self.policy = build_policy(cfg, obs_shape, num_actions)
-        if self.vc.gain_net_path:
-            self.policy.g.load_state_dict(torch.load(self.vc.gain_net_path, weights_only=True))
+        if self.gc.gain_net_path:
+            self.policy.g.load_state_dict(torch.load(self.gc.gain_net_path, weights_only=True))
         self.target = copy.deepcopy(self.policy).requires_grad_(False)
         self.optim = torch.optim.Adam(self.policy.parameters(), lr=cfg.learner.lr)
-        self.candidates = min(max(int(cfg.learner.trimmed_candidates), 1), num_actions)
+        self.candidates = min(max(int(cfg.trimmed.candidates), 1), num_actions)
 
     def _set_gain_frozen(self) -> bool:
-        frozen = self.updates < self.vc.freeze_gain_updates
+        frozen = self.updates < self.gc.freeze_gain_updates
         for p in self.policy.g.parameters():
             p.requires_grad_(not frozen)
         return frozen
@@ -71,7 +71,7 @@ class GuidedQ(Algorithm):
         loss, err = guided_loss(q_all, guide, has, weight)
         td_rows = ~has
         metrics = {}
-        if self.vc.trimmed_mix and bool(td_rows.any()):
+        if self.gc.trimmed_mix and bool(td_rows.any()):
             with torch.no_grad():
                 y = trimmed_target(reward, discount, not_terminal, self.policy(next_obs), self.target(next_obs),
                                    self.candidates)

@@ -6,8 +6,8 @@ with the one-step rule
 
     Q(s, a) <- Q(s, a) + alpha (r + gamma^k (1 - terminated) max_a' Q(s', a') - Q(s, a))
 
-(alpha = ``learner.tabular_lr``, or falling linearly from it to ``learner.tabular_lr_final`` over
-``learner.tabular_lr_decay_updates`` updates; k = 1 with ``actor.n_step=1``, the paper's setting). The
+(alpha = ``tabular.lr``, or falling linearly from it to ``tabular.lr_final`` over
+``tabular.lr_decay_updates`` updates; k = 1 with ``actor.n_step=1``, the paper's setting). The
 transitions come from the learner's prioritized replay rather than straight from the robot, so
 every transition can be applied more than once (``learner.samples_per_insert``); the replay's
 importance weights are not used (the update is the plain tabular rule on whatever sample is
@@ -44,13 +44,13 @@ class TabularQLearning(Algorithm):
     def __init__(self, cfg: Config, obs_shape: tuple[int, ...], num_actions: int):
         super().__init__(cfg, obs_shape, num_actions)
         self.policy = build_policy(cfg, obs_shape, num_actions)
-        lc = cfg.learner
-        self.alpha0, self.alpha_final, self.decay_updates = float(lc.tabular_lr), float(lc.tabular_lr_final), int(lc.tabular_lr_decay_updates)
-        for name, v in (("tabular_lr", self.alpha0), ("tabular_lr_final", self.alpha_final)):
+        tc = cfg.tabular
+        self.alpha0, self.alpha_final, self.decay_updates = float(tc.lr), float(tc.lr_final), int(tc.lr_decay_updates)
+        for name, v in (("lr", self.alpha0), ("lr_final", self.alpha_final)):
             if not 0.0 < v <= 1.0:
-                raise ValueError(f"learner.{name} must be in (0, 1], got {v}")
+                raise ValueError(f"tabular.{name} must be in (0, 1], got {v}")
         if self.decay_updates < 0:
-            raise ValueError(f"learner.tabular_lr_decay_updates must be >= 0, got {self.decay_updates}")
+            raise ValueError(f"tabular.lr_decay_updates must be >= 0, got {self.decay_updates}")
 
     @property
     def alpha(self) -> float:

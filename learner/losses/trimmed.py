@@ -13,7 +13,7 @@ Each update picks one at random to train, P, and the other is U:
 r is the k-step return the actor formed and gamma^k the batch's ``discount``. With C = |A|,
 a*_C = a* and max_a Q^P = Q^P(s', a*), so trimmed equals clipped double Q exactly.
 
-``learner.trimmed_use_target``: the s' values come from hard-copied target twins (copied every
+``trimmed.use_target``: the s' values come from hard-copied target twins (copied every
 ``target_update_interval`` updates) when true, else from the online twins without gradient
 (the AC-CDDQN paper's setting). Only Q^P's network and optimizer step; the new priorities are
 Q^P's |y - Q^P(s, a)| (before its step, like ``double_dqn``).
@@ -58,16 +58,16 @@ class TrimmedQ(Algorithm):
         super().__init__(cfg, obs_shape, num_actions)
         self.candidates = self._candidates(cfg, num_actions)
         self.policy = build_policy(cfg, obs_shape, num_actions)  # TwinQ
-        self.use_target = bool(cfg.learner.trimmed_use_target)
+        self.use_target = bool(cfg.trimmed.use_target)
         self.target = copy.deepcopy(self.policy).requires_grad_(False) if self.use_target else None
         self.optims = [torch.optim.Adam(net.parameters(), lr=cfg.learner.lr) for net in self.nets(self.policy)]
         self.gen = torch.Generator().manual_seed(cfg.run.seed)
 
     @staticmethod
     def _candidates(cfg: Config, num_actions: int) -> int:
-        c = int(cfg.learner.trimmed_candidates)
+        c = int(cfg.trimmed.candidates)
         if not 1 <= c <= num_actions:
-            raise ValueError(f"learner.trimmed_candidates must be in [1, {num_actions}], got {c}")
+            raise ValueError(f"trimmed.candidates must be in [1, {num_actions}], got {c}")
         return c
 
     @staticmethod

@@ -121,7 +121,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--json", help="write the results here")
     ap.add_argument("--runs", type=int, default=1000, help="independent runs per method")
     ap.add_argument("--steps", type=int, default=10_000, help="environment steps per run")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="base seed of every method's random draws (what --seed means everywhere: the base seed)")
     ap.add_argument("--candidates", type=int, default=2, help="C of the trimmed method in the method table")
     ap.add_argument("--action-copies", type=int, default=1, help="repeat each of the 4 moves K times (|A| = 4K)")
     args = ap.parse_args(None if argv is None else list(argv))

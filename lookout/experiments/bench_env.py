@@ -5,7 +5,6 @@ Random actions; resets (a full world rebuild) are included in the timing, as an 
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from typing import Sequence
 
@@ -21,11 +20,11 @@ def _args(p) -> None:
                    help="also run the scripted experts on this many seeds per layout and print their completion rates")
 
 
-def bench_task(cfg, robot, task: str, steps: int, seed: int = 0) -> tuple[float, int]:
+def bench_task(cfg, task: str, steps: int, seed: int = 0) -> tuple[float, int]:
     """(steps/s, episodes finished) over ``steps`` random-action steps."""
     from lookout.envs.registry import make_env
 
-    env = make_env(dataclasses.replace(cfg, task=task), robot)
+    env = make_env(cfg.replace(**{"env.task": task}))
     rng = np.random.default_rng(seed)
     try:
         env.reset(seed=seed)
@@ -46,10 +45,10 @@ def main(argv: Sequence[str]) -> int:
     import torch
 
     torch.set_num_threads(1)  # as in every actor (victim_search runs its segmentation CNNs per scene)
-    print(f"resolution {cfg.env.width}x{cfg.env.height}, control period {cfg.env.control_period_s} s, "
+    print(f"resolution {cfg.env.width}x{cfg.env.height}, control period {cfg.nav.control_period_s} s, "
           f"physics {cfg.env.physics_hz:.0f} Hz, {args.steps} random steps per task, resets included")
     for task in [t.strip() for t in args.tasks.split(",") if t.strip()]:
-        sps, eps = bench_task(cfg.env, cfg.robot, task, args.steps, cfg.run.seed)
+        sps, eps = bench_task(cfg, task, args.steps, cfg.run.seed)
         print(f"  {task:20s} {sps:8.1f} steps/s  ({eps} episodes)")
     if args.expert_episodes:
         from lookout.envs.expert import run_corridor_episode, run_episode
@@ -57,7 +56,7 @@ def main(argv: Sequence[str]) -> int:
 
         for task, run in (("line_tracking", run_episode), ("obstacle_avoidance", run_corridor_episode)):
             for layout in ("train", "eval"):
-                env = make_env(dataclasses.replace(cfg.env, task=task, layout=layout), cfg.robot)
+                env = make_env(cfg.replace(**{"env.task": task, "nav.layout": layout}))
                 done = [run(env, cfg.run.seed + s)[0] for s in range(args.expert_episodes)]
                 env.close()
                 print(f"  {task} expert ({layout} layouts): {sum(done)}/{len(done)} episodes reached the end")

@@ -19,13 +19,13 @@ from typing import Sequence
 ALGORITHMS = ("dqn", "double_dqn", "clipped_double_q", "trimmed")
 
 
-def train(run_dir: Path, algorithm: str, args: argparse.Namespace) -> float:
+def train(run_dir: Path, algorithm: str, flags: Sequence[str]) -> float:
     from lookout.procs import ANY_ENDPOINT, Child, lookout_argv
 
     # port 0: the router takes a port the kernel gives it (lookout.procs)
-    cmd = lookout_argv("train", "--run-dir", str(run_dir), "--algorithm", algorithm,
-                       "--task", args.task, "--env-steps", str(args.env_steps), "--actors", str(args.actors),
-                       "--seed", str(args.seed), "--router", ANY_ENDPOINT, *sum((["--set", s] for s in args.set), []))
+    # the config flags given to the bench, forwarded: the child's own shortcuts come after them and win
+    cmd = lookout_argv("train", *flags, "--run-dir", str(run_dir),
+                       "--algorithm", algorithm, "--router", ANY_ENDPOINT)
     t0 = time.monotonic()
     with Child(f"train-{algorithm}", cmd, run_dir.parent / f"train-{algorithm}.log") as proc:
         rc = proc.wait(timeout=3600)
@@ -49,7 +49,7 @@ def measure(run_dir: Path, episodes: int, horizon: int) -> dict:
 
     torch.set_num_threads(1)
     cfg, policy, version = load_policy(run_dir)
-    env = make_env(cfg.env, cfg.robot)
+    env = make_env(cfg)
     try:
         res = estimate_q_bias(policy, env, episodes=episodes, gamma=cfg.learner.gamma, horizon=horizon,
                               ignore_truncation=True, seed=EVAL_SEED)
@@ -90,26 +90,27 @@ def plot(result: dict, path: Path) -> bool:
 
 
 def main(argv: Sequence[str]) -> int:
-    p = argparse.ArgumentParser(prog="lookout bench qbias")
-    p.add_argument("--task", default="line_tracking")
-    p.add_argument("--env-steps", type=int, default=15_000)
-    p.add_argument("--actors", type=int, default=2)
-    p.add_argument("--seed", type=int, default=0)
+    from lookout.flags import add_config_args, config_from_args, forward_argv
+
+    p = argparse.ArgumentParser(prog="lookout bench qbias",
+                                description="The config flags (--task, --env-steps, --set, ...) go to every training run.")
     p.add_argument("--episodes", type=int, default=20, help="held-out start states for Q vs MC return")
     p.add_argument("--horizon", type=int, default=100, help="MC rollout steps (past truncation; gamma^h ~ 0)")
     p.add_argument("--algorithms", default=",".join(ALGORITHMS))
     p.add_argument("--out-dir", default="runs/qbias")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
-                   help="config override passed to every training run")
     p.add_argument("--json", help="write the result here")
     p.add_argument("--png", help="write the learning curves and Q-vs-return bars here")
+    add_config_args(p)
+    p.set_defaults(task="line_tracking", env_steps=15_000, actors=2)
     args = p.parse_args(list(argv))
+    cfg = config_from_args(args)  # a bad override fails here, not in the first training run
+    flags = forward_argv(args)
     out = Path(args.out_dir) / time.strftime("%Y%m%d-%H%M%S")
-    result: dict = {"task": args.task, "env_steps": args.env_steps, "actors": args.actors, "seed": args.seed,
+    result: dict = {"task": cfg.env.task, "env_steps": cfg.run.env_steps, "actors": cfg.actor.num_actors, "seed": cfg.run.seed,
                     "episodes": args.episodes, "methods": {}}
     for algo in args.algorithms.split(","):
         run_dir = out / algo
-        wall = train(run_dir, algo, args)
+        wall = train(run_dir, algo, flags)
         result["methods"][algo] = measure(run_dir, args.episodes, args.horizon) | {"wall_s": round(wall, 1)}
         m = result["methods"][algo]
         print(f"{algo:18s} Q(s0) {m['q_start']:8.3f}  MC {m['mc_return']:8.3f}  bias {m['bias']:+8.3f} "

@@ -105,7 +105,7 @@ def _limit_worker(cfg_dict: dict, worker: int, use_policy: bool, counter, stop) 
 
     torch.set_num_threads(1)
     cfg = from_dict(cfg_dict)
-    envs = [make_env(cfg.env, cfg.robot) for _ in range(cfg.actor.envs_per_actor)]
+    envs = [make_env(cfg) for _ in range(cfg.actor.envs_per_actor)]
     obs = [e.reset(seed=worker * 100 + j)[0] for j, e in enumerate(envs)]
     n_actions = int(envs[0].action_space.n)
     policy = build_policy(cfg, tuple(obs[0].shape), n_actions).eval() if use_policy else None
@@ -223,7 +223,7 @@ def _torchrl_env(cfg_dict: dict):
     def one():
         from lookout.envs.registry import make_env
 
-        return GymWrapper(make_env(cfg.env, cfg.robot), categorical_action_encoding=True)
+        return GymWrapper(make_env(cfg), categorical_action_encoding=True)
 
     return TransformedEnv(SerialEnv(cfg.actor.envs_per_actor, one), _Stamp())
 
@@ -287,7 +287,7 @@ def run_torchrl(cfg, n: int, warmup: float, seconds: float) -> dict[str, Any]:
     from lookout.learner.replay import Replay
 
     torch.set_num_threads(1)
-    obs_shape, n_actions = env_spec(cfg.env)
+    obs_shape, n_actions = env_spec(cfg)
     algo = make_algorithm(cfg, obs_shape, n_actions)
     policy = _torchrl_policy(cfg, obs_shape, n_actions, epsilon=0.1)
     policy.module.q.load_state_dict(algo.policy.state_dict())
@@ -350,7 +350,7 @@ def replay_bytes_per_transition(cfg) -> dict[str, float]:
     from lookout.learner.replay import Replay
     from lookout.messages import TransitionBatch
 
-    obs_shape, _ = env_spec(cfg.env)
+    obs_shape, _ = env_spec(cfg)
     r = Replay(cfg.learner)
     b = 8
     r.insert(TransitionBatch(

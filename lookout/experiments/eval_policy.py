@@ -1,6 +1,6 @@
 """Greedy evaluation of a checkpoint against a uniformly random policy on the same seeds.
 
-``lookout evaluate --run-dir D [--episodes 20] [--json FILE]`` prints and writes
+``lookout evaluate --run-dir D [--episodes 20] [--eval-seed S] [--json FILE]`` prints and writes
 ``{"greedy_return_mean", "greedy_return_std", "random_return_mean", "random_return_std",
 "episodes", "policy_version", "seed"}``. Evaluation seeds (1_000_000 + i) are disjoint from the
 training seeds.
@@ -23,7 +23,7 @@ EVAL_SEED = 1_000_000
 
 
 def episode_returns(cfg: Config, choose: Callable[[np.ndarray], int], episodes: int, seed: int = EVAL_SEED) -> list[float]:
-    env = make_env(cfg.env, cfg.robot)
+    env = make_env(cfg)
     out = []
     try:
         for i in range(episodes):
@@ -54,7 +54,7 @@ def evaluate(run_dir: str | Path, episodes: int = 20, seed: int = EVAL_SEED) -> 
         with torch.no_grad():
             return int(policy(torch.from_numpy(obs).unsqueeze(0)).argmax(dim=1))
 
-    env = make_env(cfg.env, cfg.robot)
+    env = make_env(cfg)
     n_actions = int(env.action_space.n)
     env.close()
     g = episode_returns(cfg, greedy, episodes, seed)
@@ -70,10 +70,11 @@ def main(argv: Sequence[str]) -> int:
     p = argparse.ArgumentParser(prog="lookout evaluate")
     p.add_argument("--run-dir", required=True)
     p.add_argument("--episodes", type=int, default=20)
-    p.add_argument("--seed", type=int, default=EVAL_SEED)
+    p.add_argument("--eval-seed", type=int, default=EVAL_SEED,
+                   help="episode i starts from seed S + i (default 1000000: disjoint from training's run.seed-derived seeds)")
     p.add_argument("--json", help="also write the result here")
     a = p.parse_args(list(argv))
-    result = evaluate(a.run_dir, a.episodes, a.seed)
+    result = evaluate(a.run_dir, a.episodes, a.eval_seed)
     print(json.dumps(result, indent=2))
     if a.json:
         Path(a.json).write_text(json.dumps(result, indent=2))

@@ -207,7 +207,7 @@ def main(argv: Sequence[str]) -> int:
                 p = args.trimmed_compare
                 todo += [(f"gq_partial[p={p}]", "guided_q", "dH+D+dH_cog", {"victim.guide_prob": p}),
                          (f"gq_trimmed[p={p}]", "guided_q", "dH+D+dH_cog",
-                          {"victim.guide_prob": p, "victim.trimmed_mix": True})]
+                          {"victim.guide_prob": p, "guided.trimmed_mix": True})]
             if args.only_trimmed_compare:
                 todo = todo[-2:]
             if args.no_q:
@@ -218,7 +218,7 @@ def main(argv: Sequence[str]) -> int:
                 gain_net = Path(tmp) / f"gain_net_{mode}.pt"
                 if mode not in pretrain_mse:  # stage 1, once per state encoding
                     pretrain_mse[mode] = pretrain_gain_net(cfg.replace(**{"victim.state_gain": mode}), gain_net)
-                extra = {"victim.gain_net_path": str(gain_net), "victim.freeze_gain_updates": args.freeze_gain_updates,
+                extra = {"guided.gain_net_path": str(gain_net), "guided.freeze_gain_updates": args.freeze_gain_updates,
                          **extra}
                 net = train_policy(cfg, algo, feats, args.train_steps, Path(tmp) / f"run{len(learned)}", extra)
                 vcf = copy.deepcopy(vc)

@@ -4,14 +4,14 @@
    (:mod:`lookout.experiments.recognizer_training`), saved as ``<out>/recognizer_<task>.npz``;
 2. tabular Q-learning through the real processes: ``lookout train --task vision_<...>
    --algorithm tabular_q`` (router, learner, one actor with one env, n-step 1, epsilon 0.1),
-   every finished episode logged by the env (``env.vision_episode_log``);
+   every finished episode logged by the env (``vision.episode_log``);
 3. the learning curve from that log (time per episode and average reward per second, per
    episode, in the order episodes finished) and the episode where it saturates;
 4. the run checkpoints every ``--checkpoint-interval-s`` and keeps them all; each checkpoint's
    table drives ``--validation-episodes`` greedy episodes on validation layouts (the training
    kind, held-out seeds ``VALIDATION_SEED`` + i; never the unseen ones), and the best of them
    (the later one on ties; ``--validation-episodes 0``: the last) is the trained Q-table;
-5. that table on unseen layouts (``env.layout=eval``), greedy (epsilon 0), against the scripted
+5. that table on unseen layouts (``nav.layout=eval``), greedy (epsilon 0), against the scripted
    expert and a uniformly random policy on the same seeds (and the run's last table, when
    another was chosen, as ``q_table_final``).
 
@@ -47,14 +47,14 @@ PAPER = {"line_tracking": {"subset": [2, 5, 7, 8], "saturation_episodes": "about
 # state's max is a poor target and the greedy table jumped between checkpoints 15 s apart (0.00 to
 # 0.80 of the validation corridors); with 8-step returns (4 s) it stayed at 0.50-0.90 after the
 # first minute (same seed and recognizer; the README's vision-nav section has the runs).
-OBSTACLE_LEARNER_SETTINGS = ["learner.tabular_lr=0.02", "learner.gamma=0.98", "env.corridor_min_corner_deg=50",
+OBSTACLE_LEARNER_SETTINGS = ["tabular.lr=0.02", "learner.gamma=0.98", "nav.corridor_min_corner_deg=50",
                              "actor.n_step=8"]
 # Line tracking: alpha 0.05 for 30000 env steps (gamma 0.95). Most actions keep the line in the
 # reward area for a step, so the table's values of the middle states nearly tie near 1 / (1 -
 # gamma) and the greedy choice rests on small differences: measured through the real processes on
 # 20 unseen lines, alpha 0.2 reached 1.00 / 0.40 (5000 steps, two runs of seed 0) and 1.00 / 0.45
 # (15000 steps, seeds 0 / 1; gamma 0.99: 0.10 / 0.95), alpha 0.05 for 30000 steps 1.00 (seeds 0, 1, 2).
-LINE_LEARNER_SETTINGS = ["learner.tabular_lr=0.05"]
+LINE_LEARNER_SETTINGS = ["tabular.lr=0.05"]
 
 
 def train_settings(task: str, recognizer: str, episode_log: str) -> list[str]:
@@ -64,7 +64,7 @@ def train_settings(task: str, recognizer: str, episode_log: str) -> list[str]:
             "actor.frame_interval_s=0", "learner.learning_starts=64", "learner.batch_size=32",
             "learner.publish_interval=1", "learner.replay_capacity=20000", "learner.samples_per_insert=8",
             "learner.priority_alpha=0",
-            "run.rerun=false", f"env.vision_recognizer={recognizer}", f"env.vision_episode_log={episode_log}"
+            "run.rerun=false", f"vision.recognizer={recognizer}", f"vision.episode_log={episode_log}"
             ] + (OBSTACLE_LEARNER_SETTINGS if task == "vision_obstacle" else LINE_LEARNER_SETTINGS)
 
 
@@ -125,11 +125,9 @@ def rollout(env, policy: str, q: np.ndarray | None, seed: int, rng: np.random.Ge
 
 def rollout_env(cfg, task: str, layout: str):
     """The vision env on ``layout`` layouts, logging no episodes (rollouts are not training)."""
-    import dataclasses
-
     from lookout.envs.vision_nav import VisionNavEnv
 
-    return VisionNavEnv(task, dataclasses.replace(cfg.env, layout=layout, vision_episode_log=""), cfg.robot)
+    return VisionNavEnv(task, cfg.replace(**{"nav.layout": layout, "vision.episode_log": ""}))
 
 
 def validation_success(cfg, task: str, tables: Sequence[np.ndarray], episodes: int) -> list[float]:
@@ -330,7 +328,7 @@ def main(argv: Sequence[str]) -> int:
     p.add_argument("--folds", type=int, default=5)
     p.add_argument("--iters", type=int, default=150, help="full-batch Adam steps per CV model")
     p.add_argument("--train-timeout-s", type=float, default=1200.0)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="run.seed of the training runs; teleop and validation seeds derive from it")
     args = p.parse_args(list(argv))
     import torch
 

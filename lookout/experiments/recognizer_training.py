@@ -78,7 +78,7 @@ def collect_teleop(cfg: Config, task: str, samples: int, seed: int = 0, noise_de
     from lookout.envs.spaces import LINE_ACTIONS_DEG_S, LINE_SPEED_MPS
     from lookout.envs.vision_nav import make_base_env
 
-    env = make_base_env(task, cfg.env, cfg.robot, task=base_task, layout="train")
+    env = make_base_env(task, cfg, **{"env.task": base_task, "nav.layout": "train"})
     base = env.unwrapped
     rng = np.random.default_rng([seed, 99])
     X: list[np.ndarray] = []

@@ -24,7 +24,7 @@ torch.set_num_threads(1)
 
 def _cfg(task: str, algorithm: str = "double_dqn", channels: str = "") -> Config:
     cfg = Config()
-    cfg.env.task, cfg.learner.algorithm, cfg.env.obs_channels = task, algorithm, channels
+    cfg.env.task, cfg.learner.algorithm, cfg.nav.obs_channels = task, algorithm, channels
     return cfg
 
 
@@ -38,7 +38,7 @@ def _frames_from_env(cfg: Config):
     """Real rendered frames (rgb, depth, thermal) of the task's scene."""
     from lookout.envs.registry import make_env
 
-    env = make_env(cfg.env, cfg.robot)
+    env = make_env(cfg)
     try:
         env.reset(seed=3)
         sim = env.unwrapped.sim
@@ -106,7 +106,7 @@ def test_export_run_manifest(tmp_path):
     assert m["policy_version"] == 42 and m["task"] == "line_tracking"
     assert m["source_checkpoint"]["checkpoint"] == "ckpt-000000042"
     assert m["source_checkpoint"]["state_sha256"] == B.sha256_file(tmp_path / "run/checkpoints/ckpt-000000042/state.pt")
-    assert m["control_rate_hz"] == pytest.approx(1 / cfg.env.control_period_s)
+    assert m["control_rate_hz"] == pytest.approx(1 / cfg.nav.control_period_s)
     assert m["max_frame_age_s"] == cfg.deploy.max_frame_age_s
     assert m["observation"]["channels"] == ["gray"] and m["observation"]["streams"] == ["rgb"]
     assert m["action"]["table"] == [[S.LINE_SPEED_MPS, math.radians(d)] for d in S.LINE_ACTIONS_DEG_S]

@@ -64,7 +64,7 @@ def test_guided_q_fits_the_guide_targets():
 
 
 def test_trimmed_mix_and_frozen_gain_stage():
-    cfg = load(None, ["learner.algorithm=guided_q", "victim.trimmed_mix=true", "victim.freeze_gain_updates=2"])
+    cfg = load(None, ["learner.algorithm=guided_q", "guided.trimmed_mix=true", "guided.freeze_gain_updates=2"])
     algo = make_algorithm(cfg, OBS, 5)
     g0 = [p.detach().clone() for p in algo.policy.g.parameters()]
     b = batch()

@@ -44,7 +44,7 @@ def test_table_rows_mixed_radix():
 
 def cfg_for(channels: int):
     task = "vision_line" if channels == 1 else "vision_obstacle"
-    return load(None, ["learner.algorithm=tabular_q", f"env.task={task}", "learner.tabular_lr=0.5",
+    return load(None, ["learner.algorithm=tabular_q", f"env.task={task}", "tabular.lr=0.5",
                        "learner.gamma=0.9"])
 
 
@@ -79,7 +79,7 @@ def test_algorithm_update_through_the_interface():
 
 
 def test_learning_rate_schedule_and_bad_values():
-    cfg = cfg_for(1).replace(**{"learner.tabular_lr_decay_updates": 4, "learner.tabular_lr_final": 0.1})
+    cfg = cfg_for(1).replace(**{"tabular.lr_decay_updates": 4, "tabular.lr_final": 0.1})
     algo = make_algorithm(cfg, (1, 1, 1), 5)
     alphas = []
     for _ in range(6):
@@ -95,7 +95,7 @@ def test_learning_rate_schedule_and_bad_values():
     algo.update(batch)
     assert algo.policy.q.detach().numpy()[3, 2] == pytest.approx(0.1)
     assert make_algorithm(cfg_for(1), (1, 1, 1), 5).alpha == 0.5  # 0 decay updates: constant
-    for bad, match in (({"learner.tabular_lr_final": 0.0}, "tabular_lr_final"),
-                       ({"learner.tabular_lr_decay_updates": -1}, "tabular_lr_decay_updates")):
+    for bad, match in (({"tabular.lr_final": 0.0}, "tabular.lr_final"),
+                       ({"tabular.lr_decay_updates": -1}, "tabular.lr_decay_updates")):
         with pytest.raises(ValueError, match=match):
             make_algorithm(cfg_for(1).replace(**bad), (1, 1, 1), 5)

@@ -3,8 +3,6 @@ layouts, TorchRL's GymWrapper, and the scripted line-tracking expert."""
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 
@@ -12,13 +10,18 @@ from lookout.envs import spaces as S
 from lookout.envs.expert import run_corridor_episode, run_episode
 from lookout.envs.layouts import corridor_layout, line_layout
 from lookout.envs.registry import TASKS, env_spec, make_env
-from lookout.config import ConfigError, EnvConfig, RobotConfig, load
+from lookout.config import Config, ConfigError, VisionConfig, load
 
 ROBOT_TASKS = ("line_tracking", "obstacle_avoidance")
 
 
-def _env(task: str, **kw):
-    return make_env(dataclasses.replace(EnvConfig(), task=task, **kw), RobotConfig())
+def _cfg(task: str, **nav) -> Config:
+    """The default config on ``task``, ``nav`` fields (layout, obs_channels, ...) replaced."""
+    return Config().replace(**{"env.task": task, **{f"nav.{k}": v for k, v in nav.items()}})
+
+
+def _env(task: str, **nav):
+    return make_env(_cfg(task, **nav))
 
 
 @pytest.fixture(params=ROBOT_TASKS)
@@ -36,7 +39,7 @@ def test_registered_with_declared_spaces(env):
     assert env.observation_space.contains(obs)
     n = {"line_tracking": len(S.LINE_ACTIONS_DEG_S), "obstacle_avoidance": len(S.OBSTACLE_ACTIONS)}
     assert env.action_space.n == n[env.unwrapped.task]
-    assert env_spec(dataclasses.replace(EnvConfig(), task=env.unwrapped.task)) == (obs.shape, env.action_space.n)
+    assert env_spec(_cfg(env.unwrapped.task)) == (obs.shape, env.action_space.n)
     obs2, r, term, trunc, info = env.step(env.action_space.n // 2)
     assert env.observation_space.contains(obs2) and isinstance(r, float) and "progress" in info
 
@@ -171,7 +174,7 @@ def test_training_corners_have_a_floor():
     with pytest.raises(ValueError, match="min_corner_deg"):
         corridor_layout(0, "train", 95.0)
     with pytest.raises(ConfigError, match="corridor_min_corner_deg"):
-        load(None, ["env.corridor_min_corner_deg=-5"])
+        load(None, ["nav.corridor_min_corner_deg=-5"])
     env = _env("obstacle_avoidance", corridor_min_corner_deg=50.0)
     try:
         env.reset(seed=4)
@@ -235,10 +238,10 @@ def test_visual_teleop_steers_by_the_camera_and_finishes_corridors():
     from lookout.envs.vision_nav import make_base_env
 
     # the vision task's wide-angle camera: the teleoperator steers by the current frame only
-    env = make_base_env("vision_obstacle", EnvConfig(task="obstacle_avoidance"), RobotConfig())
+    env = make_base_env("vision_obstacle", _cfg("obstacle_avoidance"))
     try:
         env.reset(seed=0)
-        assert env.unwrapped.cfg.fov_deg == EnvConfig().vision_obstacle_fov_deg
+        assert env.unwrapped.cfg.fov_deg == VisionConfig().obstacle_fov_deg
         tp = VisualTeleop()
         y, free, spin = tp.command(env)
         assert -1.0 <= y <= 1.0 and free.shape == tp.headings.shape and not spin

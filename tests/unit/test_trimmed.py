@@ -93,13 +93,17 @@ OBS = (3, 8, 8)
 A = 4
 
 
-def _cfg(algorithm: str, **learner) -> Config:
+def _cfg(algorithm: str, **fields) -> Config:
+    """``name=v`` sets learner.name, ``section__name=v`` section.name."""
     cfg = Config()
     cfg.learner.algorithm = algorithm
     cfg.net.channels = (4,)
     cfg.net.hidden = 16
-    for k, v in learner.items():
-        setattr(cfg.learner, k, v)
+    for k, v in fields.items():
+        section, _, name = k.rpartition("__")
+        sec = getattr(cfg, section or "learner")
+        assert hasattr(sec, name), k
+        setattr(sec, name, v)
     return cfg
 
 
@@ -120,7 +124,7 @@ def _batch(b: int = 8, seed: int = 0) -> TensorDict:
 @pytest.mark.parametrize("use_target", [True, False])
 def test_trimmed_update_trains_only_the_chosen_net_and_returns_its_td(use_target):
     torch.manual_seed(0)
-    algo = make_algorithm(_cfg("trimmed", trimmed_candidates=2, trimmed_use_target=use_target), OBS, A)
+    algo = make_algorithm(_cfg("trimmed", trimmed__candidates=2, trimmed__use_target=use_target), OBS, A)
     assert isinstance(algo, TrimmedQ) and isinstance(algo.policy, TwinQ)
     assert (algo.target is not None) == use_target
     batch = _batch()
@@ -167,8 +171,8 @@ def test_clipped_double_q_is_registered_and_uses_all_actions():
 
 
 def test_trimmed_rejects_more_candidates_than_actions():
-    with pytest.raises(ValueError, match="trimmed_candidates"):
-        make_algorithm(_cfg("trimmed", trimmed_candidates=A + 1), OBS, A)
+    with pytest.raises(ValueError, match="trimmed.candidates"):
+        make_algorithm(_cfg("trimmed", trimmed__candidates=A + 1), OBS, A)
 
 
 # --- Q(start) vs Monte-Carlo return ---

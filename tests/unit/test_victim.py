@@ -81,7 +81,7 @@ def env():
 
     cfg = load(None, ["env.task=victim_search", "victim.gain_mode=ground_truth", "victim.positions=6",
                       "victim.horizon=3"])
-    e = make_env(cfg.env, cfg.robot)
+    e = make_env(cfg)
     yield e
     e.close()
 

@@ -94,16 +94,16 @@ def line_config(tmp_path, episode_steps: int):
     Recognizer((1,), np.zeros(10, np.float32), np.full(10, 0.05, np.float32),
                [rng.normal(0, 1, s).astype(np.float32) for s in ((10, 10), (10,), (10, 5), (5,), (5, 1), (1,))],
                "vision_line").save(tmp_path / "r.npz")
-    return load(None, ["env.task=vision_line", f"env.vision_recognizer={tmp_path / 'r.npz'}",
-                       f"env.vision_episode_log={tmp_path / 'ep.jsonl'}", f"env.nav_episode_steps={episode_steps}"])
+    return load(None, ["env.task=vision_line", f"vision.recognizer={tmp_path / 'r.npz'}",
+                       f"vision.episode_log={tmp_path / 'ep.jsonl'}", f"env.episode_steps={episode_steps}"])
 
 
 def test_vision_line_env_observes_a_state(tmp_path):
     from lookout.envs.registry import env_spec, make_env
 
     cfg = line_config(tmp_path, episode_steps=3)
-    assert env_spec(cfg.env) == ((1, 1, 1), 5)
-    env = make_env(cfg.env, cfg.robot)
+    assert env_spec(cfg) == ((1, 1, 1), 5)
+    env = make_env(cfg)
     try:
         obs, info = env.reset(seed=0)
         assert obs.shape == (1, 1, 1) and obs.dtype == np.uint8 and 0 <= obs[0, 0, 0] < 7
@@ -150,34 +150,33 @@ def test_obstacle_teleop_data_is_mirrored_per_episode():
 
 
 def test_vision_obstacle_camera_and_speed_floor():
-    import dataclasses
     import math
 
     from lookout.envs.spaces import OBSTACLE_ACTIONS
     from lookout.envs.vision_nav import make_base_env
-    from lookout.config import EnvConfig, RobotConfig
+    from lookout.config import Config
 
-    cfg = EnvConfig(task="vision_obstacle")
-    env = make_base_env("vision_obstacle", cfg, RobotConfig())
+    cfg = Config().replace(**{"env.task": "vision_obstacle"})
+    env = make_base_env("vision_obstacle", cfg)
     try:
         env.reset(seed=0)
-        assert env.cfg.fov_deg == cfg.vision_obstacle_fov_deg and env.frame.rgb.shape == (40, 80, 3)
-        assert math.isclose(env.camera_tilt_rad, math.radians(cfg.vision_obstacle_tilt_deg))
+        assert env.cfg.fov_deg == cfg.vision.obstacle_fov_deg and env.frame.rgb.shape == (40, 80, 3)
+        assert math.isclose(env.camera_tilt_rad, math.radians(cfg.vision.obstacle_tilt_deg))
         slower = OBSTACLE_ACTIONS.index((0.0, -0.2))
         speeds = [env.step(slower)[4]["speed"] for _ in range(4)]
         assert speeds == pytest.approx([0.2, 0.2, 0.2, 0.2])  # start 0.4 -> 0.2, never below the floor
     finally:
         env.close()
-    with pytest.raises(ValueError, match="vision_obstacle_min_speed_mps"):
-        make_base_env("vision_obstacle", dataclasses.replace(cfg, vision_obstacle_min_speed_mps=-1.0), RobotConfig())
+    with pytest.raises(ValueError, match="vision.obstacle_min_speed_mps"):
+        make_base_env("vision_obstacle", cfg.replace(**{"vision.obstacle_min_speed_mps": -1.0}))
 
 
 def test_missing_recognizer_is_a_clear_error(tmp_path):
     from lookout.config import load
     from lookout.envs.registry import make_env
 
-    cfg = load(None, ["env.task=vision_line", f"env.vision_recognizer={tmp_path / 'none.npz'}"])
-    env = make_env(cfg.env, cfg.robot)
+    cfg = load(None, ["env.task=vision_line", f"vision.recognizer={tmp_path / 'none.npz'}"])
+    env = make_env(cfg)
     try:
         with pytest.raises(FileNotFoundError, match="eval vision-nav"):
             env.reset(seed=0)
