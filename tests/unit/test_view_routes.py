@@ -1,0 +1,108 @@
+"""Connection points while teaching (3 hits connect, 2 do not; 3 misses split) and the planner on
+a hand-made graph (deploy/view_routes.py)."""
+
+from __future__ import annotations
+
+import networkx as nx
+import numpy as np
+import pytest
+from lookout.deploy.view_memory import ViewMemory
+from lookout.deploy.view_routes import (
+    Connection,
+    RouteTeacher,
+    build_graph,
+    legs_of,
+    plan,
+    resolve,
+)
+
+SHAPE = (64, 80)
+
+
+def views(n: int, seed: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return [rng.integers(0, 256, SHAPE, dtype=np.uint8) for _ in range(n)]
+
+
+def teach(mem: ViewMemory, seq: int, frames: list[np.ndarray]) -> tuple[RouteTeacher, list[str]]:
+    t = RouteTeacher(mem, seq)
+    events = [t.observe(f, timestamp=100 * k, motion="F") for k, f in enumerate(frames)]
+    t.finish()
+    return t, events
+
+
+def route1() -> tuple[ViewMemory, list[np.ndarray]]:
+    mem = ViewMemory(radius=10.0)
+    v = views(10, seed=1)
+    teach(mem, 1, v)
+    return mem, v
+
+
+def test_three_consecutive_hits_connect_and_three_misses_split():
+    mem, v = route1()
+    w = views(8, seed=2)
+    t, events = teach(mem, 2, [w[0], w[1], v[3], v[4], v[5], v[6], v[7], w[2], w[3], w[4], w[5]])
+    assert events == ["", "", "", "", "A", "", "", "", "", "B", ""]
+    a, b = t.connections
+    assert a == Connection("A", (2, 1), (1, 3), 2)  # from L2's last stored view to the first match
+    assert b == Connection("B", (1, 7), (2, 3), 7)  # from the last match to L2's first view after
+    # the shared stretch v3..v7 is not stored again; index 2 is the gap that stands for it
+    assert set(mem.indices(2)) == {0, 1, 3, 4, 5, 6}
+    g = build_graph(mem, t.connections)
+    assert not g.has_edge((2, 1), (2, 3))
+    assert plan(g, (1, 0), (2, 6)) == [(1, 0, 7), (2, 3, 6)]
+    assert plan(g, (2, 0), (1, 9)) == [(2, 0, 1), (1, 3, 9)]
+
+
+def test_two_hits_do_not_connect_and_two_misses_do_not_split():
+    mem, v = route1()
+    w = views(8, seed=3)
+    t, events = teach(mem, 2, [w[0], v[3], v[4], w[1], w[2], v[6], v[7], w[3]])
+    assert "A" not in events and t.connections == []
+    mem, v = route1()
+    t, events = teach(mem, 2, [w[0], v[2], v[3], v[4], w[1], w[2], v[5], v[6], w[3]])
+    assert events.count("A") == 1 and "B" not in events  # two misses, then back on route 1
+    assert not t.learning
+
+
+def test_detect_off_teaches_alone():
+    mem, v = route1()
+    t = RouteTeacher(mem, 2, detect=False)
+    for f in v:
+        assert t.observe(f, 0, "F") == ""
+    t.finish()
+    assert t.connections == [] and list(mem.indices(2)) == [0, 1]  # filtered: only start and goal
+    t3 = RouteTeacher(mem, 3, detect=False, filtering=False)
+    for f in v:
+        t3.observe(f, 0, "F")
+    assert len(mem.indices(3)) == len(v)
+
+
+def test_planner_on_a_hand_graph():
+    # two routes: 1: a-b-c-d-e; 2: p-q, joining 1 at b, leaving it after d to r-s; a detour costs more
+    g = nx.DiGraph()
+    for seq, i in ((1, 0), (1, 1), (1, 2), (1, 3), (2, 0), (2, 2)):
+        g.add_edge((seq, i), (seq, i + 1), weight=1.0)
+    g.add_edge((2, 1), (1, 1), weight=0.1)  # A
+    g.add_edge((1, 3), (2, 2), weight=0.1)  # B
+    g.add_edge((1, 0), (2, 3), weight=10.0)  # a long detour
+    assert plan(g, (1, 0), (2, 3)) == [(1, 0, 3), (2, 2, 3)]
+    assert plan(g, (2, 0), (1, 4)) == [(2, 0, 1), (1, 1, 4)]
+    assert plan(g, (2, 0), (2, 3)) == [(2, 0, 1), (1, 1, 3), (2, 2, 3)]  # through the shared stretch
+    with pytest.raises(ValueError, match="no taught path"):
+        plan(g, (1, 4), (1, 0))
+    with pytest.raises(ValueError, match="not a stored view"):
+        plan(g, (9, 0), (1, 0))
+    assert legs_of([(1, 0), (1, 1), (2, 5), (2, 6), (1, 9)]) == [(1, 0, 1), (2, 5, 6), (1, 9, 9)]
+
+
+def test_resolve_route_names():
+    mem, _ = route1()
+    routes = {"L1": 1}
+    assert resolve("L1", routes, mem) == (1, 9)
+    assert resolve("L1:end", routes, mem) == (1, 9)
+    assert resolve("L1:start", routes, mem) == (1, 0)
+    assert resolve("L1:4", routes, mem) == (1, 4)
+    for bad in ("L2", "L1:x", "L1:99"):
+        with pytest.raises(ValueError):
+            resolve(bad, routes, mem)
