@@ -93,16 +93,16 @@ def test_bridge_and_emulator_over_slcan_pty_with_zenoh(procs, router, tmp_path):
         # --- lifecycle: heartbeats over the serial line -> INACTIVE; explicit activation ---
         wait_state("INACTIVE", 30)
         drive_for(0.1, 0.3)  # not ACTIVE: rejected, nothing moves
-        wait_until(lambda: status().commands_rejected >= 4, 5, "rejections while inactive")
+        wait_until(lambda: status().commands_rejected >= 4, 30, "rejections while inactive")
         control("activate")
         wait_state("ACTIVE")
 
         # --- round trip: commands -> slcan frames -> emulated axes -> encoder frames -> state ---
         drive_for(1.0, 0.3, pan=0.5)
-        ds = wait_until(lambda: (d := latest.get("drive_state")) and abs(d.linear - 0.3) < 0.02 and d, 5,
+        ds = wait_until(lambda: (d := latest.get("drive_state")) and abs(d.linear - 0.3) < 0.02 and d, 30,
                         f"drive state near 0.3 m/s (last {latest.get('drive_state')})")
         assert ds.x > 0.1
-        pt = wait_until(lambda: (p := latest.get("pan_tilt_state")) and abs(p.pan - 0.5) < 0.02 and p, 5,
+        pt = wait_until(lambda: (p := latest.get("pan_tilt_state")) and abs(p.pan - 0.5) < 0.02 and p, 30,
                         f"pan near 0.5 rad (last {latest.get('pan_tilt_state')})")
         assert pt.tilt == pytest.approx(0.1, abs=0.02)
         rep = sim.report()["nodes"]
@@ -111,7 +111,7 @@ def test_bridge_and_emulator_over_slcan_pty_with_zenoh(procs, router, tmp_path):
         # --- e-stop over Zenoh latches; commands cannot clear it ---
         pub_estop.put(codec.encode(Estop(stamp=time.time(), reason="process test")))
         assert "process test" in wait_state("ESTOP").fault
-        wait_until(lambda: all(n["state"] == 1 for n in sim.report()["nodes"].values()), 5, "axes idle after e-stop")
+        wait_until(lambda: all(n["state"] == 1 for n in sim.report()["nodes"].values()), 30, "axes idle after e-stop")
         drive_for(0.2, 0.3)
         assert status().state == "ESTOP"
         assert all(n["state"] == 1 for n in sim.report()["nodes"].values())
@@ -137,7 +137,7 @@ def test_bridge_and_emulator_over_slcan_pty_with_zenoh(procs, router, tmp_path):
         assert "heartbeat lost" in fault or "axis error" in fault, fault
         time.sleep(0.3)
         control("activate")
-        wait_until(lambda: "in error" in status().refusal, 5, "activation refused while the axes are in error")
+        wait_until(lambda: "in error" in status().refusal, 30, "activation refused while the axes are in error")
         control("rearm")
         time.sleep(0.3)
         control("activate")

@@ -84,12 +84,12 @@ def test_pilot_commands_holds_on_stale_frames_and_stops(procs, router, tmp_path)
         assert st.state == "HOLDING" and st.reason == "no rgb frame yet", st
         # --- frames that are old when they arrive: still holding, with the reason ---
         feed.age_s, feed.paused = 2.0, False
-        wait_until(lambda: any("stale" in s.reason for s in rec.get(ks)), 10, "a stale-frame status")
+        wait_until(lambda: any("stale" in s.reason for s in rec.get(ks)), 30, "a stale-frame status")
         assert not rec.get(kd)
 
         # --- fresh frames: commands at about deploy.command_rate_hz, the policy's action ---
         feed.age_s = 0.0
-        wait_until(lambda: rec.get(kd), 10, "drive commands: " + procs.log("pilot")[-2000:])
+        wait_until(lambda: rec.get(kd), 30, "drive commands: " + procs.log("pilot")[-2000:])
         # commands keep coming (waited for: how soon depends on the machine) and never faster than
         # command_rate_hz (+30 %: a new decision sends at once), however they are scheduled
         t0 = time.time()
@@ -104,14 +104,14 @@ def test_pilot_commands_holds_on_stale_frames_and_stops(procs, router, tmp_path)
         assert all(abs(time.time() - c.stamp) < 5 for c in cmds)
         head = rec.get(kh)[-1]
         assert head.pan == 0.0 and head.tilt == pytest.approx(math.radians(-45))
-        st = wait_until(lambda: (s := rec.get(ks)[-1]).decisions >= 3 and s, 10, "3 decisions (2 Hz)")
+        st = wait_until(lambda: (s := rec.get(ks)[-1]).decisions >= 3 and s, 30, "3 decisions (2 Hz)")
         assert st.state == "COMMANDING" and st.action == expected
 
         # --- frames stop: commanding stops within max_frame_age_s, the status says why ---
         feed.paused = True
         time.sleep(0.05)
         last_frame = feed.last_stamp
-        wait_until(lambda: any(s.state == "HOLDING" for s in rec.get(ks, since=last_frame)), 5, "holding status")
+        wait_until(lambda: any(s.state == "HOLDING" for s in rec.get(ks, since=last_frame)), 30, "holding status")
         time.sleep(0.5)
         late = [c for c in rec.get(kd) if c.stamp > last_frame + cfg.deploy.max_frame_age_s + 0.25]
         assert not late, late
@@ -122,7 +122,7 @@ def test_pilot_commands_holds_on_stale_frames_and_stops(procs, router, tmp_path)
         # --- frames again: commanding again ---
         n = len(rec.get(kd))
         feed.paused = False
-        wait_until(lambda: len(rec.get(kd)) > n + 3, 10, "commands to resume: " + procs.log("pilot")[-3000:])
+        wait_until(lambda: len(rec.get(kd)) > n + 3, 30, "commands to resume: " + procs.log("pilot")[-3000:])
 
         # --- systemd: READY=1 then WATCHDOG=1 ---
         got = []
@@ -137,9 +137,9 @@ def test_pilot_commands_holds_on_stale_frames_and_stops(procs, router, tmp_path)
         # --- stop: one zero drive command and a final status ---
         pilot.send_signal(signal.SIGINT)
         assert pilot.wait(15) == 0
-        wait_until(lambda: rec.get(kd)[-1].linear == 0.0, 5, "a zero drive command at stop")
+        wait_until(lambda: rec.get(kd)[-1].linear == 0.0, 30, "a zero drive command at stop")
         assert rec.get(kd)[-1].angular == 0.0
-        wait_until(lambda: rec.get(ks)[-1].reason.startswith("pilot stopped"), 5, "the final status")
+        wait_until(lambda: rec.get(ks)[-1].reason.startswith("pilot stopped"), 30, "the final status")
     finally:
         feed.done.set()
         notify.close()

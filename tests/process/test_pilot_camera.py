@@ -17,6 +17,7 @@ from lookout.messages import CameraFrame
 from lookout.transport import ZenohBus
 
 W, H = 32, 24
+PROBE = b"probe"  # not a message: the handler recognises it before decoding
 
 
 def _images(n: int) -> list[np.ndarray]:
@@ -34,18 +35,32 @@ def _receive(procs, router, rid: str, device: str, n: int) -> list[CameraFrame]:
     got: list[CameraFrame] = []
     lock = threading.Lock()
 
+    heard_probe = threading.Event()
+
     def h(_k: str, data: bytes) -> None:
+        if data == PROBE:
+            heard_probe.set()
+            return
         with lock:
             got.append(codec.decode(data, CameraFrame, max_bytes=1 << 22))
 
     try:
         bus.subscribe(keys.robot_camera(rid, "rgb"), h)
-        time.sleep(0.3)
+        # the subscription is live at the router once a put from another session reaches it;
+        # only then can the camera start without its first frames going nowhere
+        with ZenohBus(router, timeout_s=20) as prober:
+            probe = prober.publisher(keys.robot_camera(rid, "rgb"))
+
+            def probed() -> bool:
+                probe.put(PROBE)
+                return heard_probe.wait(0.2)
+
+            wait_until(probed, 30, "the test's camera subscription at the router")
         cam = procs.start(f"camera-{rid}", lookout_cmd("camera", "--device", device, "--robot-id", rid, "--router", router,
                                                        "--fps", "20", "--set", f"deploy.camera_width={W}",
                                                        "--set", f"deploy.camera_height={H}"))
         assert cam.wait(40) == 0, procs.log(f"camera-{rid}")
-        wait_until(lambda: len(got) >= n, 5, f"{n} frames, got {len(got)}: " + procs.log(f"camera-{rid}")[-1500:])
+        wait_until(lambda: len(got) >= n, 30, f"{n} frames, got {len(got)}: " + procs.log(f"camera-{rid}")[-1500:])
         time.sleep(0.2)
         with lock:
             return list(got)

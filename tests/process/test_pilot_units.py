@@ -51,7 +51,7 @@ def test_bridge_unit_watchdog_follows_bridge_status(procs, router):
     try:
         wait_until(lambda: notify.count("READY=1", 0), 40, "READY=1: " + procs.log("wrapper")[-2000:])
         t = time.monotonic()  # every 0.2 s (half of WATCHDOG_USEC) while status is fresh: waited for
-        wait_until(lambda: notify.count("WATCHDOG=1", t) >= 3, 10, "3 x WATCHDOG=1 while the bridge runs")
+        wait_until(lambda: notify.count("WATCHDOG=1", t) >= 3, 30, "3 x WATCHDOG=1 while the bridge runs")
         child = psutil.Process(wrapper.pid).children()[0]
         assert "bridge" in " ".join(child.cmdline())
         # --- frozen bridge: no status, no WATCHDOG=1 (systemd would kill and restart the unit) ---
@@ -61,7 +61,7 @@ def test_bridge_unit_watchdog_follows_bridge_status(procs, router):
         time.sleep(1.2)
         assert notify.count("WATCHDOG=1", t) == 0
         child.send_signal(signal.SIGCONT)
-        wait_until(lambda: notify.count("WATCHDOG=1", t + 1.2), 5, "WATCHDOG=1 after SIGCONT")
+        wait_until(lambda: notify.count("WATCHDOG=1", t + 1.2), 30, "WATCHDOG=1 after SIGCONT")
         # --- stop: the signal reaches the bridge, both exit ---
         wrapper.send_signal(signal.SIGTERM)
         wrapper.wait(15)

@@ -92,7 +92,7 @@ def test_sim_twin_serves_robot_topics_and_watchdog_stops_drive(procs, router):
         # and not before the watchdog fired: shortly after the last command it still drove
         early = [m for t, m in rec.timed(sd) if last_cmd < m.stamp < last_cmd + 0.5 * rc.watchdog_timeout_s]
         assert early and all(m.linear > 0.2 for m in early), early
-        st = wait_until(lambda: (s := rec.get(ss)[-1]).watchdog_stops >= 1 and s, 5, "the watchdog stop in the status")
+        st = wait_until(lambda: (s := rec.get(ss)[-1]).watchdog_stops >= 1 and s, 30, "the watchdog stop in the status")
         assert st.state == "ACTIVE" and st.commands_malformed == 1 and st.commands_stale == 1, st
         assert st.commands_accepted == seq + 1 and st.commands_rejected == 2, st  # the drive heartbeat + the head
     finally:

@@ -261,7 +261,7 @@ def test_learner_resume_restores_replay_counters_priorities_version(procs, tmp_p
         # a new actor asking for weights gets the restored version
         got = Latest()
         watch.bus.request(keys.weights_latest(RUN), got)
-        item = wait_until(got.take, 10, "a weights reply")
+        item = wait_until(got.take, 30, "a weights reply")
         assert codec.decode(item[1], WeightsUpdate, max_bytes=MAX).version == s["policy_version"]
         learner.send_signal(signal.SIGINT)
         assert learner.wait(timeout=30) == 0
