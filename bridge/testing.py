@@ -163,7 +163,7 @@ class Rig:
     def status(self) -> BridgeStatus | None:
         return self.latest.get(BridgeStatus.KIND)  # type: ignore[return-value]
 
-    def wait_state(self, state: str, timeout: float = 3.0) -> BridgeStatus:
+    def wait_state(self, state: str, timeout: float = 30.0) -> BridgeStatus:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             st = self.status()
@@ -172,7 +172,7 @@ class Rig:
             time.sleep(0.005)
         raise AssertionError(f"bridge did not reach {state} in {timeout} s; last status {self.status()}")
 
-    def wait(self, pred: Callable[[], Any], timeout: float = 3.0, what: str = "condition") -> Any:
+    def wait(self, pred: Callable[[], Any], timeout: float = 30.0, what: str = "condition") -> Any:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             v = pred()

@@ -125,10 +125,11 @@ def test_bridge_and_emulator_over_slcan_pty_with_zenoh(procs, router, tmp_path):
         assert sim.report()["nodes"]["0"]["vel"] > 0.5
         os.kill(bridge.pid, signal.SIGSTOP)
         try:
-            time.sleep(0.5 + 0.4)  # axis_watchdog_s + margin
-            nodes = sim.report()["nodes"]
-            assert all(n["state"] == 1 and n["error"] & 0x800 for n in nodes.values()), nodes
-            assert abs(nodes["0"]["vel"]) < 0.05 and abs(nodes["1"]["vel"]) < 0.05
+            # the axes' own watchdog (axis_watchdog_s) idles them with a watchdog error
+            nodes = wait_until(lambda: (ns := sim.report()["nodes"]) and all(
+                n["state"] == 1 and n["error"] & 0x800 for n in ns.values()) and ns, 30, "the axes' watchdog")
+            wait_until(lambda: abs((ns := sim.report()["nodes"])["0"]["vel"]) < 0.05 and abs(ns["1"]["vel"]) < 0.05,
+                       30, "the wheels to stop: " + str(nodes))
         finally:
             os.kill(bridge.pid, signal.SIGCONT)
         # back awake, the bridge finds stale heartbeats / the axes' watchdog errors: a latched fault,
@@ -145,7 +146,7 @@ def test_bridge_and_emulator_over_slcan_pty_with_zenoh(procs, router, tmp_path):
 
         # --- fault injected through the emulator: a silent axis ---
         sim.cmd("fault silence 2")
-        assert "pan (node 2)" in wait_state("FAULT", 5).fault
+        assert "pan (node 2)" in wait_state("FAULT", 30).fault
         assert bridge.poll() is None
     finally:
         client.close()

@@ -262,7 +262,7 @@ def test_undecodable_estop_message_still_stops():
 def test_activation_refused_while_axis_silent_or_in_error(rig):
     rig.wait_state("INACTIVE")
     rig.emu.inject("silence", rig.nodes["pan"])
-    time.sleep(0.45)  # > 3 heartbeat periods
+    rig.wait(lambda: any("silent" in u for u in rig.bridge.unhealthy()), what="the bridge to miss the pan heartbeats")
     rig.control("activate")
     rig.wait(lambda: "pan (node 2) silent" in rig.status().refusal, what="refusal for the silent axis")
     assert rig.status().state == "INACTIVE"
