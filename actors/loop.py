@@ -14,19 +14,19 @@ import logging
 import os
 import random
 import time
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import torch
 
+from lookout import codec, keys
 from lookout.actors.nstep import NStep, apex_epsilons
 from lookout.actors.publisher import BatchPublisher
-from lookout.envs.registry import make_env
-from lookout.networks import build_policy
-from lookout import codec, keys
 from lookout.config import Config
+from lookout.envs.registry import make_env
 from lookout.lifecycle import Every, StopFlag
 from lookout.messages import ActorStats, Control, WeightsUpdate
+from lookout.networks import build_policy
 from lookout.transport import Bus, Inbox, Latest
 
 log = logging.getLogger(__name__)
@@ -51,7 +51,7 @@ class Actor:
         self.obs_shape = tuple(self.envs[0].observation_space.shape)
         self.num_actions = int(self.envs[0].action_space.n)
         slots = apex_epsilons(max(cfg.actor.num_actors, actor_id + 1) * E, cfg.actor.eps_base, cfg.actor.eps_alpha)
-        self.epsilon = slots[actor_id * E:(actor_id + 1) * E]
+        self.epsilon = slots[actor_id * E : (actor_id + 1) * E]
         self.rng = np.random.default_rng(cfg.run.seed + 1000 * actor_id + 7)
         self.nstep = [NStep(cfg.actor.n_step, cfg.learner.gamma) for _ in range(E)]
         self.awaiting: list[list] = [[] for _ in range(E)]  # per env: transitions ending in its current obs
@@ -68,8 +68,14 @@ class Actor:
             self.obs_id.append(self.new_frame_id())
         # envs that supply planner targets (info["guide"], guided Q-learning) get guide columns
         guides = self.num_actions if "guide" in self.info[0] else 0
-        self.out = BatchPublisher(bus.publisher(keys.transitions(run, actor_id)), actor_id, self.incarnation,
-                                  cfg.actor.publish_batch, cfg.actor.backlog_batches, guides)
+        self.out = BatchPublisher(
+            bus.publisher(keys.transitions(run, actor_id)),
+            actor_id,
+            self.incarnation,
+            cfg.actor.publish_batch,
+            cfg.actor.backlog_batches,
+            guides,
+        )
         self.stats_pub = bus.publisher(keys.actor_stats(run, actor_id))
         self.weights_in = Latest()
         bus.subscribe(keys.weights(run), self.weights_in)
@@ -143,13 +149,27 @@ class Actor:
         frame = thumbnail(self.obs[0]) if self.frame_due() else None
         returns = np.array(self.returns, dtype=np.float32)
         self.returns.clear()
-        self.stats_pub.put(codec.encode(ActorStats(
-            actor_id=self.id, incarnation=self.incarnation, pid=os.getpid(), env_steps=self.env_steps,
-            episodes=self.episodes, transitions_published=self.out.transitions_published,
-            batches_published=self.out.seq, transitions_dropped=self.out.transitions_dropped,
-            policy_version=self.policy_version, weights_rejected=self.weights_rejected, steps_per_s=rate,
-            return_mean=float(returns.mean()) if len(returns) else None, final=final,
-            episode_returns=returns, frame=frame)))
+        self.stats_pub.put(
+            codec.encode(
+                ActorStats(
+                    actor_id=self.id,
+                    incarnation=self.incarnation,
+                    pid=os.getpid(),
+                    env_steps=self.env_steps,
+                    episodes=self.episodes,
+                    transitions_published=self.out.transitions_published,
+                    batches_published=self.out.seq,
+                    transitions_dropped=self.out.transitions_dropped,
+                    policy_version=self.policy_version,
+                    weights_rejected=self.weights_rejected,
+                    steps_per_s=rate,
+                    return_mean=float(returns.mean()) if len(returns) else None,
+                    final=final,
+                    episode_returns=returns,
+                    frame=frame,
+                )
+            )
+        )
 
     def publish_batch(self) -> None:
         self.out.publish(self.out.make_batch(self.policy_version))
@@ -169,8 +189,11 @@ class Actor:
                 next_query = time.monotonic() + 1.0
             self.stop.wait(0.1)
         if not self.stop:
-            log.warning("actor %d: no learner after %.0f s; acting with its own weights, batches wait in the "
-                        "backlog", self.id, self.cfg.actor.startup_wait_s)
+            log.warning(
+                "actor %d: no learner after %.0f s; acting with its own weights, batches wait in the backlog",
+                self.id,
+                self.cfg.actor.startup_wait_s,
+            )
 
     # --- the loop ---
     def step(self) -> None:
@@ -188,8 +211,18 @@ class Actor:
             next_id = self.new_frame_id()
             self.env_steps += 1
             self.ep_return[j] += reward
-            done = self.nstep[j].push(self.obs[j], a, float(reward), next_obs, bool(terminated), bool(truncated),
-                                      self.info[j].get("guide"), float(q[j, a]), self.obs_id[j], next_id)
+            done = self.nstep[j].push(
+                self.obs[j],
+                a,
+                float(reward),
+                next_obs,
+                bool(terminated),
+                bool(truncated),
+                self.info[j].get("guide"),
+                float(q[j, a]),
+                self.obs_id[j],
+                next_id,
+            )
             if terminated:
                 self.out.add([t.with_priority(0.0) for t in done])
             elif truncated:
@@ -257,12 +290,16 @@ class Actor:
 
 def main(argv: Sequence[str]) -> int:
     from lookout.flags import parse_config, setup_logging
+    from lookout.replica import actor_id
     from lookout.transport import ZenohBus
 
-    from lookout.replica import actor_id
-
-    args, cfg = parse_config("actor", argv, lambda p: p.add_argument("--id", type=actor_id, required=True,
-                                                                     help="actor id K (0-based), or 'auto' (compose replicas)"))
+    args, cfg = parse_config(
+        "actor",
+        argv,
+        lambda p: p.add_argument(
+            "--id", type=actor_id, required=True, help="actor id K (0-based), or 'auto' (compose replicas)"
+        ),
+    )
     setup_logging(f"actor{args.id}")
     if args.id < 0:
         raise SystemExit("lookout actor: --id must be >= 0")
@@ -270,8 +307,13 @@ def main(argv: Sequence[str]) -> int:
     bus = ZenohBus(cfg.transport.router_endpoint, cfg.transport.connect_timeout_s)
     try:
         actor = Actor(cfg, args.id, bus, stop)
-        log.info("actor %d (incarnation %x) with %d envs, epsilons %s", args.id, actor.incarnation,
-                 cfg.actor.envs_per_actor, np.round(actor.epsilon, 4).tolist())
+        log.info(
+            "actor %d (incarnation %x) with %d envs, epsilons %s",
+            args.id,
+            actor.incarnation,
+            cfg.actor.envs_per_actor,
+            np.round(actor.epsilon, 4).tolist(),
+        )
         actor.run()
     finally:
         time.sleep(0.2)  # let the final stats leave before the session closes

@@ -8,8 +8,8 @@ import time
 
 import numpy as np
 
-from lookout.actors.nstep import Transition
 from lookout import codec
+from lookout.actors.nstep import Transition
 from lookout.messages import TransitionBatch
 from lookout.transport import Publisher
 
@@ -28,8 +28,15 @@ class BatchPublisher:
     ``put`` never waits for the learner beyond Zenoh's own reliable-send queue.
     """
 
-    def __init__(self, pub: Publisher, actor_id: int, incarnation: int, batch_size: int, backlog_batches: int,
-                 num_guides: int = 0):
+    def __init__(
+        self,
+        pub: Publisher,
+        actor_id: int,
+        incarnation: int,
+        batch_size: int,
+        backlog_batches: int,
+        num_guides: int = 0,
+    ):
         self.pub = pub
         self.num_guides = num_guides  # > 0: batches carry guide / has_guide columns of this width
         self.actor_id, self.incarnation = actor_id, incarnation
@@ -51,12 +58,13 @@ class BatchPublisher:
         return len(self.pending) >= self.batch_size
 
     def make_batch(self, policy_version: int) -> TransitionBatch:
-        chunk, self.pending = self.pending[:self.batch_size], self.pending[self.batch_size:]
+        chunk, self.pending = self.pending[: self.batch_size], self.pending[self.batch_size :]
         guide = has_guide = None
         if self.num_guides:  # this env supplies planner targets: every batch carries the columns
             has_guide = np.array([t.guide is not None for t in chunk], dtype=bool)
-            guide = np.stack([t.guide if t.guide is not None else np.zeros(self.num_guides, np.float32)
-                              for t in chunk]).astype(np.float32)
+            guide = np.stack(
+                [t.guide if t.guide is not None else np.zeros(self.num_guides, np.float32) for t in chunk]
+            ).astype(np.float32)
         frames: dict[int, np.ndarray] = {}
         for t in chunk:
             frames.setdefault(t.obs_id, t.observation)
@@ -67,10 +75,14 @@ class BatchPublisher:
             newest = max(self.sent)
             self.sent = {i for i in self.sent if i >= newest - SENT_WINDOW}
         b = TransitionBatch(
-            actor_id=self.actor_id, incarnation=self.incarnation, seq=self.seq, policy_version=policy_version,
+            actor_id=self.actor_id,
+            incarnation=self.incarnation,
+            seq=self.seq,
+            policy_version=policy_version,
             sent_at=time.time(),
-            frames=(np.stack([frames[i] for i in new]) if new
-                    else np.zeros((0, *chunk[0].observation.shape), np.uint8)),
+            frames=(
+                np.stack([frames[i] for i in new]) if new else np.zeros((0, *chunk[0].observation.shape), np.uint8)
+            ),
             frame_ids=np.array(new, dtype=np.int64),
             obs_id=np.array([t.obs_id for t in chunk], dtype=np.int64),
             action=np.array([t.action for t in chunk], dtype=np.int64),
@@ -79,7 +91,10 @@ class BatchPublisher:
             done=np.array([t.done for t in chunk], dtype=bool),
             terminated=np.array([t.terminated for t in chunk], dtype=bool),
             discount=np.array([t.discount for t in chunk], dtype=np.float32),
-            priority=np.array([t.priority for t in chunk], dtype=np.float32), guide=guide, has_guide=has_guide)
+            priority=np.array([t.priority for t in chunk], dtype=np.float32),
+            guide=guide,
+            has_guide=has_guide,
+        )
         self.seq += 1
         return b
 

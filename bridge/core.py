@@ -23,17 +23,16 @@ import enum
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import can
 
-from lookout.bridge import protocol as P
 from lookout import codec, kinematics
+from lookout.bridge import protocol as P
 from lookout.config import Config, ConfigError
 from lookout.gate import CommandCounts, CommandGate
-from lookout.messages import (BridgeControl, BridgeStatus, DriveCommand, DriveState, Estop, PanTiltCommand,
-                              PanTiltState)
+from lookout.messages import BridgeControl, BridgeStatus, DriveCommand, DriveState, Estop, PanTiltCommand, PanTiltState
 
 log = logging.getLogger(__name__)
 TAU = 2.0 * math.pi
@@ -84,12 +83,20 @@ def check_config(cfg: Config) -> None:
     checks = [
         (all(0 <= n <= 0x3F for n in nodes), "bridge.node_*: CAN Simple node ids are 0..63"),
         (len(set(nodes)) == 4, "bridge.node_*: the four axes need four different node ids"),
-        (len(b.wheel_directions) == 2 and all(d in (1, -1) for d in b.wheel_directions),
-         "bridge.wheel_directions must be two of 1 / -1"),
+        (
+            len(b.wheel_directions) == 2 and all(d in (1, -1) for d in b.wheel_directions),
+            "bridge.wheel_directions must be two of 1 / -1",
+        ),
         (min(b.wheel_gear_ratio, b.pan_gear_ratio, b.tilt_gear_ratio) > 0, "bridge.*_gear_ratio must be > 0"),
-        (0 < b.control_period_s <= r.watchdog_timeout_s, "bridge.control_period_s must be in (0, robot.watchdog_timeout_s]"),
+        (
+            0 < b.control_period_s <= r.watchdog_timeout_s,
+            "bridge.control_period_s must be in (0, robot.watchdog_timeout_s]",
+        ),
         (b.control_period_s < b.axis_watchdog_s, "bridge.control_period_s must be below bridge.axis_watchdog_s"),
-        (b.heartbeat_period_s > 0 and b.missed_heartbeats >= 1, "bridge heartbeat period / missed count must be positive"),
+        (
+            b.heartbeat_period_s > 0 and b.missed_heartbeats >= 1,
+            "bridge heartbeat period / missed count must be positive",
+        ),
         (b.status_rate_hz > 0 and r.state_rate_hz > 0, "status and state rates must be > 0"),
         (r.wheel_radius_m > 0 and r.track_width_m > 0, "robot.wheel_radius_m and track_width_m must be > 0"),
         (r.pan_min_rad < r.pan_max_rad and r.tilt_min_rad < r.tilt_max_rad, "robot pan/tilt limits are inverted"),
@@ -106,15 +113,23 @@ def _clip(x: float, lo: float, hi: float) -> float:
 class Bridge:
     """Zenoh robot messages in, CAN Simple frames out (and back). Not thread-safe: one loop calls it."""
 
-    def __init__(self, cfg: Config, bus: can.BusABC, *, clock: Callable[[], float] = time.monotonic,
-                 wall_clock: Callable[[], float] = time.time):
+    def __init__(
+        self,
+        cfg: Config,
+        bus: can.BusABC,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        wall_clock: Callable[[], float] = time.time,
+    ):
         self.cfg, self.r, self.b = cfg, cfg.robot, cfg.bridge
         self.bus = bus
         self.clock, self.wall = clock, wall_clock
         self.proto = P.CanSimple()
         check_config(cfg)
-        self.axes = {name: AxisView(name, node) for name, node in zip(
-            AXES, (self.b.node_left, self.b.node_right, self.b.node_pan, self.b.node_tilt))}
+        self.axes = {
+            name: AxisView(name, node)
+            for name, node in zip(AXES, (self.b.node_left, self.b.node_right, self.b.node_pan, self.b.node_tilt))
+        }
         self._by_node = {a.node: a for a in self.axes.values()}
         self.state = State.UNCONFIGURED
         self.fault = ""
@@ -181,8 +196,12 @@ class Bridge:
         except codec.DecodeError as e:
             self.counters.commands.reject(f"malformed:{e.reason}")
             return
-        handler = {"configure": self.configure, "activate": self.activate,
-                   "deactivate": self.deactivate, "rearm": self.rearm}.get(req.request)
+        handler = {
+            "configure": self.configure,
+            "activate": self.activate,
+            "deactivate": self.deactivate,
+            "rearm": self.rearm,
+        }.get(req.request)
         if handler is None:
             self._refuse(f"unknown request {req.request!r}")
             return
@@ -231,11 +250,19 @@ class Bridge:
             return self._refuse("activate: " + ", ".join(bad))
         failures = self.counters.send_failures
         for name in ("left", "right"):
-            self._send(self.axes[name].node, "Set_Controller_Mode", Control_Mode=P.CONTROL_MODE_VELOCITY,
-                       Input_Mode=P.INPUT_MODE_PASSTHROUGH)
+            self._send(
+                self.axes[name].node,
+                "Set_Controller_Mode",
+                Control_Mode=P.CONTROL_MODE_VELOCITY,
+                Input_Mode=P.INPUT_MODE_PASSTHROUGH,
+            )
         for name in ("pan", "tilt"):
-            self._send(self.axes[name].node, "Set_Controller_Mode", Control_Mode=P.CONTROL_MODE_POSITION,
-                       Input_Mode=P.INPUT_MODE_PASSTHROUGH)
+            self._send(
+                self.axes[name].node,
+                "Set_Controller_Mode",
+                Control_Mode=P.CONTROL_MODE_POSITION,
+                Input_Mode=P.INPUT_MODE_PASSTHROUGH,
+            )
         for a in self.axes.values():
             self._send(a.node, "Set_Axis_State", Axis_Requested_State=P.AXIS_STATE_CLOSED_LOOP)
         if self.counters.send_failures != failures:
@@ -291,12 +318,15 @@ class Bridge:
             self._head_target = list(self._head_set)
             self._last_idle_resend = self.clock()
             frames: list[tuple[int, str, dict[str, float]]] = [
-                (self.axes[n].node, "Set_Input_Vel", {"Input_Vel": 0.0, "Input_Torque_FF": 0.0}) for n in ("left", "right")]
+                (self.axes[n].node, "Set_Input_Vel", {"Input_Vel": 0.0, "Input_Torque_FF": 0.0})
+                for n in ("left", "right")
+            ]
             if odrive_estop:
                 frames += [(a.node, "Estop", {}) for a in self.axes.values()]
             if idle:
-                frames += [(a.node, "Set_Axis_State", {"Axis_Requested_State": P.AXIS_STATE_IDLE})
-                           for a in self.axes.values()]
+                frames += [
+                    (a.node, "Set_Axis_State", {"Axis_Requested_State": P.AXIS_STATE_IDLE}) for a in self.axes.values()
+                ]
             for node, name, signals in frames:
                 if not self._send(node, name, **signals):
                     break
@@ -354,8 +384,11 @@ class Bridge:
                 if idle:
                     self.fail("not in closed loop: " + ", ".join(f"{a.name} (node {a.node})" for a in idle))
         # --- command watchdog ---
-        if (self.state is State.ACTIVE and not self._watchdog_tripped
-                and now - self._last_drive > self.r.watchdog_timeout_s):
+        if (
+            self.state is State.ACTIVE
+            and not self._watchdog_tripped
+            and now - self._last_drive > self.r.watchdog_timeout_s
+        ):
             self._watchdog_tripped = True
             self.counters.watchdog_stops += 1
             self._wheel_target, self._wheel_set = [0.0, 0.0], [0.0, 0.0]
@@ -391,11 +424,20 @@ class Bridge:
         now = self.clock()
         dt = _clip(now - self._last_head_send, 0.0, self.b.control_period_s)
         self._last_head_send = now
-        for i, (name, slew, gear) in enumerate((("pan", self.r.pan_slew_rps, self.b.pan_gear_ratio),
-                                                ("tilt", self.r.tilt_slew_rps, self.b.tilt_gear_ratio))):
+        for i, (name, slew, gear) in enumerate(
+            (
+                ("pan", self.r.pan_slew_rps, self.b.pan_gear_ratio),
+                ("tilt", self.r.tilt_slew_rps, self.b.tilt_gear_ratio),
+            )
+        ):
             self._head_set[i] += _clip(self._head_target[i] - self._head_set[i], -slew * dt, slew * dt)
-            self._send(self.axes[name].node, "Set_Input_Pos", Input_Pos=self._head_set[i] * gear / TAU,
-                       Vel_FF=0.0, Torque_FF=0.0)
+            self._send(
+                self.axes[name].node,
+                "Set_Input_Pos",
+                Input_Pos=self._head_set[i] * gear / TAU,
+                Vel_FF=0.0,
+                Torque_FF=0.0,
+            )
 
     def _send(self, node: int, name: str, **signals: float) -> bool:
         """Encode (strict) and send one frame; never blocks longer than one control period. A send
@@ -451,23 +493,44 @@ class Bridge:
     def drive_state(self) -> DriveState:
         wl, wr = self._wheel_rate(0), self._wheel_rate(1)
         linear, angular = kinematics.body_velocity(self.r, wl, wr)
-        return DriveState(stamp=self.wall(), left_wheel=wl, right_wheel=wr, linear=linear, angular=angular,
-                          x=self.odom[0], y=self.odom[1], yaw=self.odom[2])
+        return DriveState(
+            stamp=self.wall(),
+            left_wheel=wl,
+            right_wheel=wr,
+            linear=linear,
+            angular=angular,
+            x=self.odom[0],
+            y=self.odom[1],
+            yaw=self.odom[2],
+        )
 
     def pan_tilt_state(self) -> PanTiltState:
-        return PanTiltState(stamp=self.wall(), pan=self.joint_angle("pan"), tilt=self.joint_angle("tilt"),
-                            pan_velocity=self.axes["pan"].vel * TAU / self.b.pan_gear_ratio,
-                            tilt_velocity=self.axes["tilt"].vel * TAU / self.b.tilt_gear_ratio)
+        return PanTiltState(
+            stamp=self.wall(),
+            pan=self.joint_angle("pan"),
+            tilt=self.joint_angle("tilt"),
+            pan_velocity=self.axes["pan"].vel * TAU / self.b.pan_gear_ratio,
+            tilt_velocity=self.axes["tilt"].vel * TAU / self.b.tilt_gear_ratio,
+        )
 
     def status(self) -> BridgeStatus:
         c, k = self.counters, self.counters.commands
         self.changed = False
-        return BridgeStatus(stamp=self.wall(), state=self.state.value, fault=self.fault,
-                            commands_accepted=k.accepted, commands_rejected=k.rejected,
-                            frames_sent=c.frames_sent, frames_received=c.frames_received,
-                            watchdog_stops=c.watchdog_stops, commands_malformed=k.malformed,
-                            commands_stale=k.stale, frames_rejected=c.frames_rejected,
-                            refusal=self.refusal, last_rejection=k.last_rejection)
+        return BridgeStatus(
+            stamp=self.wall(),
+            state=self.state.value,
+            fault=self.fault,
+            commands_accepted=k.accepted,
+            commands_rejected=k.rejected,
+            frames_sent=c.frames_sent,
+            frames_received=c.frames_received,
+            watchdog_stops=c.watchdog_stops,
+            commands_malformed=k.malformed,
+            commands_stale=k.stale,
+            frames_rejected=c.frames_rejected,
+            refusal=self.refusal,
+            last_rejection=k.last_rejection,
+        )
 
     def shutdown(self) -> None:
         """At exit: stop the wheels and idle every axis (best effort)."""

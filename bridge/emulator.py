@@ -24,8 +24,8 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import can
 
@@ -56,15 +56,23 @@ class AxisSim:
     frames_in: int = 0
 
     def to_dict(self) -> dict:
-        return {"state": self.state, "error": self.error, "mode": self.control_mode, "pos": self.pos,
-                "vel": self.vel, "silent": self.silent, "frames_in": self.frames_in}
+        return {
+            "state": self.state,
+            "error": self.error,
+            "mode": self.control_mode,
+            "pos": self.pos,
+            "vel": self.vel,
+            "silent": self.silent,
+            "frames_in": self.frames_in,
+        }
 
 
 class Emulator:
     """The axes on one bus. ``step`` is called in a loop (``run``); frames are handled as they come."""
 
-    def __init__(self, bus: can.BusABC, nodes: Sequence[int], cfg: BridgeConfig,
-                 clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self, bus: can.BusABC, nodes: Sequence[int], cfg: BridgeConfig, clock: Callable[[], float] = time.monotonic
+    ):
         self.bus = bus
         self.cfg = cfg
         self.clock = clock
@@ -106,10 +114,10 @@ class Emulator:
 
     def _send_garbage(self, node: int) -> None:
         for arb, data in (
-            (node << 5 | P.HEARTBEAT, b"\x01\x02\x03"),              # heartbeat, wrong length
+            (node << 5 | P.HEARTBEAT, b"\x01\x02\x03"),  # heartbeat, wrong length
             (node << 5 | P.GET_ENCODER_ESTIMATES, b"\x00\x00\xc0\x7f" * 2),  # NaN estimates
             (node << 5 | 0x1F, bytes(random.getrandbits(8) for _ in range(8))),  # unknown cmd
-            (node << 5 | P.GET_ENCODER_ESTIMATES, b"\xff"),          # short
+            (node << 5 | P.GET_ENCODER_ESTIMATES, b"\xff"),  # short
         ):
             self._send(can.Message(arbitration_id=arb, is_extended_id=False, data=data))
 
@@ -170,13 +178,23 @@ class Emulator:
                 continue
             if now >= ax.next_heartbeat:
                 ax.next_heartbeat = max(ax.next_heartbeat + self.cfg.heartbeat_period_s, now)
-                self._send(self.proto.encode(
-                    ax.node, "Heartbeat", Axis_Error=ax.error, Axis_State=ax.state, Motor_Error_Flag=0,
-                    Encoder_Error_Flag=0, Controller_Error_Flag=0, Trajectory_Done_Flag=1))
+                self._send(
+                    self.proto.encode(
+                        ax.node,
+                        "Heartbeat",
+                        Axis_Error=ax.error,
+                        Axis_State=ax.state,
+                        Motor_Error_Flag=0,
+                        Encoder_Error_Flag=0,
+                        Controller_Error_Flag=0,
+                        Trajectory_Done_Flag=1,
+                    )
+                )
             if now >= ax.next_encoder:
                 ax.next_encoder = max(ax.next_encoder + self.cfg.encoder_period_s, now)
-                self._send(self.proto.encode(ax.node, "Get_Encoder_Estimates", Pos_Estimate=ax.pos,
-                                             Vel_Estimate=ax.vel))
+                self._send(
+                    self.proto.encode(ax.node, "Get_Encoder_Estimates", Pos_Estimate=ax.pos, Vel_Estimate=ax.vel)
+                )
 
     def _send(self, msg: can.Message) -> None:
         try:
@@ -186,8 +204,11 @@ class Emulator:
             self.send_errors += 1
 
     def report(self) -> dict:
-        return {"nodes": {str(n): ax.to_dict() for n, ax in self.axes.items()},
-                "frames_sent": self.frames_sent, "send_errors": self.send_errors}
+        return {
+            "nodes": {str(n): ax.to_dict() for n, ax in self.axes.items()},
+            "frames_sent": self.frames_sent,
+            "send_errors": self.send_errors,
+        }
 
     def run(self, stop: threading.Event) -> None:
         """Receive and step until ``stop`` is set."""
@@ -205,7 +226,9 @@ class Emulator:
             self.step(self.clock())
 
 
-def start_thread(bus: can.BusABC, nodes: Sequence[int], cfg: BridgeConfig) -> tuple[Emulator, threading.Event, threading.Thread]:
+def start_thread(
+    bus: can.BusABC, nodes: Sequence[int], cfg: BridgeConfig
+) -> tuple[Emulator, threading.Event, threading.Thread]:
     """An emulator running on its own thread (in-process tests, the bench)."""
     emu = Emulator(bus, nodes, cfg)
     stop = threading.Event()
@@ -215,6 +238,7 @@ def start_thread(bus: can.BusABC, nodes: Sequence[int], cfg: BridgeConfig) -> tu
 
 
 # --- the can-sim process ---
+
 
 def _stdin_commands(emu: Emulator, stop: threading.Event) -> None:
     for line in sys.stdin:
@@ -242,8 +266,11 @@ def main(argv: Sequence[str]) -> int:
     from lookout.flags import parse_config, setup_logging
 
     def extra(p):  # type: ignore[no-untyped-def]
-        p.add_argument("--slcan-pty", action="store_true",
-                       help="be the adapter end of an slcan line on a new pty; prints 'pty <path>'")
+        p.add_argument(
+            "--slcan-pty",
+            action="store_true",
+            help="be the adapter end of an slcan line on a new pty; prints 'pty <path>'",
+        )
         p.add_argument("--no-stdin", action="store_true", help="do not read fault commands on stdin")
 
     args, cfg = parse_config("can-sim", argv, extra)

@@ -16,12 +16,12 @@ import signal
 import sys
 import threading
 import time
-from typing import Sequence
+from collections.abc import Sequence
 
 import can
 
-from lookout.bridge.core import Bridge, check_config
 from lookout import codec, keys
+from lookout.bridge.core import Bridge, check_config
 from lookout.config import BridgeConfig, Config, ConfigError
 from lookout.transport import Bus, Inbox
 
@@ -60,8 +60,14 @@ class _FrameInbox(can.Listener):
         return out
 
 
-def run(cfg: Config, can_bus: can.BusABC, zbus: Bus, stop: threading.Event, robot_id: str | None = None,
-        bridge: Bridge | None = None) -> Bridge:
+def run(
+    cfg: Config,
+    can_bus: can.BusABC,
+    zbus: Bus,
+    stop: threading.Event,
+    robot_id: str | None = None,
+    bridge: Bridge | None = None,
+) -> Bridge:
     """Run the bridge until ``stop`` is set; returns the Bridge (for tests and the bench)."""
     rid = robot_id or cfg.robot.robot_id
     bridge = bridge or Bridge(cfg, can_bus)
@@ -91,8 +97,9 @@ def run(cfg: Config, can_bus: can.BusABC, zbus: Bus, stop: threading.Event, robo
     pub_status = zbus.publisher(keys.robot_bridge_status(rid))
     frames = _FrameInbox(wake)
     notifier = can.Notifier(can_bus, [frames], timeout=period)
-    log.info("bridge for robot %s on %s %s (%s)", rid, cfg.bridge.can_interface, cfg.bridge.can_channel,
-             can_bus.channel_info)
+    log.info(
+        "bridge for robot %s on %s %s (%s)", rid, cfg.bridge.can_interface, cfg.bridge.can_channel, can_bus.channel_info
+    )
 
     now = time.monotonic()
     next_tick, next_state, next_status = now, now, now

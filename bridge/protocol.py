@@ -81,8 +81,9 @@ class CanSimple:
             data = spec.encode(signals, strict=True) if spec.signals else b""
         except (cantools.database.EncodeError, KeyError, ValueError, TypeError) as e:
             raise FrameError(f"{name}: {e}") from None
-        return can.Message(arbitration_id=self.arbitration_id(node, spec.frame_id), is_extended_id=False,
-                           data=data, dlc=spec.length)
+        return can.Message(
+            arbitration_id=self.arbitration_id(node, spec.frame_id), is_extended_id=False, data=data, dlc=spec.length
+        )
 
     def decode(self, msg: can.Message) -> Frame:
         """Decode a received frame. Raises FrameError for error, remote, extended, unknown or

@@ -51,17 +51,25 @@ class PtySlcanDevice(can.BusABC):
         try:
             if c in "tT":
                 n = 3 if c == "t" else 8
-                arb, dlc = int(s[1:1 + n], 16), int(s[1 + n])
-                data = bytes.fromhex(s[2 + n:2 + n + 2 * dlc])
+                arb, dlc = int(s[1 : 1 + n], 16), int(s[1 + n])
+                data = bytes.fromhex(s[2 + n : 2 + n + 2 * dlc])
                 if len(data) != dlc:
                     raise ValueError("short frame")
-                self._rx.append(can.Message(arbitration_id=arb, is_extended_id=c == "T", data=data,
-                                            timestamp=time.time()))
+                self._rx.append(
+                    can.Message(arbitration_id=arb, is_extended_id=c == "T", data=data, timestamp=time.time())
+                )
                 self._reply(b"z\r" if c == "t" else b"Z\r")
             elif c in "rR":
                 n = 3 if c == "r" else 8
-                self._rx.append(can.Message(arbitration_id=int(s[1:1 + n], 16), is_extended_id=c == "R",
-                                            is_remote_frame=True, dlc=int(s[1 + n]), timestamp=time.time()))
+                self._rx.append(
+                    can.Message(
+                        arbitration_id=int(s[1 : 1 + n], 16),
+                        is_extended_id=c == "R",
+                        is_remote_frame=True,
+                        dlc=int(s[1 + n]),
+                        timestamp=time.time(),
+                    )
+                )
                 self._reply(b"z\r")
             elif c in "OL":
                 self.is_open = True
@@ -121,7 +129,7 @@ class PtySlcanDevice(can.BusABC):
             i = min((k for k in (self._buf.find(b"\r"), self._buf.find(b"\n")) if k >= 0), default=-1)
             if i < 0:
                 break
-            line, self._buf = bytes(self._buf[:i]), self._buf[i + 1:]
+            line, self._buf = bytes(self._buf[:i]), self._buf[i + 1 :]
             self._handle_line(line)
 
     # --- BusABC ---

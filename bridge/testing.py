@@ -6,18 +6,27 @@ from __future__ import annotations
 import threading
 import time
 import uuid
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import can
 
+from lookout import codec, keys
 from lookout.bridge import emulator, loop
 from lookout.bridge import protocol as P
 from lookout.bridge.core import Bridge
-from lookout import codec, keys
 from lookout.config import Config
 from lookout.gate import new_incarnation
-from lookout.messages import (BridgeControl, BridgeStatus, DriveCommand, DriveState, Estop, Message,
-                              PanTiltCommand, PanTiltState)
+from lookout.messages import (
+    BridgeControl,
+    BridgeStatus,
+    DriveCommand,
+    DriveState,
+    Estop,
+    Message,
+    PanTiltCommand,
+    PanTiltState,
+)
 from lookout.transport import Bus, LocalBus
 
 ROBOT = "rt"
@@ -59,14 +68,25 @@ class FakeClock:
         self.t += dt
 
 
-def healthy_frames(proto: P.CanSimple, cfg: Config, state: int = P.AXIS_STATE_IDLE, error: int = 0,
-                   pos: float = 0.0, vel: float = 0.0) -> list[can.Message]:
+def healthy_frames(
+    proto: P.CanSimple, cfg: Config, state: int = P.AXIS_STATE_IDLE, error: int = 0, pos: float = 0.0, vel: float = 0.0
+) -> list[can.Message]:
     """One heartbeat and one encoder estimate from each of the four axes."""
     out = []
     b = cfg.bridge
     for node in (b.node_left, b.node_right, b.node_pan, b.node_tilt):
-        out.append(proto.encode(node, "Heartbeat", Axis_Error=error, Axis_State=state, Motor_Error_Flag=0,
-                                Encoder_Error_Flag=0, Controller_Error_Flag=0, Trajectory_Done_Flag=0))
+        out.append(
+            proto.encode(
+                node,
+                "Heartbeat",
+                Axis_Error=error,
+                Axis_State=state,
+                Motor_Error_Flag=0,
+                Encoder_Error_Flag=0,
+                Controller_Error_Flag=0,
+                Trajectory_Done_Flag=0,
+            )
+        )
         out.append(proto.encode(node, "Get_Encoder_Estimates", Pos_Estimate=pos, Vel_Estimate=vel))
     return out
 
@@ -90,11 +110,17 @@ class Rig:
     """Emulator + bridge loop + spy on one virtual CAN bus; the bridge's Zenoh side is ``zbus``
     (a LocalBus unless a ZenohBus is given)."""
 
-    def __init__(self, overrides: dict[str, Any] | None = None, zbus: Bus | None = None,
-                 client: Bus | None = None, robot_id: str = ROBOT):
+    def __init__(
+        self,
+        overrides: dict[str, Any] | None = None,
+        zbus: Bus | None = None,
+        client: Bus | None = None,
+        robot_id: str = ROBOT,
+    ):
         self.channel = f"rig-{uuid.uuid4().hex[:8]}"
-        self.cfg = Config().replace(**{"bridge.can_interface": "virtual", "bridge.can_channel": self.channel,
-                                       **(overrides or {})})
+        self.cfg = Config().replace(
+            **{"bridge.can_interface": "virtual", "bridge.can_channel": self.channel, **(overrides or {})}
+        )
         self.rid = robot_id
         self.proto = P.CanSimple()
         b = self.cfg.bridge
@@ -105,23 +131,27 @@ class Rig:
         self._spy_notifier = can.Notifier(self._spy, [self.frames.append], timeout=0.01)
         # --- the emulated axes ---
         self._emu_bus = can.Bus(interface="virtual", channel=self.channel)
-        self.emu, self._emu_stop, self._emu_thread = emulator.start_thread(
-            self._emu_bus, list(self.nodes.values()), b)
+        self.emu, self._emu_stop, self._emu_thread = emulator.start_thread(self._emu_bus, list(self.nodes.values()), b)
         # --- the bridge loop ---
         self.zbus = zbus or LocalBus()
         self.client = client or self.zbus
         self.latest: dict[str, Message] = {}
         self.statuses: list[BridgeStatus] = []
-        for key, cls in ((keys.robot_bridge_status(self.rid), BridgeStatus),
-                         (keys.robot_state_drive(self.rid), DriveState),
-                         (keys.robot_state_pan_tilt(self.rid), PanTiltState)):
+        for key, cls in (
+            (keys.robot_bridge_status(self.rid), BridgeStatus),
+            (keys.robot_state_drive(self.rid), DriveState),
+            (keys.robot_state_pan_tilt(self.rid), PanTiltState),
+        ):
             self.client.subscribe(key, self._collector(cls))
         self._bridge_bus = loop.open_can(b)
         self.bridge = Bridge(self.cfg, self._bridge_bus)
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=loop.run, name="bridge-loop",
-                                        args=(self.cfg, self._bridge_bus, self.zbus, self._stop, self.rid,
-                                              self.bridge), daemon=True)
+        self._thread = threading.Thread(
+            target=loop.run,
+            name="bridge-loop",
+            args=(self.cfg, self._bridge_bus, self.zbus, self._stop, self.rid, self.bridge),
+            daemon=True,
+        )
         self._thread.start()
         self.incarnation = new_incarnation()  # the commands' sender: this rig
         self._seq = {"drive": 0, "pan_tilt": 0}
@@ -133,6 +163,7 @@ class Rig:
             self.latest[cls.KIND] = msg
             if isinstance(msg, BridgeStatus):
                 self.statuses.append(msg)
+
         return on
 
     # --- sending ---
@@ -146,14 +177,20 @@ class Rig:
 
     def drive(self, linear: float, angular: float = 0.0, seq: int | None = None, stamp: float | None = None) -> None:
         self._seq["drive"] += 1
-        msg = DriveCommand(incarnation=self.incarnation, seq=self._seq["drive"] if seq is None else seq,
-                           stamp=time.time() if stamp is None else stamp, linear=linear, angular=angular)
+        msg = DriveCommand(
+            incarnation=self.incarnation,
+            seq=self._seq["drive"] if seq is None else seq,
+            stamp=time.time() if stamp is None else stamp,
+            linear=linear,
+            angular=angular,
+        )
         self.put(keys.robot_cmd_drive(self.rid), codec.encode(msg))
 
     def pan_tilt(self, pan: float, tilt: float) -> None:
         self._seq["pan_tilt"] += 1
-        msg = PanTiltCommand(incarnation=self.incarnation, seq=self._seq["pan_tilt"], stamp=time.time(), pan=pan,
-                             tilt=tilt)
+        msg = PanTiltCommand(
+            incarnation=self.incarnation, seq=self._seq["pan_tilt"], stamp=time.time(), pan=pan, tilt=tilt
+        )
         self.put(keys.robot_cmd_pan_tilt(self.rid), codec.encode(msg))
 
     def estop(self, reason: str = "test") -> None:

@@ -21,8 +21,9 @@ import json
 import os
 import re
 import shutil
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 MANIFEST = "manifest.json"
 POLICY_TS = "policy.pt"
@@ -31,16 +32,18 @@ CONFIG = "config.yaml"
 FORMAT = "lookout-bundle"
 FORMAT_VERSION = 1
 
-SECRET_NAME = re.compile(r"(pass(word|wd)?|secret|token|credential|api_?key|private_?key|auth|cookie|session_?key)",
-                         re.IGNORECASE)
+SECRET_NAME = re.compile(
+    r"(pass(word|wd)?|secret|token|credential|api_?key|private_?key|auth|cookie|session_?key)", re.IGNORECASE
+)
 SECRET_VALUE = re.compile(
-    r"((://|\b[a-z0-9-]+/)[^/\s:@]+:[^/\s@]+@"    # scheme://user:password@host, tcp/user:password@host
-    r"|-----BEGIN [A-Z ]*PRIVATE KEY-----"          # PEM private keys
+    r"((://|\b[a-z0-9-]+/)[^/\s:@]+:[^/\s@]+@"  # scheme://user:password@host, tcp/user:password@host
+    r"|-----BEGIN [A-Z ]*PRIVATE KEY-----"  # PEM private keys
     r"|(password|passwd|secret|token|api[_-]?key)\s*[=:]\s*\S"  # key=value credentials
-    r"|AKIA[0-9A-Z]{16}"                            # AWS access key ids
-    r"|gh[pousr]_[A-Za-z0-9]{20,}"                  # GitHub tokens
-    r"|xox[abpr]-[A-Za-z0-9-]{10,})",              # Slack tokens
-    re.IGNORECASE)
+    r"|AKIA[0-9A-Z]{16}"  # AWS access key ids
+    r"|gh[pousr]_[A-Za-z0-9]{20,}"  # GitHub tokens
+    r"|xox[abpr]-[A-Za-z0-9-]{10,})",  # Slack tokens
+    re.IGNORECASE,
+)
 MIN_SECRET_LEN = 6  # shorter env values ("1", "yes") would match everywhere
 
 
@@ -65,8 +68,11 @@ def scrub_config(data: Mapping[str, Mapping[str, Any]]) -> tuple[dict[str, dict[
 def secret_env_values(environ: Mapping[str, str] | None = None) -> dict[str, str]:
     """Environment variables whose name looks like a credential (or whose value does) -> value."""
     environ = os.environ if environ is None else environ
-    return {k: v for k, v in environ.items()
-            if len(v) >= MIN_SECRET_LEN and (SECRET_NAME.search(k) or SECRET_VALUE.search(v))}
+    return {
+        k: v
+        for k, v in environ.items()
+        if len(v) >= MIN_SECRET_LEN and (SECRET_NAME.search(k) or SECRET_VALUE.search(v))
+    }
 
 
 def assert_no_secrets(root: str | Path, environ: Mapping[str, str] | None = None) -> None:
@@ -103,8 +109,10 @@ def read_manifest(bundle: str | Path) -> dict[str, Any]:
     except (OSError, json.JSONDecodeError) as e:
         raise ValueError(f"{bundle} is not a Lookout bundle: {e}") from None
     if manifest.get("format") != FORMAT or manifest.get("format_version") != FORMAT_VERSION:
-        raise ValueError(f"{path}: format {manifest.get('format')!r} v{manifest.get('format_version')!r}, "
-                         f"this build reads {FORMAT!r} v{FORMAT_VERSION}")
+        raise ValueError(
+            f"{path}: format {manifest.get('format')!r} v{manifest.get('format_version')!r}, "
+            f"this build reads {FORMAT!r} v{FORMAT_VERSION}"
+        )
     return manifest
 
 

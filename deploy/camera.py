@@ -13,14 +13,14 @@ from __future__ import annotations
 import argparse
 import logging
 import time
+from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Iterator, Sequence
 
 import cv2
 import numpy as np
 
-from lookout.deploy.systemd import Watchdog
 from lookout import codec, keys
+from lookout.deploy.systemd import Watchdog
 from lookout.lifecycle import StopFlag
 from lookout.messages import CameraFrame
 from lookout.transport import ZenohBus

@@ -6,8 +6,9 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import yaml
 
@@ -19,9 +20,11 @@ _VAR = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)(?::?-([^}]*))?\}")
 
 def interpolate(text: str, variables: Mapping[str, str]) -> str:
     """Compose's variable substitution: ${VAR}, ${VAR:-default} (unset or empty -> default)."""
+
     def sub(m: re.Match) -> str:
         value = variables.get(m.group(1), "")
         return value if value else (m.group(2) or "")
+
     return _VAR.sub(sub, text)
 
 
@@ -33,7 +36,7 @@ def entrypoint() -> list[str]:
     """The Dockerfile's ENTRYPOINT (exec form)."""
     for line in DOCKERFILE.read_text().splitlines():
         if line.startswith("ENTRYPOINT"):
-            return json.loads(line[len("ENTRYPOINT"):].strip())
+            return json.loads(line[len("ENTRYPOINT") :].strip())
     return []
 
 

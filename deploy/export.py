@@ -15,18 +15,19 @@ import logging
 import math
 import shutil
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, List, Sequence
+from typing import Any
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from lookout.config import Config, from_dict
 from lookout.deploy import bundle as B
 from lookout.envs import spaces as S
 from lookout.envs.thermal import THERMAL_SPAN_C
-from lookout.config import Config, from_dict
 
 log = logging.getLogger("lookout.export")
 
@@ -37,7 +38,7 @@ class FramePolicy(nn.Module):
     def __init__(self, policy: nn.Module, channels: Sequence[str], height: int, width: int):
         super().__init__()
         self.policy = policy
-        self.channels: List[str] = list(channels)
+        self.channels: list[str] = list(channels)
         self.height = height
         self.width = width
         self.depth_scale = 255.0 / S.DEPTH_MAX_M
@@ -54,7 +55,7 @@ class FramePolicy(nn.Module):
     @torch.jit.export
     def observation(self, rgb: torch.Tensor, depth: torch.Tensor, thermal: torch.Tensor) -> torch.Tensor:
         """The uint8 (1, C, H, W) observation, equal to ObsLayout.build on the same frames."""
-        planes: List[torch.Tensor] = []
+        planes: list[torch.Tensor] = []
         for c in self.channels:
             if c == "gray":
                 x = self._planes(rgb).to(torch.float64)  # float64 like numpy's uint8 * python float
@@ -76,6 +77,7 @@ class FramePolicy(nn.Module):
 
 # --- the task's layouts, written into the manifest so the pilot needs no env code ---
 
+
 def task_layout(cfg: Config) -> tuple[S.ObsLayout, dict[str, Any]]:
     """(observation layout, action layout) of a robot task."""
     from lookout.envs.tasks import LineTrackingEnv, ObstacleAvoidanceEnv
@@ -87,14 +89,23 @@ def task_layout(cfg: Config) -> tuple[S.ObsLayout, dict[str, Any]]:
     obs = S.ObsLayout(S.parse_channels(cfg.nav.obs_channels, cls.default_channels), cfg.env.height, cfg.env.width)
     head = {"pan": 0.0, "tilt": float(cls.camera_tilt_rad)}
     if cfg.env.task == "line_tracking":
-        action = {"mode": "absolute", "num_actions": len(S.LINE_ACTIONS_DEG_S), "head": head,
-                  "table": [[S.LINE_SPEED_MPS, math.radians(d)] for d in S.LINE_ACTIONS_DEG_S],
-                  "doc": "action i -> DriveCommand(linear=table[i][0] m/s, angular=table[i][1] rad/s)"}
+        action = {
+            "mode": "absolute",
+            "num_actions": len(S.LINE_ACTIONS_DEG_S),
+            "head": head,
+            "table": [[S.LINE_SPEED_MPS, math.radians(d)] for d in S.LINE_ACTIONS_DEG_S],
+            "doc": "action i -> DriveCommand(linear=table[i][0] m/s, angular=table[i][1] rad/s)",
+        }
     else:
-        action = {"mode": "speed_delta", "num_actions": len(S.OBSTACLE_ACTIONS), "head": head,
-                  "table": [[dv, math.radians(t)] for t, dv in S.OBSTACLE_ACTIONS],
-                  "speed_range": list(S.OBSTACLE_SPEED_RANGE_MPS), "start_speed": S.OBSTACLE_START_SPEED_MPS,
-                  "doc": "action i -> speed = clip(speed + table[i][0]); DriveCommand(speed, angular=table[i][1])"}
+        action = {
+            "mode": "speed_delta",
+            "num_actions": len(S.OBSTACLE_ACTIONS),
+            "head": head,
+            "table": [[dv, math.radians(t)] for t, dv in S.OBSTACLE_ACTIONS],
+            "speed_range": list(S.OBSTACLE_SPEED_RANGE_MPS),
+            "start_speed": S.OBSTACLE_START_SPEED_MPS,
+            "doc": "action i -> speed = clip(speed + table[i][0]); DriveCommand(speed, angular=table[i][1])",
+        }
     return obs, action
 
 
@@ -102,9 +113,11 @@ def example_frames(layout: S.ObsLayout, seed: int = 0) -> tuple[np.ndarray, np.n
     """Random frames at the layout's size (rgb, depth m, thermal C), for tracing and tests."""
     rng = np.random.default_rng(seed)
     h, w = layout.height, layout.width
-    return (rng.integers(0, 256, (h, w, 3), dtype=np.uint8),
-            rng.uniform(0.0, 6.0, (h, w, 1)).astype(np.float32),
-            rng.uniform(0.0, 60.0, (h, w, 1)).astype(np.float32))
+    return (
+        rng.integers(0, 256, (h, w, 3), dtype=np.uint8),
+        rng.uniform(0.0, 6.0, (h, w, 1)).astype(np.float32),
+        rng.uniform(0.0, 60.0, (h, w, 1)).astype(np.float32),
+    )
 
 
 def _export_onnx(module: FramePolicy, layout: S.ObsLayout, path: Path) -> tuple[list[str], str | None]:
@@ -118,8 +131,15 @@ def _export_onnx(module: FramePolicy, layout: S.ObsLayout, path: Path) -> tuple[
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # the size check traces as a constant: frames at the layout's size
-            torch.onnx.export(module, args, str(path), input_names=["rgb", "depth", "thermal"], output_names=["q"],
-                              dynamo=False, opset_version=17)
+            torch.onnx.export(
+                module,
+                args,
+                str(path),
+                input_names=["rgb", "depth", "thermal"],
+                output_names=["q"],
+                dynamo=False,
+                opset_version=17,
+            )
         inputs = [i.name for i in onnx.load(str(path)).graph.input]
     except Exception as e:  # the network does not allow it: the bundle is still complete without ONNX
         path.unlink(missing_ok=True)
@@ -127,8 +147,14 @@ def _export_onnx(module: FramePolicy, layout: S.ObsLayout, path: Path) -> tuple[
     return inputs, None
 
 
-def export_bundle(cfg: Config, policy: nn.Module, policy_version: int, out: str | Path,
-                  source: dict[str, Any], environ: dict[str, str] | None = None) -> dict[str, Any]:
+def export_bundle(
+    cfg: Config,
+    policy: nn.Module,
+    policy_version: int,
+    out: str | Path,
+    source: dict[str, Any],
+    environ: dict[str, str] | None = None,
+) -> dict[str, Any]:
     """Write a bundle for ``policy`` (an eager acting network of ``cfg``) into ``out``; return its manifest."""
     torch.set_num_threads(1)
     layout, action = task_layout(cfg)
@@ -159,22 +185,41 @@ def export_bundle(cfg: Config, policy: nn.Module, policy_version: int, out: str 
         control_rate = dc.control_rate_hz or 1.0 / cfg.nav.control_period_s
         files = [B.POLICY_TS, B.CONFIG] + ([] if onnx_skipped else [B.POLICY_ONNX])
         manifest = {
-            "format": B.FORMAT, "format_version": B.FORMAT_VERSION,
-            "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-            "task": cfg.env.task, "algorithm": cfg.learner.algorithm, "policy_version": int(policy_version),
-            "observation": {"channels": list(layout.channels), "height": layout.height, "width": layout.width,
-                            "shape": list(layout.shape), "depth_max_m": S.DEPTH_MAX_M,
-                            "thermal_span_c": list(THERMAL_SPAN_C),
-                            "inputs": {"rgb": "uint8 (H, W, 3)", "depth": "float32 (H, W, 1) metres",
-                                       "thermal": "float32 (H, W, 1) Celsius"},
-                            "streams": needed_streams(layout.channels)},
+            "format": B.FORMAT,
+            "format_version": B.FORMAT_VERSION,
+            "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+            "task": cfg.env.task,
+            "algorithm": cfg.learner.algorithm,
+            "policy_version": int(policy_version),
+            "observation": {
+                "channels": list(layout.channels),
+                "height": layout.height,
+                "width": layout.width,
+                "shape": list(layout.shape),
+                "depth_max_m": S.DEPTH_MAX_M,
+                "thermal_span_c": list(THERMAL_SPAN_C),
+                "inputs": {
+                    "rgb": "uint8 (H, W, 3)",
+                    "depth": "float32 (H, W, 1) metres",
+                    "thermal": "float32 (H, W, 1) Celsius",
+                },
+                "streams": needed_streams(layout.channels),
+            },
             "action": action,
-            "control_rate_hz": control_rate, "command_rate_hz": dc.command_rate_hz,
+            "control_rate_hz": control_rate,
+            "command_rate_hz": dc.command_rate_hz,
             "max_frame_age_s": dc.max_frame_age_s,
-            "config_sha256": B.config_hash(clean), "config_redacted": redacted,
+            "config_sha256": B.config_hash(clean),
+            "config_redacted": redacted,
             "source_checkpoint": source,
-            "onnx": None if onnx_skipped else {"file": B.POLICY_ONNX, "opset": 17, "inputs": onnx_inputs,
-                                               "note": "frames at the layout's size (no resize in the graph)"},
+            "onnx": None
+            if onnx_skipped
+            else {
+                "file": B.POLICY_ONNX,
+                "opset": 17,
+                "inputs": onnx_inputs,
+                "note": "frames at the layout's size (no resize in the graph)",
+            },
             "onnx_skipped": onnx_skipped,
             "torch": torch.__version__,
             "files": {name: B.sha256_file(tmp / name) for name in files},
@@ -201,11 +246,17 @@ def export_run(run_dir: str | Path, out: str | Path) -> dict[str, Any]:
     cfg, policy, state, path = checkpoint.load_policy(run_dir)
     layout, action = task_layout(cfg)
     if tuple(state["obs_shape"]) != layout.shape or int(state["num_actions"]) != action["num_actions"]:
-        raise ValueError(f"checkpoint obs {state['obs_shape']} x {state['num_actions']} actions does not match "
-                         f"the task layout {layout.shape} x {action['num_actions']}")
+        raise ValueError(
+            f"checkpoint obs {state['obs_shape']} x {state['num_actions']} actions does not match "
+            f"the task layout {layout.shape} x {action['num_actions']}"
+        )
     version = int(state["counters"]["policy_version"])
-    source = {"run_dir": str(Path(run_dir).resolve()), "checkpoint": path.name,
-              "state_sha256": B.sha256_file(path / "state.pt"), "updates": int(state["counters"].get("updates", 0))}
+    source = {
+        "run_dir": str(Path(run_dir).resolve()),
+        "checkpoint": path.name,
+        "state_sha256": B.sha256_file(path / "state.pt"),
+        "updates": int(state["counters"].get("updates", 0)),
+    }
     return export_bundle(cfg, policy, version, out, source)
 
 
@@ -222,8 +273,10 @@ def main(argv: Sequence[str]) -> int:
     except (FileNotFoundError, ValueError, B.SecretError) as e:
         print(f"lookout export: {e}", flush=True)
         return 1
-    print(f"bundle {a.out}: {manifest['task']} policy v{manifest['policy_version']}, files "
-          f"{', '.join(manifest['files'])}, control {manifest['control_rate_hz']:g} Hz, "
-          f"config {manifest['config_sha256'][:12]}" + (f" (no ONNX: {manifest['onnx_skipped']})"
-                                                        if manifest["onnx_skipped"] else ""))
+    print(
+        f"bundle {a.out}: {manifest['task']} policy v{manifest['policy_version']}, files "
+        f"{', '.join(manifest['files'])}, control {manifest['control_rate_hz']:g} Hz, "
+        f"config {manifest['config_sha256'][:12]}"
+        + (f" (no ONNX: {manifest['onnx_skipped']})" if manifest["onnx_skipped"] else "")
+    )
     return 0

@@ -13,7 +13,7 @@ import os
 import socket
 import sys
 import time
-from typing import Sequence
+from collections.abc import Sequence
 
 
 def tcp_ok(host_port: str, timeout_s: float = 2.0) -> str:

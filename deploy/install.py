@@ -21,14 +21,14 @@ import shutil
 import subprocess
 import sys
 import tempfile
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
 
-from lookout.deploy import bundle as B
-from lookout.deploy.systemd import Unit, render
 from lookout import config as config_mod
 from lookout.config import Config, TransportConfig
+from lookout.deploy import bundle as B
+from lookout.deploy.systemd import Unit, render
 
 #: the runtime packages that install inside ``lookout`` (pyproject's package-dir)
 RUNTIME_PACKAGES = ("actors", "learner", "envs", "bridge", "deploy")
@@ -78,18 +78,47 @@ def units(cfg: Config, user: str) -> dict[str, str]:
     specs = [
         Unit(router, "Lookout Zenoh router (robot-local)", [*cli, "router", *conf], notify=False),
         # the bridge does not notify: deploy.status_watchdog pets systemd's watchdog while its status is fresh
-        Unit("lookout-bridge.service", "Lookout bridge: robot topics <-> CAN",
-             [py, "-m", "lookout.deploy.status_watchdog", *conf, "--robot-id", rid, "--", *cli, "bridge", *conf, "--robot-id", rid],
-             notify=True, after=(router,)),
-        Unit("lookout-camera.service", "Lookout camera publisher",
-             [*cli, "camera", *conf, "--robot-id", rid, "--device", shlex.quote(dc.camera_device)], notify=True,
-             after=(router,)),
-        Unit("lookout-pilot.service", "Lookout pilot: the exported policy",
-             [*cli, "pilot", *conf, "--robot-id", rid, "--bundle", f"{dc.install_root}/bundle"], notify=True,
-             after=(router, "lookout-bridge.service", "lookout-camera.service")),
+        Unit(
+            "lookout-bridge.service",
+            "Lookout bridge: robot topics <-> CAN",
+            [
+                py,
+                "-m",
+                "lookout.deploy.status_watchdog",
+                *conf,
+                "--robot-id",
+                rid,
+                "--",
+                *cli,
+                "bridge",
+                *conf,
+                "--robot-id",
+                rid,
+            ],
+            notify=True,
+            after=(router,),
+        ),
+        Unit(
+            "lookout-camera.service",
+            "Lookout camera publisher",
+            [*cli, "camera", *conf, "--robot-id", rid, "--device", shlex.quote(dc.camera_device)],
+            notify=True,
+            after=(router,),
+        ),
+        Unit(
+            "lookout-pilot.service",
+            "Lookout pilot: the exported policy",
+            [*cli, "pilot", *conf, "--robot-id", rid, "--bundle", f"{dc.install_root}/bundle"],
+            notify=True,
+            after=(router, "lookout-bridge.service", "lookout-camera.service"),
+        ),
     ]
-    return {u.name: render(u, user=user, workdir=dc.install_root, pythonpath=f"{dc.install_root}/src",
-                           watchdog_sec=dc.watchdog_sec) for u in specs}
+    return {
+        u.name: render(
+            u, user=user, workdir=dc.install_root, pythonpath=f"{dc.install_root}/src", watchdog_sec=dc.watchdog_sec
+        )
+        for u in specs
+    }
 
 
 def stage(bundle: Path, cfg: Config, user: str, staging: Path) -> dict[str, Path]:
@@ -100,9 +129,12 @@ def stage(bundle: Path, cfg: Config, user: str, staging: Path) -> dict[str, Path
     for name, text in units(cfg, user).items():
         (staging / "units" / name).write_text(text)
     (staging / REQUIREMENTS).write_text("\n".join(requirements()) + "\n")
-    files: dict[str, Path] = {f"{install}/bundle": bundle, CONFIG_PATH: staging / "config.yaml",
-                              f"{install}/src/lookout": stage_code(staging / "src"),
-                              f"{install}/{REQUIREMENTS}": staging / REQUIREMENTS}
+    files: dict[str, Path] = {
+        f"{install}/bundle": bundle,
+        CONFIG_PATH: staging / "config.yaml",
+        f"{install}/src/lookout": stage_code(staging / "src"),
+        f"{install}/{REQUIREMENTS}": staging / REQUIREMENTS,
+    }
     for name in UNITS:
         files[f"{UNIT_DIR}/{name}"] = staging / "units" / name
     return files
@@ -144,8 +176,10 @@ def plan(bundle: Path, cfg: Config, user: str, staging: Path, host: str | None, 
     files = stage(bundle, cfg, user, staging)
     names = list(UNITS)
     venv = str(Path(cfg.deploy.python).parent.parent)
-    remote_setup = (f"test -x {shlex.quote(cfg.deploy.python)} || python3 -m venv {shlex.quote(venv)}; "
-                    f"{shlex.quote(cfg.deploy.python)} -m pip install --quiet -r {shlex.quote(f'{install}/{REQUIREMENTS}')}")
+    remote_setup = (
+        f"test -x {shlex.quote(cfg.deploy.python)} || python3 -m venv {shlex.quote(venv)}; "
+        f"{shlex.quote(cfg.deploy.python)} -m pip install --quiet -r {shlex.quote(f'{install}/{REQUIREMENTS}')}"
+    )
     start = f"sudo systemctl daemon-reload && sudo systemctl enable {' '.join(names)} && sudo systemctl restart {' '.join(names)}"
     p = Plan(files=files)
     if target_dir is not None:
@@ -157,15 +191,31 @@ def plan(bundle: Path, cfg: Config, user: str, staging: Path, host: str | None, 
         return p
     dest = f"{user}@{host}"
     ssh = ["ssh", "-o", "BatchMode=yes", dest]
-    p.steps.append(Step("make the install folders", [*ssh, f"sudo mkdir -p {install} /etc/lookout && "
-                                                            f"sudo chown {shlex.quote(user)} {install}"]))
+    p.steps.append(
+        Step(
+            "make the install folders",
+            [*ssh, f"sudo mkdir -p {install} /etc/lookout && sudo chown {shlex.quote(user)} {install}"],
+        )
+    )
     for robot_path, src in files.items():
         srcs = f"{src}/" if src.is_dir() else str(src)
         sudo = [] if robot_path.startswith(install) else ["--rsync-path=sudo rsync"]
         excl = ["--exclude=__pycache__", "--exclude=*.pyc"] if src.is_dir() else []
-        p.steps.append(Step(f"ship {src.name} -> {robot_path}",
-                            ["rsync", "-az", "--mkpath", "--delete", *excl, *sudo, srcs,
-                             f"{dest}:{robot_path}{'/' if src.is_dir() else ''}"]))
+        p.steps.append(
+            Step(
+                f"ship {src.name} -> {robot_path}",
+                [
+                    "rsync",
+                    "-az",
+                    "--mkpath",
+                    "--delete",
+                    *excl,
+                    *sudo,
+                    srcs,
+                    f"{dest}:{robot_path}{'/' if src.is_dir() else ''}",
+                ],
+            )
+        )
     p.steps.append(Step("python environment", [*ssh, remote_setup]))
     p.steps.append(Step("start the units", [*ssh, start]))
     return p
@@ -190,8 +240,11 @@ def run(p: Plan, dry_run: bool, out=None) -> int:
 def main(argv: Sequence[str]) -> int:
     from lookout.flags import add_config_args, overrides_from_args
 
-    p = argparse.ArgumentParser(prog="lookout deploy", description=__doc__.splitlines()[0] +
-                                " The config flags (--set, --robot-id, ...) override the bundle's config (or --config).")
+    p = argparse.ArgumentParser(
+        prog="lookout deploy",
+        description=__doc__.splitlines()[0]
+        + " The config flags (--set, --robot-id, ...) override the bundle's config (or --config).",
+    )
     p.add_argument("--host", help="the robot's hostname (ssh)")
     p.add_argument("--user", default="lookout", help="ssh user on the robot; the units run as this user")
     p.add_argument("--bundle", required=True, help="bundle folder written by lookout export")
@@ -209,8 +262,11 @@ def main(argv: Sequence[str]) -> int:
         print(f"lookout deploy: {e}", file=sys.stderr)
         return 2
     target = Path(a.target_dir).resolve() if a.target_dir else None
-    print(f"deploy {manifest['task']} policy v{manifest['policy_version']} to "
-          f"{target if target else f'{a.user}@{a.host}'} as robot {cfg.robot.robot_id}" + (" (dry run)" if a.dry_run else ""))
+    print(
+        f"deploy {manifest['task']} policy v{manifest['policy_version']} to "
+        f"{target if target else f'{a.user}@{a.host}'} as robot {cfg.robot.robot_id}"
+        + (" (dry run)" if a.dry_run else "")
+    )
     with tempfile.TemporaryDirectory(prefix="lookout-deploy-") as tmp:
         the_plan = plan(bundle, cfg, a.user, Path(tmp), a.host, target)
         try:  # nothing credential-like leaves this host

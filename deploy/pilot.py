@@ -21,15 +21,16 @@ import logging
 import math
 import time
 import warnings
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import torch
 
-from lookout.deploy import bundle as B
-from lookout.deploy.systemd import Watchdog, sd_notify
 from lookout import codec, keys
 from lookout.config import Config, DeployConfig
+from lookout.deploy import bundle as B
+from lookout.deploy.systemd import Watchdog, sd_notify
 from lookout.gate import new_incarnation
 from lookout.lifecycle import StopFlag
 from lookout.messages import CameraFrame, DriveCommand, DriveState, PanTiltCommand, PilotStatus
@@ -93,9 +94,18 @@ class Pilot:
     it (``on_frame``, ``on_state``) and calls ``step(now)`` with the monotonic time; it publishes
     through the three publishers it is given."""
 
-    def __init__(self, manifest: dict[str, Any], model: Callable[..., torch.Tensor], dc: DeployConfig,
-                 drive: Publisher, head: Publisher, status: Publisher, *,
-                 wall_clock: Callable[[], float] = time.time, notify: Callable[[str], object] = lambda _: None):
+    def __init__(
+        self,
+        manifest: dict[str, Any],
+        model: Callable[..., torch.Tensor],
+        dc: DeployConfig,
+        drive: Publisher,
+        head: Publisher,
+        status: Publisher,
+        *,
+        wall_clock: Callable[[], float] = time.time,
+        notify: Callable[[str], object] = lambda _: None,
+    ):
         self.manifest, self.model, self.dc = manifest, model, dc
         self.pub_drive, self.pub_head, self.pub_status = drive, head, status
         self.wall, self.notify = wall_clock, notify
@@ -158,12 +168,25 @@ class Pilot:
             self.next_log = now + LOG_PERIOD_S
         elif now >= self.next_log:
             self.next_log = now + LOG_PERIOD_S
-            odo = "" if self.drive is None else (f", odometry x={self.drive.x:.2f} y={self.drive.y:.2f} "
-                                                  f"v={self.drive.linear:.2f}")
-            log.info("decisions %d, commands %d, action %d, frames rejected %d%s%s", self.decisions, self.sent,
-                     self.action, self.rejected, odo, f", holding: {self.reason}" if self.reason else "")
-        return min(self.next_decision if not self.reason else math.inf,
-                   self.next_command if self.command is not None else math.inf, self.next_status)
+            odo = (
+                ""
+                if self.drive is None
+                else (f", odometry x={self.drive.x:.2f} y={self.drive.y:.2f} v={self.drive.linear:.2f}")
+            )
+            log.info(
+                "decisions %d, commands %d, action %d, frames rejected %d%s%s",
+                self.decisions,
+                self.sent,
+                self.action,
+                self.rejected,
+                odo,
+                f", holding: {self.reason}" if self.reason else "",
+            )
+        return min(
+            self.next_decision if not self.reason else math.inf,
+            self.next_command if self.command is not None else math.inf,
+            self.next_status,
+        )
 
     def _check_frames(self, now: float) -> None:
         """Stale or missing frames: stop commanding (the robot's watchdog stops it)."""
@@ -190,20 +213,45 @@ class Pilot:
         self.action = int(q.argmax(dim=1)[0])
         self.command = self.actions(self.action)
         self.decisions += 1
-        self.pub_head.put(codec.encode(PanTiltCommand(incarnation=self.incarnation, seq=self.head_seq,
-                                                      stamp=self.wall(), pan=self.head[0], tilt=self.head[1])))
+        self.pub_head.put(
+            codec.encode(
+                PanTiltCommand(
+                    incarnation=self.incarnation,
+                    seq=self.head_seq,
+                    stamp=self.wall(),
+                    pan=self.head[0],
+                    tilt=self.head[1],
+                )
+            )
+        )
         self.head_seq += 1
 
     def _send_drive(self, linear: float, angular: float) -> None:
-        self.pub_drive.put(codec.encode(DriveCommand(incarnation=self.incarnation, seq=self.drive_seq,
-                                                     stamp=self.wall(), linear=linear, angular=angular)))
+        self.pub_drive.put(
+            codec.encode(
+                DriveCommand(
+                    incarnation=self.incarnation, seq=self.drive_seq, stamp=self.wall(), linear=linear, angular=angular
+                )
+            )
+        )
         self.drive_seq += 1
         self.sent += 1
 
     def _publish_status(self, state: str, reason: str) -> None:
-        self.pub_status.put(codec.encode(PilotStatus(
-            stamp=self.wall(), state=state, reason=reason, policy_version=self.policy_version,
-            decisions=self.decisions, commands_sent=self.sent, action=self.action, frames_rejected=self.rejected)))
+        self.pub_status.put(
+            codec.encode(
+                PilotStatus(
+                    stamp=self.wall(),
+                    state=state,
+                    reason=reason,
+                    policy_version=self.policy_version,
+                    decisions=self.decisions,
+                    commands_sent=self.sent,
+                    action=self.action,
+                    frames_rejected=self.rejected,
+                )
+            )
+        )
 
     def stop(self, why: str) -> None:
         """A clean stop: one zero drive command (instead of waiting for the robot's watchdog) when
@@ -223,7 +271,7 @@ class RobotLink:
     def __init__(self, cfg: Config, robot_id: str, streams: Sequence[str]):
         self.cfg, self.robot_id, self.streams = cfg, robot_id, list(streams)
 
-    def __enter__(self) -> "RobotLink":
+    def __enter__(self) -> RobotLink:
         rid = self.robot_id
         self.bus = ZenohBus(self.cfg.transport.router_endpoint, self.cfg.transport.connect_timeout_s)
         try:
@@ -276,13 +324,26 @@ def main(argv: Sequence[str]) -> int:
     robot_id = cfg.robot.robot_id  # --robot-id: the shared shortcut
     dc = cfg.deploy
     if 1.0 / dc.command_rate_hz >= cfg.robot.watchdog_timeout_s:
-        log.warning("deploy.command_rate_hz %.1f re-sends slower than the robot's watchdog (%.2f s): it will stop "
-                    "between commands", dc.command_rate_hz, cfg.robot.watchdog_timeout_s)
+        log.warning(
+            "deploy.command_rate_hz %.1f re-sends slower than the robot's watchdog (%.2f s): it will stop "
+            "between commands",
+            dc.command_rate_hz,
+            cfg.robot.watchdog_timeout_s,
+        )
     streams = list(manifest["observation"]["streams"])
-    log.info("pilot robot %s: %s policy v%d, streams %s, decide %.2f Hz, command %.1f Hz, frames stale after %.2f s "
-             "(bundle %s, code %s)", robot_id, manifest["task"], manifest["policy_version"], streams,
-             float(manifest["control_rate_hz"]), dc.command_rate_hz, dc.max_frame_age_s,
-             Path(args.bundle).resolve(), Path(__file__).resolve().parent)
+    log.info(
+        "pilot robot %s: %s policy v%d, streams %s, decide %.2f Hz, command %.1f Hz, frames stale after %.2f s "
+        "(bundle %s, code %s)",
+        robot_id,
+        manifest["task"],
+        manifest["policy_version"],
+        streams,
+        float(manifest["control_rate_hz"]),
+        dc.command_rate_hz,
+        dc.max_frame_age_s,
+        Path(args.bundle).resolve(),
+        Path(__file__).resolve().parent,
+    )
 
     stop = StopFlag()
     watchdog = Watchdog()

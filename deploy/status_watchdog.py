@@ -15,10 +15,10 @@ import signal
 import subprocess
 import sys
 import time
-from typing import Sequence
+from collections.abc import Sequence
 
-from lookout.deploy.systemd import Watchdog, sd_notify
 from lookout import codec, keys
+from lookout.deploy.systemd import Watchdog, sd_notify
 from lookout.messages import BridgeStatus
 from lookout.transport import Latest, ZenohBus
 
@@ -42,7 +42,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     robot_id = cfg.robot.robot_id  # --robot-id: the shared shortcut
 
     # the child first: no fork after the Zenoh session is open
-    child = subprocess.Popen(argv[split + 1:])
+    child = subprocess.Popen(argv[split + 1 :])
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda s, _f: child.send_signal(s))
     bus = ZenohBus(cfg.transport.router_endpoint, cfg.transport.connect_timeout_s)

@@ -54,12 +54,13 @@ class Watchdog:
 
 # --- unit files ---
 
+
 @dataclass(frozen=True)
 class Unit:
-    name: str          # e.g. lookout-pilot.service
+    name: str  # e.g. lookout-pilot.service
     description: str
     exec_start: list[str]
-    notify: bool       # Type=notify + WatchdogSec (the process calls sd_notify)
+    notify: bool  # Type=notify + WatchdogSec (the process calls sd_notify)
     after: tuple[str, ...] = ()
 
 
@@ -77,7 +78,7 @@ def render(unit: Unit, *, user: str, workdir: str, pythonpath: str, watchdog_sec
         "",
         "[Service]",
         f"Type={'notify' if unit.notify else 'simple'}",
-        *( [f"WatchdogSec={watchdog_sec:g}", "NotifyAccess=main"] if unit.notify else [] ),
+        *([f"WatchdogSec={watchdog_sec:g}", "NotifyAccess=main"] if unit.notify else []),
         f"ExecStart={' '.join(unit.exec_start)}",
         "Restart=on-failure",
         "RestartSec=2",

@@ -75,8 +75,17 @@ class Recall:
 class ViewMemory:
     """The SDM (module docstring). ``radius`` is per pixel (mean absolute grey-level difference)."""
 
-    def __init__(self, radius: float, *, min_locations: int = 1, alpha: float = 1.0, spread: int = 2,
-                 image_shape: tuple[int, int] = IMAGE_SHAPE, seed: int = 0, max_locations: int = MAX_LOCATIONS):
+    def __init__(
+        self,
+        radius: float,
+        *,
+        min_locations: int = 1,
+        alpha: float = 1.0,
+        spread: int = 2,
+        image_shape: tuple[int, int] = IMAGE_SHAPE,
+        seed: int = 0,
+        max_locations: int = MAX_LOCATIONS,
+    ):
         if radius <= 0:
             raise ValueError(f"radius must be > 0, got {radius}")
         if not 0.0 <= alpha <= 1.0:
@@ -85,7 +94,12 @@ class ViewMemory:
             raise ValueError(f"min_locations must be >= 1, got {min_locations}")
         if spread < 0 or spread >= radius:
             raise ValueError(f"spread must be in [0, radius) so a new location is within the radius, got {spread}")
-        self.radius, self.min_locations, self.alpha, self.spread = float(radius), int(min_locations), float(alpha), int(spread)
+        self.radius, self.min_locations, self.alpha, self.spread = (
+            float(radius),
+            int(min_locations),
+            float(alpha),
+            int(spread),
+        )
         self.image_shape = tuple(int(v) for v in image_shape)
         self.pixels = int(np.prod(self.image_shape))
         self.max_locations = int(max_locations)
@@ -135,8 +149,13 @@ class ViewMemory:
         return np.flatnonzero(keep)
 
     # --- read ---
-    def read(self, image: np.ndarray, seq: int | None = None, window: tuple[int, int] | None = None,
-             exclude_seq: int | None = None) -> Recall | None:
+    def read(
+        self,
+        image: np.ndarray,
+        seq: int | None = None,
+        window: tuple[int, int] | None = None,
+        exclude_seq: int | None = None,
+    ) -> Recall | None:
         """Read at ``image``; ``seq`` fixes the sequence coordinate, ``window`` = (lo, hi) the index
         range, ``exclude_seq`` leaves one sequence out (the one being taught). None when no
         location is addressable."""
@@ -152,8 +171,15 @@ class ViewMemory:
         else:
             mean = self.contents[best]
         s, i, t, m = (int(v) for v in self.meta[best])
-        return Recall(seq=s, index=i, timestamp=t, motion=MOTIONS[m], distance=float(d[near]), active=int(active.size),
-                      image=np.clip(np.rint(mean), 0, 255).astype(np.uint8).reshape(self.image_shape))
+        return Recall(
+            seq=s,
+            index=i,
+            timestamp=t,
+            motion=MOTIONS[m],
+            distance=float(d[near]),
+            active=int(active.size),
+            image=np.clip(np.rint(mean), 0, 255).astype(np.uint8).reshape(self.image_shape),
+        )
 
     # --- write ---
     def write(self, image: np.ndarray, seq: int, index: int, timestamp: int, motion: str) -> int:
@@ -181,8 +207,16 @@ class ViewMemory:
         self.writes += 1
         return missing
 
-    def learn(self, image: np.ndarray, seq: int, index: int, timestamp: int, motion: str,
-              filtering: bool = True, force: bool = False) -> bool:
+    def learn(
+        self,
+        image: np.ndarray,
+        seq: int,
+        index: int,
+        timestamp: int,
+        motion: str,
+        filtering: bool = True,
+        force: bool = False,
+    ) -> bool:
         """Section 5.1: store the view unless a location lies within the radius (``filtering``);
         ``force`` stores it anyway (a route's last view, the goal). True when stored."""
         if filtering and not force and len(self) and float(self.distances(image).min()) <= self.radius:
@@ -195,18 +229,33 @@ class ViewMemory:
         """Write the memory and ``extra`` (JSON: routes, graph, calibration) atomically."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        meta = {"format": FORMAT, "version": VERSION, "image_shape": list(self.image_shape), "radius": self.radius,
-                "min_locations": self.min_locations, "alpha": self.alpha, "spread": self.spread,
-                "locations": len(self), "writes": self.writes, "extra": extra or {}}
+        meta = {
+            "format": FORMAT,
+            "version": VERSION,
+            "image_shape": list(self.image_shape),
+            "radius": self.radius,
+            "min_locations": self.min_locations,
+            "alpha": self.alpha,
+            "spread": self.spread,
+            "locations": len(self),
+            "writes": self.writes,
+            "extra": extra or {},
+        }
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
         with open(tmp, "wb") as f:
-            np.savez(f, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), addresses=self.addresses,
-                     contents=np.clip(np.rint(self.contents), 0, 255).astype(np.uint8), records=self.meta)
+            np.savez(
+                f,
+                meta=np.frombuffer(json.dumps(meta).encode(), np.uint8),
+                addresses=self.addresses,
+                contents=np.clip(np.rint(self.contents), 0, 255).astype(np.uint8),
+                records=self.meta,
+            )
         os.replace(tmp, path)
 
 
-def load(path: str | Path, *, max_locations: int = MAX_LOCATIONS,
-         image_shape: tuple[int, int] | None = IMAGE_SHAPE) -> tuple[ViewMemory, dict[str, Any]]:
+def load(
+    path: str | Path, *, max_locations: int = MAX_LOCATIONS, image_shape: tuple[int, int] | None = IMAGE_SHAPE
+) -> tuple[ViewMemory, dict[str, Any]]:
     """A memory and its ``extra`` from ``path``, validated (module docstring); never writes."""
     path = Path(path)
 
@@ -245,8 +294,14 @@ def load(path: str | Path, *, max_locations: int = MAX_LOCATIONS,
     try:
         shape = tuple(int(v) for v in meta["image_shape"])
         n = int(meta["locations"])
-        mem = ViewMemory(float(meta["radius"]), min_locations=int(meta["min_locations"]), alpha=float(meta["alpha"]),
-                         spread=int(meta["spread"]), image_shape=shape, max_locations=max_locations)
+        mem = ViewMemory(
+            float(meta["radius"]),
+            min_locations=int(meta["min_locations"]),
+            alpha=float(meta["alpha"]),
+            spread=int(meta["spread"]),
+            image_shape=shape,
+            max_locations=max_locations,
+        )
     except (KeyError, TypeError, ValueError) as e:
         raise bad(f"bad header ({e})") from None
     if image_shape is not None and shape != tuple(image_shape):
@@ -254,8 +309,11 @@ def load(path: str | Path, *, max_locations: int = MAX_LOCATIONS,
     if not 0 <= n <= max_locations:
         raise bad(f"{n} hard locations, at most {max_locations} allowed")
     a, c, r = arrays["addresses"], arrays["contents"], arrays["records"]
-    for name, arr, dtype, cols in (("addresses", a, np.uint8, mem.pixels), ("contents", c, np.uint8, mem.pixels),
-                                   ("records", r, np.int64, 4)):
+    for name, arr, dtype, cols in (
+        ("addresses", a, np.uint8, mem.pixels),
+        ("contents", c, np.uint8, mem.pixels),
+        ("records", r, np.int64, 4),
+    ):
         if arr.dtype != dtype or arr.shape != (n, cols):
             raise bad(f"{name} is {arr.dtype} {arr.shape}, expected {np.dtype(dtype)} {(n, cols)}")
     if n and (r[:, 3].min() < 0 or r[:, 3].max() >= len(MOTIONS) or r[:, 1].min() < 0):

@@ -32,6 +32,7 @@ from typing import Any
 
 import networkx as nx
 import numpy as np
+
 from lookout.deploy.view_memory import Recall, ViewMemory
 
 #: weight of a connection edge, in taught seconds: switching routes costs about one frame
@@ -55,7 +56,12 @@ class Connection:
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> Connection:
         try:
-            kind, src, dst, frame = d["kind"], tuple(int(v) for v in d["src"]), tuple(int(v) for v in d["dst"]), int(d["frame"])
+            kind, src, dst, frame = (
+                d["kind"],
+                tuple(int(v) for v in d["src"]),
+                tuple(int(v) for v in d["dst"]),
+                int(d["frame"]),
+            )
         except (KeyError, TypeError, ValueError) as e:
             raise ValueError(f"bad connection {d!r}: {e}") from None
         if kind not in ("A", "B") or len(src) != 2 or len(dst) != 2:
@@ -138,8 +144,9 @@ class RouteTeacher:
         self._misses.append(item)
         if len(self._misses) < self.split_misses:
             return ""
-        self.connections.append(Connection("B", (self.paused_on, self.last_match), (self.seq, self.next_index),
-                                           self._misses[0].frame))
+        self.connections.append(
+            Connection("B", (self.paused_on, self.last_match), (self.seq, self.next_index), self._misses[0].frame)
+        )
         self.paused_on = None
         pending, self._misses = self._misses, []
         for k, p in enumerate(pending):
@@ -147,8 +154,9 @@ class RouteTeacher:
         return "B"
 
     def _store(self, item: _Pending, force: bool = False) -> None:
-        item.stored = self.memory.learn(item.image, self.seq, self.next_index, item.timestamp, item.motion,
-                                        filtering=self.filtering, force=force)
+        item.stored = self.memory.learn(
+            item.image, self.seq, self.next_index, item.timestamp, item.motion, filtering=self.filtering, force=force
+        )
         if item.stored:
             self.next_index += 1
 
@@ -160,6 +168,7 @@ class RouteTeacher:
 
 
 # --- the topological map ---
+
 
 def build_graph(memory: ViewMemory, connections: list[Connection]) -> nx.DiGraph:
     """Nodes ``(seq, index)`` of every stored view; edges along sequences and across connections."""

@@ -28,7 +28,7 @@ def line_offsets(mask: np.ndarray) -> tuple[float | None, float | None]:
         cols = np.nonzero(rows)[1]
         return None if cols.size == 0 else float((cols.mean() - centre) / (w / 2))
 
-    return band(mask[h // 2:]), band(mask[: h // 2])
+    return band(mask[h // 2 :]), band(mask[: h // 2])
 
 
 def steer(mask: np.ndarray, last_turn: float = 0.0, k_near: float = 10.0, k_far: float = 20.0) -> int:
@@ -71,9 +71,8 @@ def run_episode(env, seed: int, expert=None) -> tuple[bool, float, int]:
             return bool(info["success"]), ret, steps
 
 
-
-
 # --- obstacle avoidance: a privileged planner on the layout (proves the corridors are passable) ---
+
 
 def _wrap(a: float) -> float:
     return (a + np.pi) % (2 * np.pi) - np.pi
@@ -93,9 +92,9 @@ class CorridorExpert:
 
     lookahead_m = 0.8
     cruise_mps = 0.4
-    slow_mps = 0.2        # near an obstacle (within 1.8 m) or off heading by more than slow_err_rad
+    slow_mps = 0.2  # near an obstacle (within 1.8 m) or off heading by more than slow_err_rad
     slow_err_rad = 0.2
-    stop_err_rad = 0.5    # off heading by more than this: stop and turn on the spot (right-angle corners)
+    stop_err_rad = 0.5  # off heading by more than this: stop and turn on the spot (right-angle corners)
 
     def aim(self, env) -> tuple[float, float]:
         """(heading error to the pursuit point in rad, + = left; distance to the next obstacle)."""
@@ -128,8 +127,13 @@ class CorridorExpert:
         err, nearest = self.aim(env)
         turn = 2 if err > 0.08 else (0 if err < -0.08 else 1)
         # speeds are multiples of 0.2 m/s (start 0.4, steps of 0.2): stop, slow or cruise
-        want_v = (0.0 if abs(err) > self.stop_err_rad else
-                  self.slow_mps if abs(err) > self.slow_err_rad or nearest < 1.8 else self.cruise_mps)
+        want_v = (
+            0.0
+            if abs(err) > self.stop_err_rad
+            else self.slow_mps
+            if abs(err) > self.slow_err_rad or nearest < 1.8
+            else self.cruise_mps
+        )
         return corridor_action(env, turn, want_v)
 
 
@@ -139,6 +143,7 @@ def run_corridor_episode(env, seed: int) -> tuple[bool, float, int]:
 
 
 # --- obstacle avoidance: a teleoperator that steers by what the camera shows ---
+
 
 class VisualTeleop:
     """A scripted teleoperator that watches the camera, not the map (Choi, Lee and Won's

@@ -49,6 +49,7 @@ def _project(points: np.ndarray, arclen: np.ndarray, x: float, y: float) -> tupl
 
 # --- line tracking ---
 
+
 @dataclass
 class LineLayout:
     """A dark line of straight and curved segments on the light floor, starting at the origin along +x."""
@@ -106,13 +107,14 @@ def line_layout(seed: int, kind: str = "train") -> LineLayout:
 
 # --- obstacle avoidance ---
 
+
 @dataclass
 class CorridorLayout:
     """A corridor of straight segments joined by corners: light walls with dark wall-floor borders,
     box obstacles, a warm person past the end and a heated decoy against a wall."""
 
-    centre: np.ndarray     # (N, 2) centreline, sampled every FLOOR_SAMPLE_M
-    corners: np.ndarray    # (K, 2) centreline vertices
+    centre: np.ndarray  # (N, 2) centreline, sampled every FLOOR_SAMPLE_M
+    corners: np.ndarray  # (K, 2) centreline vertices
     width_m: float
     obstacles: list[tuple[float, float, float, float, float]]  # x, y, half_x, half_y, yaw
     person: tuple[float, float]
@@ -152,19 +154,31 @@ class CorridorLayout:
             for a, b in zip(poly[:-1], poly[1:]):
                 mid, vec = (a + b) / 2, b - a
                 seg = float(np.linalg.norm(vec))
-                walls.append(sim.add_box((mid[0], mid[1], 0.25), (seg / 2 + 0.05, 0.05, 0.25), WALL_RGBA,
-                                         yaw=math.atan2(vec[1], vec[0])))
+                walls.append(
+                    sim.add_box(
+                        (mid[0], mid[1], 0.25), (seg / 2 + 0.05, 0.05, 0.25), WALL_RGBA, yaw=math.atan2(vec[1], vec[0])
+                    )
+                )
             border = self.offset(0.97 * side - math.copysign(0.05, side))
-            dense = np.concatenate([np.linspace(a, b, max(2, int(np.linalg.norm(b - a) / 0.05)), endpoint=False)
-                                    for a, b in zip(border[:-1], border[1:])] + [border[-1:]])
+            dense = np.concatenate(
+                [
+                    np.linspace(a, b, max(2, int(np.linalg.norm(b - a) / 0.05)), endpoint=False)
+                    for a, b in zip(border[:-1], border[1:])
+                ]
+                + [border[-1:]]
+            )
             sim.add_strip(dense, 0.06, BORDER_RGBA)
         # a wall behind the start
-        walls.append(sim.add_box((self.corners[0][0] - 0.6, self.corners[0][1], 0.25), (0.05, half + 0.1, 0.25),
-                                 WALL_RGBA))
-        obstacles = [sim.add_box((x, y, 0.2), (hx, hy, 0.2), OBSTACLE_RGBA, yaw=yaw) for x, y, hx, hy, yaw in self.obstacles]
+        walls.append(
+            sim.add_box((self.corners[0][0] - 0.6, self.corners[0][1], 0.25), (0.05, half + 0.1, 0.25), WALL_RGBA)
+        )
+        obstacles = [
+            sim.add_box((x, y, 0.2), (hx, hy, 0.2), OBSTACLE_RGBA, yaw=yaw) for x, y, hx, hy, yaw in self.obstacles
+        ]
         person = sim.add_person(*self.person)
-        decoy = sim.add_box((self.decoy[0], self.decoy[1], 0.3), (0.3, 0.04, 0.3), DECOY_RGBA, yaw=self.decoy[2],
-                            temperature_c=45.0)
+        decoy = sim.add_box(
+            (self.decoy[0], self.decoy[1], 0.3), (0.3, 0.04, 0.3), DECOY_RGBA, yaw=self.decoy[2], temperature_c=45.0
+        )
         return {"walls": walls, "obstacles": obstacles, "person": person, "decoy": decoy}
 
 
@@ -191,8 +205,13 @@ def corridor_layout(seed: int, kind: str = "train", min_corner_deg: float = 20.0
             turn = -turn
         heading += turn
     corners_a = np.asarray(corners)
-    centre = np.concatenate([np.linspace(a, b, max(2, int(np.linalg.norm(b - a) / FLOOR_SAMPLE_M)), endpoint=False)
-                             for a, b in zip(corners_a[:-1], corners_a[1:])] + [corners_a[-1:]])
+    centre = np.concatenate(
+        [
+            np.linspace(a, b, max(2, int(np.linalg.norm(b - a) / FLOOR_SAMPLE_M)), endpoint=False)
+            for a, b in zip(corners_a[:-1], corners_a[1:])
+        ]
+        + [corners_a[-1:]]
+    )
     obstacles = []
     for k in range(len(corners_a) - 1):
         a, b = corners_a[k], corners_a[k + 1]
@@ -209,8 +228,15 @@ def corridor_layout(seed: int, kind: str = "train", min_corner_deg: float = 20.0
             # always leaves about 0.47 x the width (1.1 m at 2.4 m; the robot is ~0.5 m wide)
             side = rng.uniform(0.25, 0.5) * (width / 1.6) * rng.choice([-1.0, 1.0])
             x, y = a + s * d + side * n
-            obstacles.append((float(x), float(y), float(rng.uniform(0.12, 0.2)), float(rng.uniform(0.12, 0.2)),
-                              float(rng.uniform(-0.5, 0.5))))
+            obstacles.append(
+                (
+                    float(x),
+                    float(y),
+                    float(rng.uniform(0.12, 0.2)),
+                    float(rng.uniform(0.12, 0.2)),
+                    float(rng.uniform(-0.5, 0.5)),
+                )
+            )
     d_end = corners_a[-1] - corners_a[-2]
     d_end /= np.linalg.norm(d_end)
     person = tuple((corners_a[-1] + 1.2 * d_end).tolist())

@@ -23,7 +23,8 @@ dict; ``info["expert_action"]`` and ``info["guide"]`` are optional (guided Q).
 from __future__ import annotations
 
 import importlib
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -37,8 +38,14 @@ def _seek(cfg: Config) -> gym.Env:
     from lookout.envs.seek import SeekEnv
 
     e = cfg.env
-    return SeekEnv(width=e.width, height=e.height, fov_deg=e.fov_deg, episode_steps=e.episode_steps or 24,
-                   pan_step_deg=cfg.seek.pan_step_deg, distractors=cfg.seek.distractors)
+    return SeekEnv(
+        width=e.width,
+        height=e.height,
+        fov_deg=e.fov_deg,
+        episode_steps=e.episode_steps or 24,
+        pan_step_deg=cfg.seek.pan_step_deg,
+        distractors=cfg.seek.distractors,
+    )
 
 
 def _line_tracking(cfg: Config) -> gym.Env:
@@ -83,6 +90,7 @@ ROBOT_TASKS = tuple(t for t, sections in TASK_SECTIONS.items() if "nav" in secti
 
 # --- the env contract ---
 
+
 class EnvContractError(ValueError):
     """An env (or the factory of ``env.task``) that does not fit what actors and learner need."""
 
@@ -92,13 +100,16 @@ def check_spaces(env: Any, task: str) -> None:
     Discrete action space starting at 0."""
     for attr in ("reset", "step", "close", "observation_space", "action_space"):
         if not hasattr(env, attr):
-            raise EnvContractError(f"env.task {task!r}: the factory returned {type(env).__name__}, which has no "
-                                   f"{attr!r}; it must return a Gymnasium-style env")
+            raise EnvContractError(
+                f"env.task {task!r}: the factory returned {type(env).__name__}, which has no "
+                f"{attr!r}; it must return a Gymnasium-style env"
+            )
     obs, act = env.observation_space, env.action_space
     if not isinstance(obs, gym.spaces.Box) or obs.dtype != np.uint8 or len(obs.shape) != 3:
         raise EnvContractError(
             f"env.task {task!r}: observation_space must be a Box of dtype uint8 and shape (C, H, W), an image "
-            f"channels first (the Q-network is a conv torso over pixels / 255), got {obs!r}")
+            f"channels first (the Q-network is a conv torso over pixels / 255), got {obs!r}"
+        )
     if not isinstance(act, gym.spaces.Discrete) or int(act.start) != 0 or int(act.n) < 1:
         raise EnvContractError(f"env.task {task!r}: action_space must be Discrete(n) starting at 0, got {act!r}")
 
@@ -106,8 +117,10 @@ def check_spaces(env: Any, task: str) -> None:
 def check_observation(obs: Any, space: gym.Space, task: str, where: str) -> np.ndarray:
     if not isinstance(obs, np.ndarray) or obs.dtype != np.uint8 or obs.shape != space.shape:
         got = f"{type(obs).__name__} {getattr(obs, 'dtype', '')} {getattr(obs, 'shape', '')}".strip()
-        raise EnvContractError(f"env.task {task!r}: {where} returned an observation {got}, "
-                               f"expected a uint8 array of shape {space.shape} (observation_space)")
+        raise EnvContractError(
+            f"env.task {task!r}: {where} returned an observation {got}, "
+            f"expected a uint8 array of shape {space.shape} (observation_space)"
+        )
     return obs
 
 
@@ -125,8 +138,13 @@ class CheckedEnv(gym.Wrapper):
 
     def step(self, action: Any):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        return (check_observation(obs, self.observation_space, self.task, "step()"), float(reward),
-                bool(terminated), bool(truncated), self._info(info))
+        return (
+            check_observation(obs, self.observation_space, self.task, "step()"),
+            float(reward),
+            bool(terminated),
+            bool(truncated),
+            self._info(info),
+        )
 
     def _info(self, info: Any) -> dict:
         if not isinstance(info, dict):
@@ -142,7 +160,9 @@ class ChannelsFirst(gym.ObservationWrapper):
         box = env.observation_space
         assert isinstance(box, gym.spaces.Box)
         self._gray = len(box.shape) == 2
-        low, high = (box.low[None], box.high[None]) if self._gray else (box.low.transpose(2, 0, 1), box.high.transpose(2, 0, 1))
+        low, high = (
+            (box.low[None], box.high[None]) if self._gray else (box.low.transpose(2, 0, 1), box.high.transpose(2, 0, 1))
+        )
         self.observation_space = gym.spaces.Box(low, high, dtype=np.uint8)
 
     def observation(self, observation: np.ndarray) -> np.ndarray:
@@ -150,7 +170,7 @@ class ChannelsFirst(gym.ObservationWrapper):
 
 
 def _gym_factory(task: str) -> EnvFactory:
-    gym_id = task[len("gym:"):]
+    gym_id = task[len("gym:") :]
     if not gym_id:
         raise EnvContractError(f"env.task {task!r}: name the Gymnasium id after 'gym:', e.g. gym:MyEnv-v0")
 
@@ -160,8 +180,11 @@ def _gym_factory(task: str) -> EnvFactory:
         except (gym.error.Error, ModuleNotFoundError) as e:
             raise EnvContractError(f"env.task {task!r}: gymnasium.make({gym_id!r}) failed: {e}") from None
         box = env.observation_space
-        if (isinstance(box, gym.spaces.Box) and box.dtype == np.uint8
-                and (len(box.shape) == 2 or (len(box.shape) == 3 and box.shape[-1] <= 4 < box.shape[0]))):
+        if (
+            isinstance(box, gym.spaces.Box)
+            and box.dtype == np.uint8
+            and (len(box.shape) == 2 or (len(box.shape) == 3 and box.shape[-1] <= 4 < box.shape[0]))
+        ):
             env = ChannelsFirst(env)
         return env
 
@@ -173,8 +196,10 @@ def _import_factory(task: str) -> EnvFactory:
     try:
         mod = importlib.import_module(module)
     except ImportError as e:
-        raise EnvContractError(f"env.task {task!r}: cannot import module {module!r} ({e}); it must be importable "
-                               "in every process (installed, or on PYTHONPATH)") from None
+        raise EnvContractError(
+            f"env.task {task!r}: cannot import module {module!r} ({e}); it must be importable "
+            "in every process (installed, or on PYTHONPATH)"
+        ) from None
     factory = getattr(mod, name, None)
     if not callable(factory):
         raise EnvContractError(f"env.task {task!r}: module {module!r} has no callable {name!r}")
@@ -189,8 +214,10 @@ def factory_of(task: str) -> EnvFactory:
         return _gym_factory(task)
     if ":" in task:
         return _import_factory(task)
-    raise EnvContractError(f"unknown task {task!r}; known: {', '.join(sorted(TASKS))}, or 'module:callable' "
-                           "(your make_env(cfg)) or 'gym:<id>' (a registered Gymnasium id)")
+    raise EnvContractError(
+        f"unknown task {task!r}; known: {', '.join(sorted(TASKS))}, or 'module:callable' "
+        "(your make_env(cfg)) or 'gym:<id>' (a registered Gymnasium id)"
+    )
 
 
 def make_env(cfg: Config) -> gym.Env:
@@ -213,6 +240,7 @@ def env_spec(cfg: Config) -> tuple[tuple[int, ...], int]:
 
 
 # --- one-off preparation before a run's actors start (``lookout prepare``, run by ``lookout train``) ---
+
 
 def _prepare_victim(cfg: Config) -> str:
     if cfg.victim.gain_mode != "models":

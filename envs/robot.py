@@ -27,7 +27,7 @@ from lookout import kinematics
 from lookout.config import RobotConfig
 
 BASE_LENGTH_M = 0.44
-BASE_WIDTH_M = 0.34   # + wheels outside: about 0.5 m overall
+BASE_WIDTH_M = 0.34  # + wheels outside: about 0.5 m overall
 WHEEL_WIDTH_M = 0.05
 CASTER_RADIUS_M = 0.04
 MAST_HEIGHT_M = 0.22  # pan joint above the axle
@@ -40,8 +40,10 @@ AMBIENT_C = 20.0
 
 
 def _inertia_box(m: float, x: float, y: float, z: float) -> str:
-    return (f'<inertia ixx="{m * (y*y + z*z) / 12:.6f}" iyy="{m * (x*x + z*z) / 12:.6f}" '
-            f'izz="{m * (x*x + y*y) / 12:.6f}" ixy="0" ixz="0" iyz="0"/>')
+    return (
+        f'<inertia ixx="{m * (y * y + z * z) / 12:.6f}" iyy="{m * (x * x + z * z) / 12:.6f}" '
+        f'izz="{m * (x * x + y * y) / 12:.6f}" ixy="0" ixz="0" iyz="0"/>'
+    )
 
 
 def robot_urdf(rc: RobotConfig) -> str:
@@ -148,10 +150,10 @@ class Frame(NamedTuple):
 
 
 class DriveReading(NamedTuple):
-    left_wheel: float   # rad/s
+    left_wheel: float  # rad/s
     right_wheel: float  # rad/s
-    linear: float       # m/s, from the wheels
-    angular: float      # rad/s, from the wheels
+    linear: float  # m/s, from the wheels
+    angular: float  # rad/s, from the wheels
     x: float
     y: float
     yaw: float
@@ -195,24 +197,31 @@ class RobotSim:
         c = self.client
         p.resetSimulation(physicsClientId=c)
         p.setGravity(0, 0, -9.81, physicsClientId=c)
-        p.setPhysicsEngineParameter(fixedTimeStep=self.dt, numSolverIterations=10, deterministicOverlappingPairs=1,
-                                    physicsClientId=c)
+        p.setPhysicsEngineParameter(
+            fixedTimeStep=self.dt, numSolverIterations=10, deterministicOverlappingPairs=1, physicsClientId=c
+        )
         self.temperatures = {}
         self.time_s = 0.0
         floor_col = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c)
-        floor_vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[30, 30, 0.001], rgbaColor=[0.86, 0.86, 0.82, 1],
-                                        physicsClientId=c)
+        floor_vis = p.createVisualShape(
+            p.GEOM_BOX, halfExtents=[30, 30, 0.001], rgbaColor=[0.86, 0.86, 0.82, 1], physicsClientId=c
+        )
         self.floor = p.createMultiBody(0, floor_col, floor_vis, basePosition=[0, 0, -0.001], physicsClientId=c)
         p.changeDynamics(self.floor, -1, lateralFriction=1.0, physicsClientId=c)
         self.temperatures[self.floor] = AMBIENT_C
         x, y, yaw = pose
-        self.robot = p.loadURDF(self._urdf, [x, y, self.rc.wheel_radius_m + 0.002],
-                                p.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=c)
+        self.robot = p.loadURDF(
+            self._urdf, [x, y, self.rc.wheel_radius_m + 0.002], p.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=c
+        )
         self.temperatures[self.robot] = AMBIENT_C + 8.0  # motors and electronics run warm
-        self.joint = {p.getJointInfo(self.robot, j, physicsClientId=c)[1].decode(): j
-                      for j in range(p.getNumJoints(self.robot, physicsClientId=c))}
-        self.link = {p.getJointInfo(self.robot, j, physicsClientId=c)[12].decode(): j
-                     for j in range(p.getNumJoints(self.robot, physicsClientId=c))}
+        self.joint = {
+            p.getJointInfo(self.robot, j, physicsClientId=c)[1].decode(): j
+            for j in range(p.getNumJoints(self.robot, physicsClientId=c))
+        }
+        self.link = {
+            p.getJointInfo(self.robot, j, physicsClientId=c)[12].decode(): j
+            for j in range(p.getNumJoints(self.robot, physicsClientId=c))
+        }
         self._wheels = [self.joint["left_wheel_joint"], self.joint["right_wheel_joint"]]
         self._head = [self.joint["pan_joint"], self.joint["tilt_joint"]]
         # limits as the model declares them (the URDF was written from RobotConfig)
@@ -221,8 +230,14 @@ class RobotSim:
         self.head_slew = [i[11] for i in info]
         for lk in (-1, self.link["left_wheel"], self.link["right_wheel"]):
             # casters are collision spheres on the base: frictionless; wheels grip
-            p.changeDynamics(self.robot, lk, lateralFriction=0.0 if lk == -1 else 1.2, rollingFriction=0.0,
-                             spinningFriction=0.0, physicsClientId=c)
+            p.changeDynamics(
+                self.robot,
+                lk,
+                lateralFriction=0.0 if lk == -1 else 1.2,
+                rollingFriction=0.0,
+                spinningFriction=0.0,
+                physicsClientId=c,
+            )
         pan, tilt = kinematics.clip_head(self.rc, pan, tilt)
         for j, a in zip(self._head, (pan, tilt)):
             p.resetJointState(self.robot, j, a, 0.0, physicsClientId=c)
@@ -234,14 +249,22 @@ class RobotSim:
         self.step(0.1)
         self.time_s = 0.0
 
-    def add_box(self, pos: tuple[float, float, float], half: tuple[float, float, float], rgba: tuple,
-                yaw: float = 0.0, collide: bool = True, temperature_c: float = AMBIENT_C) -> int:
+    def add_box(
+        self,
+        pos: tuple[float, float, float],
+        half: tuple[float, float, float],
+        rgba: tuple,
+        yaw: float = 0.0,
+        collide: bool = True,
+        temperature_c: float = AMBIENT_C,
+    ) -> int:
         """A static box; returns its body id."""
         c = self.client
         vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=rgba, physicsClientId=c)
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c) if collide else -1
-        b = p.createMultiBody(0, col, vis, basePosition=pos, baseOrientation=p.getQuaternionFromEuler([0, 0, yaw]),
-                              physicsClientId=c)
+        b = p.createMultiBody(
+            0, col, vis, basePosition=pos, baseOrientation=p.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=c
+        )
         self.temperatures[b] = temperature_c
         return b
 
@@ -260,8 +283,7 @@ class RobotSim:
             a = 2 * i
             idx += [a, a + 2, a + 1, a + 1, a + 2, a + 3]
         c = self.client
-        vis = p.createVisualShape(p.GEOM_MESH, vertices=verts.tolist(), indices=idx, rgbaColor=rgba,
-                                  physicsClientId=c)
+        vis = p.createVisualShape(p.GEOM_MESH, vertices=verts.tolist(), indices=idx, rgbaColor=rgba, physicsClientId=c)
         b = p.createMultiBody(0, -1, vis, physicsClientId=c)
         self.temperatures[b] = temperature_c
         return b
@@ -269,12 +291,21 @@ class RobotSim:
     def add_person(self, x: float, y: float, temperature_c: float = 34.0) -> int:
         """A standing person (cylinder body + sphere head), warm in the thermal image."""
         c = self.client
-        shapes = dict(shapeTypes=[p.GEOM_CYLINDER, p.GEOM_SPHERE], radii=[0.18, 0.11], lengths=[1.5, 0.0],
-                      halfExtents=[[0, 0, 0], [0, 0, 0]])
-        vis = p.createVisualShapeArray(**shapes, rgbaColors=[[0.55, 0.3, 0.25, 1], [0.85, 0.65, 0.5, 1]],
-                                       visualFramePositions=[[0, 0, 0.75], [0, 0, 1.62]], physicsClientId=c)
-        col = p.createCollisionShapeArray(**shapes, collisionFramePositions=[[0, 0, 0.75], [0, 0, 1.62]],
-                                          physicsClientId=c)
+        shapes = dict(
+            shapeTypes=[p.GEOM_CYLINDER, p.GEOM_SPHERE],
+            radii=[0.18, 0.11],
+            lengths=[1.5, 0.0],
+            halfExtents=[[0, 0, 0], [0, 0, 0]],
+        )
+        vis = p.createVisualShapeArray(
+            **shapes,
+            rgbaColors=[[0.55, 0.3, 0.25, 1], [0.85, 0.65, 0.5, 1]],
+            visualFramePositions=[[0, 0, 0.75], [0, 0, 1.62]],
+            physicsClientId=c,
+        )
+        col = p.createCollisionShapeArray(
+            **shapes, collisionFramePositions=[[0, 0, 0.75], [0, 0, 1.62]], physicsClientId=c
+        )
         b = p.createMultiBody(0, col, vis, basePosition=[x, y, 0], physicsClientId=c)
         self.temperatures[b] = temperature_c
         return b
@@ -318,15 +349,27 @@ class RobotSim:
             # acceleration limit: wheel setpoints ramp toward their targets
             dv = rc.max_wheel_accel_rps2 * dt
             self._wheel_setpoint = [_towards(s, t, dv) for s, t in zip(self._wheel_setpoint, self._wheel_target)]
-            p.setJointMotorControlArray(self.robot, self._wheels, p.VELOCITY_CONTROL,
-                                        targetVelocities=self._wheel_setpoint, forces=[WHEEL_TORQUE_NM] * 2,
-                                        physicsClientId=c)
+            p.setJointMotorControlArray(
+                self.robot,
+                self._wheels,
+                p.VELOCITY_CONTROL,
+                targetVelocities=self._wheel_setpoint,
+                forces=[WHEEL_TORQUE_NM] * 2,
+                physicsClientId=c,
+            )
             # slew limit: head setpoints move at most slew * dt toward their targets
             for k, j in enumerate(self._head):
                 self._head_setpoint[k] = _towards(self._head_setpoint[k], self._head_target[k], self.head_slew[k] * dt)
-                p.setJointMotorControl2(self.robot, j, p.POSITION_CONTROL, targetPosition=self._head_setpoint[k],
-                                        maxVelocity=self.head_slew[k], force=HEAD_TORQUE_NM, positionGain=0.5,
-                                        physicsClientId=c)
+                p.setJointMotorControl2(
+                    self.robot,
+                    j,
+                    p.POSITION_CONTROL,
+                    targetPosition=self._head_setpoint[k],
+                    maxVelocity=self.head_slew[k],
+                    force=HEAD_TORQUE_NM,
+                    positionGain=0.5,
+                    physicsClientId=c,
+                )
             p.stepSimulation(physicsClientId=c)
         self.time_s += n * dt
         return n
@@ -359,11 +402,18 @@ class RobotSim:
         fwd, up = m[:, 0], m[:, 2]
         return p.computeViewMatrix(pos, (np.asarray(pos) + fwd).tolist(), up.tolist())
 
-    def _render(self, link: str, spec: CameraSpec, proj: list[float], seg_only: bool = False
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        _, _, rgba, zbuf, seg = p.getCameraImage(spec.width, spec.height, self._view(link), proj,
-                                                 renderer=p.ER_TINY_RENDERER, shadow=0,
-                                                 physicsClientId=self.client)
+    def _render(
+        self, link: str, spec: CameraSpec, proj: list[float], seg_only: bool = False
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        _, _, rgba, zbuf, seg = p.getCameraImage(
+            spec.width,
+            spec.height,
+            self._view(link),
+            proj,
+            renderer=p.ER_TINY_RENDERER,
+            shadow=0,
+            physicsClientId=self.client,
+        )
         h, w = spec.height, spec.width
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)[:, :, :3]
         z = np.asarray(zbuf, dtype=np.float32).reshape(h, w)

@@ -28,8 +28,16 @@ def _wrap(a: float) -> float:
 class SeekEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"]}
 
-    def __init__(self, width: int = 48, height: int = 24, fov_deg: float = 60.0, episode_steps: int = 24,
-                 pan_step_deg: float = 15.0, distractors: int = 2, centre_tol_deg: float = 10.0):
+    def __init__(
+        self,
+        width: int = 48,
+        height: int = 24,
+        fov_deg: float = 60.0,
+        episode_steps: int = 24,
+        pan_step_deg: float = 15.0,
+        distractors: int = 2,
+        centre_tol_deg: float = 10.0,
+    ):
         self.width, self.height, self.fov_deg = width, height, fov_deg
         self.episode_steps = episode_steps
         self.pan_step = math.radians(pan_step_deg)
@@ -41,7 +49,8 @@ class SeekEnv(gym.Env):
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self._client)
         p.loadURDF("plane.urdf", physicsClientId=self._client)
         self._proj = p.computeProjectionMatrixFOV(
-            fov=fov_deg * height / width, aspect=width / height, nearVal=0.05, farVal=20.0)
+            fov=fov_deg * height / width, aspect=width / height, nearVal=0.05, farVal=20.0
+        )
         self._bodies: list[int] = []
         self._rng = np.random.default_rng()
         self.pan = 0.0
@@ -63,25 +72,40 @@ class SeekEnv(gym.Env):
             p.removeBody(b, physicsClientId=self._client)
         rng = self._rng
         self.target_bearing = float(rng.uniform(-math.pi, math.pi))
-        self._bodies = [self._body(p.GEOM_SPHERE, 0.25, (0.9, 0.1, 0.1, 1), self.target_bearing,
-                                   float(rng.uniform(2.0, 3.0)), 0.35)]
+        self._bodies = [
+            self._body(p.GEOM_SPHERE, 0.25, (0.9, 0.1, 0.1, 1), self.target_bearing, float(rng.uniform(2.0, 3.0)), 0.35)
+        ]
         colours = [(0.1, 0.2, 0.9, 1), (0.1, 0.8, 0.2, 1), (0.9, 0.8, 0.1, 1)]
         for i in range(self.n_distractors):
             while True:  # decoys keep clear of the target's bearing
                 b = float(rng.uniform(-math.pi, math.pi))
                 if abs(_wrap(b - self.target_bearing)) > math.radians(40):
                     break
-            self._bodies.append(self._body(p.GEOM_BOX, (0.2, 0.2, float(rng.uniform(0.2, 0.5))),
-                                           colours[i % len(colours)], b, float(rng.uniform(1.5, 3.5)), 0.3))
+            self._bodies.append(
+                self._body(
+                    p.GEOM_BOX,
+                    (0.2, 0.2, float(rng.uniform(0.2, 0.5))),
+                    colours[i % len(colours)],
+                    b,
+                    float(rng.uniform(1.5, 3.5)),
+                    0.3,
+                )
+            )
 
     def render(self) -> np.ndarray:
         """The camera image, (3, H, W) uint8."""
         eye = (0.0, 0.0, 0.4)
         look = (math.cos(self.pan), math.sin(self.pan), 0.4)
         view = p.computeViewMatrix(eye, look, (0, 0, 1))
-        _, _, rgba, _, _ = p.getCameraImage(self.width, self.height, view, self._proj,
-                                            renderer=p.ER_TINY_RENDERER, shadow=0,
-                                            physicsClientId=self._client)
+        _, _, rgba, _, _ = p.getCameraImage(
+            self.width,
+            self.height,
+            view,
+            self._proj,
+            renderer=p.ER_TINY_RENDERER,
+            shadow=0,
+            physicsClientId=self._client,
+        )
         img = np.asarray(rgba, dtype=np.uint8).reshape(self.height, self.width, 4)[:, :, :3]
         return np.ascontiguousarray(img.transpose(2, 0, 1))
 

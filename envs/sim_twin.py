@@ -19,28 +19,36 @@ import math
 import signal
 import threading
 import time
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
 from lookout import codec, keys
 from lookout.flags import parse_config, setup_logging
 from lookout.gate import CommandCounts, CommandGate
-from lookout.messages import (BridgeStatus, CameraFrame, DriveCommand, DriveState, PanTiltCommand,
-                              PanTiltState)
+from lookout.messages import BridgeStatus, CameraFrame, DriveCommand, DriveState, PanTiltCommand, PanTiltState
 from lookout.transport import Inbox, ZenohBus
 
 log = logging.getLogger("lookout.sim")
 
-MAX_CATCH_UP_STEPS = 12   # physics steps per loop pass at most (a stalled loop does not spiral)
+MAX_CATCH_UP_STEPS = 12  # physics steps per loop pass at most (a stalled loop does not spiral)
 
 
 def status(counts: CommandCounts, watchdog_stops: int) -> BridgeStatus:
     """The twin's answer on the bridge's status key: no lifecycle (always ACTIVE), no CAN."""
-    return BridgeStatus(stamp=time.time(), state="ACTIVE", fault="", commands_accepted=counts.accepted,
-                        commands_rejected=counts.rejected, frames_sent=0, frames_received=0,
-                        watchdog_stops=watchdog_stops, commands_malformed=counts.malformed,
-                        commands_stale=counts.stale, last_rejection=counts.last_rejection)
+    return BridgeStatus(
+        stamp=time.time(),
+        state="ACTIVE",
+        fault="",
+        commands_accepted=counts.accepted,
+        commands_rejected=counts.rejected,
+        frames_sent=0,
+        frames_received=0,
+        watchdog_stops=watchdog_stops,
+        commands_malformed=counts.malformed,
+        commands_stale=counts.stale,
+        last_rejection=counts.last_rejection,
+    )
 
 
 def _args(p) -> None:
@@ -82,9 +90,9 @@ def main(argv: Sequence[str]) -> int:
     head_gate = CommandGate(PanTiltCommand, cfg.bridge, counts)
     watchdog_stops = overruns = 0
     t0 = time.monotonic()
-    last_drive = -math.inf   # monotonic time of the last accepted drive command
+    last_drive = -math.inf  # monotonic time of the last accepted drive command
     driving = False
-    odom = [0.0, 0.0, 0.0]   # x, y, yaw integrated from the wheels, like the real robot's odometry
+    odom = [0.0, 0.0, 0.0]  # x, y, yaw integrated from the wheels, like the real robot's odometry
     state_period, camera_period = 1.0 / rc.state_rate_hz, 1.0 / rc.camera_rate_hz
     status_period = 1.0 / cfg.bridge.status_rate_hz
     next_state = next_camera = next_status = next_stats = t0
@@ -131,11 +139,31 @@ def main(argv: Sequence[str]) -> int:
                 next_state = max(next_state + state_period, now)
                 stamp = time.time()
                 d, h = sim.drive(), sim.head()
-                pub_drive.put(codec.encode(DriveState(stamp=stamp, left_wheel=d.left_wheel, right_wheel=d.right_wheel,
-                                                      linear=d.linear, angular=d.angular,
-                                                      x=odom[0], y=odom[1], yaw=odom[2])))
-                pub_head.put(codec.encode(PanTiltState(stamp=stamp, pan=h.pan, tilt=h.tilt,
-                                                       pan_velocity=h.pan_velocity, tilt_velocity=h.tilt_velocity)))
+                pub_drive.put(
+                    codec.encode(
+                        DriveState(
+                            stamp=stamp,
+                            left_wheel=d.left_wheel,
+                            right_wheel=d.right_wheel,
+                            linear=d.linear,
+                            angular=d.angular,
+                            x=odom[0],
+                            y=odom[1],
+                            yaw=odom[2],
+                        )
+                    )
+                )
+                pub_head.put(
+                    codec.encode(
+                        PanTiltState(
+                            stamp=stamp,
+                            pan=h.pan,
+                            tilt=h.tilt,
+                            pan_velocity=h.pan_velocity,
+                            tilt_velocity=h.tilt_velocity,
+                        )
+                    )
+                )
 
             # --- cameras ---
             if now >= next_camera:
@@ -143,12 +171,17 @@ def main(argv: Sequence[str]) -> int:
                 stamp = time.time()
                 frame = sim.render()
                 thermal, _ = sim.render_thermal(noise_rng, cfg.env.thermal_noise_c)
-                pub_cam["rgb"].put(codec.encode(CameraFrame(stream="rgb", seq=frame_seq, stamp=stamp,
-                                                            rgb=np.ascontiguousarray(frame.rgb))))
-                pub_cam["depth"].put(codec.encode(CameraFrame(stream="depth", seq=frame_seq, stamp=stamp,
-                                                              image=frame.depth[:, :, None])))
-                pub_cam["thermal"].put(codec.encode(CameraFrame(stream="thermal", seq=frame_seq, stamp=stamp,
-                                                                image=thermal[:, :, None])))
+                pub_cam["rgb"].put(
+                    codec.encode(
+                        CameraFrame(stream="rgb", seq=frame_seq, stamp=stamp, rgb=np.ascontiguousarray(frame.rgb))
+                    )
+                )
+                pub_cam["depth"].put(
+                    codec.encode(CameraFrame(stream="depth", seq=frame_seq, stamp=stamp, image=frame.depth[:, :, None]))
+                )
+                pub_cam["thermal"].put(
+                    codec.encode(CameraFrame(stream="thermal", seq=frame_seq, stamp=stamp, image=thermal[:, :, None]))
+                )
                 frame_seq += 1
 
             # --- status and stats ---
@@ -157,8 +190,14 @@ def main(argv: Sequence[str]) -> int:
                 pub_status.put(codec.encode(status(counts, watchdog_stops)))
             if now >= next_stats:
                 next_stats = now + 5.0
-                log.info("sim t=%.1f s frames=%d watchdog_stops=%d overruns=%d commands %s", sim_elapsed,
-                         frame_seq, watchdog_stops, overruns, counts)
+                log.info(
+                    "sim t=%.1f s frames=%d watchdog_stops=%d overruns=%d commands %s",
+                    sim_elapsed,
+                    frame_seq,
+                    watchdog_stops,
+                    overruns,
+                    counts,
+                )
 
             time.sleep(max(0.0, t0 + sim_elapsed + sim.dt - time.monotonic()))
     finally:

@@ -47,7 +47,9 @@ class ObsLayout:
     def needs_thermal(self) -> bool:
         return "thermal" in self.channels
 
-    def build(self, rgb: np.ndarray, depth_m: np.ndarray | None = None, thermal_c: np.ndarray | None = None) -> np.ndarray:
+    def build(
+        self, rgb: np.ndarray, depth_m: np.ndarray | None = None, thermal_c: np.ndarray | None = None
+    ) -> np.ndarray:
         """Camera images -> observation. rgb (H, W, 3) uint8; depth (H, W[, 1]) metres; thermal (H, W[, 1]) C."""
         planes: list[np.ndarray] = []
         for c in self.channels:
@@ -86,7 +88,8 @@ LINE_ACTIONS_DEG_S: tuple[float, ...] = (-15.0, -7.5, 0.0, 7.5, 15.0)
 OBSTACLE_TURNS_DEG_S: tuple[float, ...] = (-20.0, 0.0, 20.0)
 OBSTACLE_SPEED_CHANGES_MPS: tuple[float, ...] = (-0.2, 0.0, 0.2)
 OBSTACLE_ACTIONS: tuple[tuple[float, float], ...] = tuple(
-    (t, dv) for t in OBSTACLE_TURNS_DEG_S for dv in OBSTACLE_SPEED_CHANGES_MPS)
+    (t, dv) for t in OBSTACLE_TURNS_DEG_S for dv in OBSTACLE_SPEED_CHANGES_MPS
+)
 OBSTACLE_SPEED_RANGE_MPS = (0.0, 1.0)
 OBSTACLE_START_SPEED_MPS = 0.4
 
@@ -108,6 +111,7 @@ def check_action(action: object, n: int, task: str) -> int:
 
 # --- rewards ---
 
+
 @dataclass(frozen=True)
 class RewardArea:
     """A rectangle of the image as fractions of its size: rows [top, bottom), columns [left, right)."""
@@ -118,8 +122,10 @@ class RewardArea:
     right: float
 
     def slices(self, height: int, width: int) -> tuple[slice, slice]:
-        return (slice(int(math.floor(self.top * height)), int(math.ceil(self.bottom * height))),
-                slice(int(math.floor(self.left * width)), int(math.ceil(self.right * width))))
+        return (
+            slice(int(math.floor(self.top * height)), int(math.ceil(self.bottom * height))),
+            slice(int(math.floor(self.left * width)), int(math.ceil(self.right * width))),
+        )
 
 
 EDGE_THRESHOLD = 40  # gray-level step between neighbours that counts as an edge pixel
@@ -136,9 +142,9 @@ def edge_pixels(g: np.ndarray, threshold: int = EDGE_THRESHOLD) -> np.ndarray:
 
 LINE_REWARD_AREA = RewardArea(top=0.25, bottom=1.0, left=0.25, right=0.75)
 LINE_MIN_EDGE_PIXELS = 2  # at least this many edge pixels in the area = the line is in it
-LINE_REWARD_STAY = 1.0    # line in the reward area for this and the previous period
+LINE_REWARD_STAY = 1.0  # line in the reward area for this and the previous period
 LINE_REWARD_LEAVE = -10.0  # line left the reward area this period
-LINE_END_MARGIN_M = 0.5   # the episode succeeds this far before the end of the line
+LINE_END_MARGIN_M = 0.5  # the episode succeeds this far before the end of the line
 
 OBSTACLE_REWARD_AREA = RewardArea(top=0.4, bottom=1.0, left=0.2, right=0.8)
 OBSTACLE_SPEED_REF_MPS = 0.5  # r = (N_{t-1} - N_t) + (v_t - 0.5) - 0.02 |w_t|  (w in deg/s)

@@ -20,10 +20,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from lookout.config import Config
 from lookout.envs import spaces as S
 from lookout.envs.layouts import CorridorLayout, LineLayout, corridor_layout, line_layout
 from lookout.envs.robot import CameraSpec, Frame, RobotSim
-from lookout.config import Config
 
 
 class NavEnv(gym.Env):
@@ -48,8 +48,12 @@ class NavEnv(gym.Env):
         self.action_space = gym.spaces.Discrete(self.num_actions)
         self.max_steps = e.episode_steps or self.default_episode_steps
         self.period = nav.control_period_s
-        self.sim = RobotSim(self.rc, CameraSpec(e.width, e.height, e.fov_deg),
-                            CameraSpec(e.width, e.height, e.thermal_fov_deg), physics_hz=e.physics_hz)
+        self.sim = RobotSim(
+            self.rc,
+            CameraSpec(e.width, e.height, e.fov_deg),
+            CameraSpec(e.width, e.height, e.thermal_fov_deg),
+            physics_hz=e.physics_hz,
+        )
         self._rng = np.random.default_rng()
         self._seed = 0
         self.t = 0
@@ -158,8 +162,13 @@ class LineTrackingEnv(NavEnv):
                 reward = S.LINE_REWARD_STAY
             elif was_in and not self.in_area:
                 reward = S.LINE_REWARD_LEAVE
-        info = {"progress": s / self.line.length_m, "success": bool(success), "lost": bool(lost),
-                "edge_pixels": n, "distance_m": dist}
+        info = {
+            "progress": s / self.line.length_m,
+            "success": bool(success),
+            "lost": bool(lost),
+            "edge_pixels": n,
+            "distance_m": dist,
+        }
         return reward, bool(success or lost) and not first, info
 
 
@@ -203,11 +212,19 @@ class ObstacleAvoidanceEnv(NavEnv):
         collision = self.sim.contacts(self.solid)
         reward = 0.0
         if not first:
-            reward = ((self.n_prev - n) + (self.speed - S.OBSTACLE_SPEED_REF_MPS)
-                      - S.OBSTACLE_TURN_COST * abs(self.turn_deg_s))
+            reward = (
+                (self.n_prev - n)
+                + (self.speed - S.OBSTACLE_SPEED_REF_MPS)
+                - S.OBSTACLE_TURN_COST * abs(self.turn_deg_s)
+            )
             if collision:
                 reward += S.OBSTACLE_COLLISION_PENALTY
         self.n_prev = n
-        info = {"progress": s / self.corridor.length_m, "success": bool(success), "collision": bool(collision),
-                "edge_pixels": n_pix, "speed": self.speed}
+        info = {
+            "progress": s / self.corridor.length_m,
+            "success": bool(success),
+            "collision": bool(collision),
+            "edge_pixels": n_pix,
+            "speed": self.speed,
+        }
         return float(reward), bool(success or collision) and not first, info

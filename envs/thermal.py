@@ -9,7 +9,7 @@ generator, so a seed replays the same noise.
 
 from __future__ import annotations
 
-from typing import Mapping
+from collections.abc import Mapping
 
 import numpy as np
 
@@ -17,8 +17,15 @@ import numpy as np
 THERMAL_SPAN_C = (10.0, 50.0)
 
 
-def synthesize(seg: np.ndarray, depth: np.ndarray, temperatures: Mapping[int, float], background_c: float,
-               ambient_c: float, rng: np.random.Generator, noise_c: float) -> np.ndarray:
+def synthesize(
+    seg: np.ndarray,
+    depth: np.ndarray,
+    temperatures: Mapping[int, float],
+    background_c: float,
+    ambient_c: float,
+    rng: np.random.Generator,
+    noise_c: float,
+) -> np.ndarray:
     """(H, W) float32 temperatures in C from a segmentation (body ids, -1 = nothing).
 
     ``depth`` (m) attenuates a little toward ambient with distance (atmospheric absorption).
@@ -33,7 +40,7 @@ def synthesize(seg: np.ndarray, depth: np.ndarray, temperatures: Mapping[int, fl
     # 3x3 box blur (edge-padded): the optics of a small thermal core
     pad = np.pad(temp, 1, mode="edge")
     h, w = temp.shape
-    temp = sum(pad[i:i + h, j:j + w] for i in range(3) for j in range(3)) / 9.0
+    temp = sum(pad[i : i + h, j : j + w] for i in range(3) for j in range(3)) / 9.0
     if noise_c > 0:
         temp = temp + rng.normal(0.0, noise_c, temp.shape)
     return temp.astype(np.float32)

@@ -31,19 +31,19 @@ from pathlib import Path
 
 import numpy as np
 
-SIZE = 96                # frames are SIZE x SIZE RGB
-STEP_M = 0.1             # one frame per 0.1 m of travel
-HALF_WIDTH_M = 1.5       # the tunnel is ~3 m wide
+SIZE = 96  # frames are SIZE x SIZE RGB
+STEP_M = 0.1  # one frame per 0.1 m of travel
+HALF_WIDTH_M = 1.5  # the tunnel is ~3 m wide
 WALL_HEIGHT_M = 2.6
 CAMERA_HEIGHT_M = 0.7
 FOV_DEG = 60.0
-FAR_M = 14.0             # the camera sees this far; farther geometry is clipped
-MIN_PIXELS = 30          # an event is visible with >= this many pixels (0.3 % of the frame)
+FAR_M = 14.0  # the camera sees this far; farther geometry is clipped
+MIN_PIXELS = 30  # an event is visible with >= this many pixels (0.3 % of the frame)
 INTEREST1_FRAMES = 10
 INTEREST2_FRAMES = 5
 REVISIT_OFFSET_M = 0.3
 REVISIT_FRAMES = 150
-CHUNK_M = 10.0           # geometry is built in chunks, only those near the camera exist at a time
+CHUNK_M = 10.0  # geometry is built in chunks, only those near the camera exist at a time
 FORMAT = "lookout-tunnels-2"
 
 #: category -> (shape, size, rgba); the objects are coloured primitives
@@ -64,7 +64,7 @@ def default_cache_dir() -> Path:
 @dataclass(frozen=True)
 class TunnelSpec:
     seed: int
-    kind: str            # train (event-free) | eval | val
+    kind: str  # train (event-free) | eval | val
     index: int
     length_m: float = 0.0  # 0 = drawn from 150-250 m by the tunnel's seed
     revisit: bool = False
@@ -88,8 +88,8 @@ def streams(seed: int, eval_sequences: int = 7, length_m: float = 0.0) -> dict[s
 @dataclass
 class Event:
     category: str
-    s_m: float           # arc length of the event along the centreline
-    side: int            # +1 left wall, -1 right wall
+    s_m: float  # arc length of the event along the centreline
+    side: int  # +1 left wall, -1 right wall
     length_m: float = 1.0
     body_ids: list[int] = field(default_factory=list)
 
@@ -97,11 +97,11 @@ class Event:
 @dataclass
 class Sequence:
     spec: TunnelSpec
-    frames: np.ndarray            # (T, 96, 96, 3) uint8
-    visible: np.ndarray           # (T, E) int32: pixels of each event in view
-    categories: list[str]         # (E,)
-    revisit_frames: np.ndarray    # (R, 96, 96, 3) uint8 (R = 0 without a revisit)
-    revisit_start: int = 0        # first-pass frame index the revisit starts at
+    frames: np.ndarray  # (T, 96, 96, 3) uint8
+    visible: np.ndarray  # (T, E) int32: pixels of each event in view
+    categories: list[str]  # (E,)
+    revisit_frames: np.ndarray  # (R, 96, 96, 3) uint8 (R = 0 without a revisit)
+    revisit_start: int = 0  # first-pass frame index the revisit starts at
 
     def onsets(self) -> np.ndarray:
         """First frame each event is visible (-1: never)."""
@@ -137,6 +137,7 @@ def write_subt(path: str | Path, indices: np.ndarray) -> None:
 
 
 # --- the tunnel's geometry ---
+
 
 class _Path:
     """The centreline: a heading that wanders gently, sampled every 0.1 m."""
@@ -208,10 +209,13 @@ class _World:
         if key not in self._shapes:
             p = self.p
             if kind == "box":
-                vs = p.createVisualShape(p.GEOM_BOX, halfExtents=list(size), rgbaColor=list(rgba), physicsClientId=self.cid)
+                vs = p.createVisualShape(
+                    p.GEOM_BOX, halfExtents=list(size), rgbaColor=list(rgba), physicsClientId=self.cid
+                )
             elif kind == "cylinder":
-                vs = p.createVisualShape(p.GEOM_CYLINDER, radius=size[0], length=size[1], rgbaColor=list(rgba),
-                                         physicsClientId=self.cid)
+                vs = p.createVisualShape(
+                    p.GEOM_CYLINDER, radius=size[0], length=size[1], rgbaColor=list(rgba), physicsClientId=self.cid
+                )
             else:
                 vs = p.createVisualShape(p.GEOM_SPHERE, radius=size[0], rgbaColor=list(rgba), physicsClientId=self.cid)
             self._shapes[key] = vs
@@ -220,8 +224,13 @@ class _World:
     def _body(self, kind: str, size: tuple, rgba: tuple, pos: list[float], yaw: float, axis_roll: float = 0.0) -> int:
         p = self.p
         orn = p.getQuaternionFromEuler([axis_roll, 0.0, yaw])
-        return p.createMultiBody(baseMass=0, baseVisualShapeIndex=self._shape(kind, size, rgba), basePosition=pos,
-                                 baseOrientation=orn, physicsClientId=self.cid)
+        return p.createMultiBody(
+            baseMass=0,
+            baseVisualShapeIndex=self._shape(kind, size, rgba),
+            basePosition=pos,
+            baseOrientation=orn,
+            physicsClientId=self.cid,
+        )
 
     def _gaps(self, s0: float, s1: float) -> dict[int, list[tuple[float, float]]]:
         """Where wall events cut the wall: side -> [(s_start, s_end)]."""
@@ -332,8 +341,16 @@ class _World:
         yaw = h + yaw_noise
         target = [eye[0] + math.cos(yaw), eye[1] + math.sin(yaw), CAMERA_HEIGHT_M]
         view = p.computeViewMatrix(eye, target, [0, 0, 1], physicsClientId=self.cid)
-        _, _, rgba, _, seg = p.getCameraImage(SIZE, SIZE, view, self.proj, renderer=p.ER_TINY_RENDERER,
-                                              lightDirection=[0.3, 0.2, 1.0], shadow=0, physicsClientId=self.cid)
+        _, _, rgba, _, seg = p.getCameraImage(
+            SIZE,
+            SIZE,
+            view,
+            self.proj,
+            renderer=p.ER_TINY_RENDERER,
+            lightDirection=[0.3, 0.2, 1.0],
+            shadow=0,
+            physicsClientId=self.cid,
+        )
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(SIZE, SIZE, 4)[..., :3].copy()
         seg = np.asarray(seg, dtype=np.int64).reshape(-1)
         rgb.reshape(-1, 3)[seg < 0] = 0  # beyond the far plane the tunnel is dark, not the renderer's white
@@ -378,6 +395,7 @@ def render(spec: TunnelSpec) -> Sequence:
 
 # --- the cache ---
 
+
 def cache_path(spec: TunnelSpec, cache_dir: str | Path | None = None) -> Path:
     d = Path(cache_dir) if cache_dir else default_cache_dir()
     length = f"-L{spec.length_m:g}" if spec.length_m else ""
@@ -385,11 +403,20 @@ def cache_path(spec: TunnelSpec, cache_dir: str | Path | None = None) -> Path:
 
 
 def _save(seq: Sequence, path: Path) -> None:
-    meta = {"format": FORMAT, "spec": asdict(seq.spec), "categories": seq.categories,
-            "revisit_start": seq.revisit_start}
+    meta = {
+        "format": FORMAT,
+        "spec": asdict(seq.spec),
+        "categories": seq.categories,
+        "revisit_start": seq.revisit_start,
+    }
     tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez_compressed(tmp, frames=seq.frames, visible=seq.visible, revisit=seq.revisit_frames,
-                        meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8))
+    np.savez_compressed(
+        tmp,
+        frames=seq.frames,
+        visible=seq.visible,
+        revisit=seq.revisit_frames,
+        meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
+    )
     tmp.replace(path)  # atomic: a reader never sees half a file
 
 
@@ -399,12 +426,22 @@ def _load(path: Path, spec: TunnelSpec) -> Sequence:
         meta = json.loads(bytes(z["meta"]).decode())
         frames, visible, revisit = z["frames"], z["visible"], z["revisit"]
     cats = meta.get("categories")
-    ok = (meta.get("format") == FORMAT and meta.get("spec") == asdict(spec) and isinstance(cats, list)
-          and all(c in CATEGORIES for c in cats)
-          and frames.dtype == np.uint8 and frames.ndim == 4 and frames.shape[1:] == (SIZE, SIZE, 3)
-          and visible.dtype == np.int32 and visible.shape == (len(frames), len(cats))
-          and revisit.dtype == np.uint8 and revisit.ndim == 4 and revisit.shape[1:] == (SIZE, SIZE, 3)
-          and isinstance(meta.get("revisit_start"), int) and 0 <= meta["revisit_start"] <= len(frames))
+    ok = (
+        meta.get("format") == FORMAT
+        and meta.get("spec") == asdict(spec)
+        and isinstance(cats, list)
+        and all(c in CATEGORIES for c in cats)
+        and frames.dtype == np.uint8
+        and frames.ndim == 4
+        and frames.shape[1:] == (SIZE, SIZE, 3)
+        and visible.dtype == np.int32
+        and visible.shape == (len(frames), len(cats))
+        and revisit.dtype == np.uint8
+        and revisit.ndim == 4
+        and revisit.shape[1:] == (SIZE, SIZE, 3)
+        and isinstance(meta.get("revisit_start"), int)
+        and 0 <= meta["revisit_start"] <= len(frames)
+    )
     if not ok:
         raise ValueError(f"{path}: not a valid cached tunnel for {spec}")
     return Sequence(spec, frames, visible, list(cats), revisit, int(meta["revisit_start"]))

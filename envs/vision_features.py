@@ -85,14 +85,19 @@ def resize(gray: np.ndarray, width: int = OUT_W, height: int = OUT_H) -> np.ndar
     return ah @ g @ aw.T
 
 
-def edge_maps(gray: np.ndarray, diff_threshold: float = DIFF_THRESHOLD,
-              sobel_threshold: float = SOBEL_THRESHOLD) -> np.ndarray:
+def edge_maps(
+    gray: np.ndarray, diff_threshold: float = DIFF_THRESHOLD, sobel_threshold: float = SOBEL_THRESHOLD
+) -> np.ndarray:
     """(..., H, W) gray -> (..., 5, H, W) bool edge maps in FILTERS order."""
     g = np.asarray(gray, dtype=np.float32)
     out = np.zeros(g.shape[:-2] + (len(FILTERS),) + g.shape[-2:], dtype=bool)
     # sobel (valid 3x3), anchored at the centre
-    gx = (g[..., :-2, 2:] + 2 * g[..., 1:-1, 2:] + g[..., 2:, 2:]) - (g[..., :-2, :-2] + 2 * g[..., 1:-1, :-2] + g[..., 2:, :-2])
-    gy = (g[..., 2:, :-2] + 2 * g[..., 2:, 1:-1] + g[..., 2:, 2:]) - (g[..., :-2, :-2] + 2 * g[..., :-2, 1:-1] + g[..., :-2, 2:])
+    gx = (g[..., :-2, 2:] + 2 * g[..., 1:-1, 2:] + g[..., 2:, 2:]) - (
+        g[..., :-2, :-2] + 2 * g[..., 1:-1, :-2] + g[..., 2:, :-2]
+    )
+    gy = (g[..., 2:, :-2] + 2 * g[..., 2:, 1:-1] + g[..., 2:, 2:]) - (
+        g[..., :-2, :-2] + 2 * g[..., :-2, 1:-1] + g[..., :-2, 2:]
+    )
     out[..., 0, 1:-1, 1:-1] = (np.abs(gx) + np.abs(gy)) > sobel_threshold
     out[..., 1, :, :-1] = np.abs(g[..., :, 1:] - g[..., :, :-1]) > diff_threshold
     out[..., 2, :-1, :] = np.abs(g[..., 1:, :] - g[..., :-1, :]) > diff_threshold
@@ -121,8 +126,8 @@ def candidates(img: np.ndarray, diff_threshold: float = DIFF_THRESHOLD) -> np.nd
     """Camera image(s) (..., H, W, 3) uint8 or (..., H, W) gray -> (..., 10, 10) float32 candidate
     features: row k-1 is candidate k (see the table above), each bin = edge pixels / pixels in it."""
     g = resize(to_gray(img))
-    e = edge_maps(g, diff_threshold, 4 * diff_threshold)   # (..., 5, 30, 40)
-    hor, ver = bin_counts(e)                               # (..., 5, 10) each
+    e = edge_maps(g, diff_threshold, 4 * diff_threshold)  # (..., 5, 30, 40)
+    hor, ver = bin_counts(e)  # (..., 5, 10) each
     hor = hor / float(OUT_H * (OUT_W // BINS))
     ver = ver / float(OUT_W * (OUT_H // BINS))
     return np.stack([hor, ver], axis=-2).reshape(e.shape[:-3] + (NUM_CANDIDATES, BINS)).astype(np.float32)

@@ -40,8 +40,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from lookout.envs import vision_features as vf
 from lookout.config import Config
+from lookout.envs import vision_features as vf
 
 BASE_TASK = {"vision_line": "line_tracking", "vision_obstacle": "obstacle_avoidance"}
 SPEED_STEP_MPS = 0.2
@@ -49,14 +49,15 @@ SPEED_STEP_MPS = 0.2
 
 # --- the recognizer (numpy forward pass) ---
 
+
 @dataclasses.dataclass
 class Recognizer:
     """MLP: selected candidate bins -> standardize -> tanh(10) -> tanh(5) -> tanh(1) in [-1, 1]."""
 
-    subset: tuple[int, ...]          # 1-based candidate numbers (envs.vision_features)
-    mean: np.ndarray                 # (D,) input standardization
-    std: np.ndarray                  # (D,)
-    weights: list[np.ndarray]        # W1 (D, 10), b1, W2 (10, 5), b2, W3 (5, 1), b3
+    subset: tuple[int, ...]  # 1-based candidate numbers (envs.vision_features)
+    mean: np.ndarray  # (D,) input standardization
+    std: np.ndarray  # (D,)
+    weights: list[np.ndarray]  # W1 (D, 10), b1, W2 (10, 5), b2, W3 (5, 1), b3
     task: str = ""
     diff_threshold: float = vf.DIFF_THRESHOLD
 
@@ -76,9 +77,16 @@ class Recognizer:
         path.parent.mkdir(parents=True, exist_ok=True)
         arrays = {f"w{i}": w for i, w in enumerate(self.weights)}
         tmp = path.with_name(f".{path.name}.{os.getpid()}.npz")
-        np.savez(tmp, subset=np.asarray(self.subset, np.int64), mean=self.mean, std=self.std,
-                 task=np.asarray(self.task), diff_threshold=np.asarray(self.diff_threshold),
-                 meta=np.asarray(json.dumps(meta or {})), **arrays)
+        np.savez(
+            tmp,
+            subset=np.asarray(self.subset, np.int64),
+            mean=self.mean,
+            std=self.std,
+            task=np.asarray(self.task),
+            diff_threshold=np.asarray(self.diff_threshold),
+            meta=np.asarray(json.dumps(meta or {})),
+            **arrays,
+        )
         os.replace(tmp, path)
 
     @staticmethod
@@ -88,11 +96,17 @@ class Recognizer:
             return json.loads(str(z["meta"]))
 
     @classmethod
-    def load(cls, path: str | Path) -> "Recognizer":
+    def load(cls, path: str | Path) -> Recognizer:
         with np.load(path) as z:
             n = len([k for k in z.files if k.startswith("w")])
-            return cls(tuple(int(k) for k in z["subset"]), z["mean"].astype(np.float32), z["std"].astype(np.float32),
-                       [z[f"w{i}"].astype(np.float32) for i in range(n)], str(z["task"]), float(z["diff_threshold"]))
+            return cls(
+                tuple(int(k) for k in z["subset"]),
+                z["mean"].astype(np.float32),
+                z["std"].astype(np.float32),
+                [z[f"w{i}"].astype(np.float32) for i in range(n)],
+                str(z["task"]),
+                float(z["diff_threshold"]),
+            )
 
 
 def default_recognizer_path(task: str) -> str:
@@ -100,6 +114,7 @@ def default_recognizer_path(task: str) -> str:
 
 
 # --- discretization ---
+
 
 def state_edges(n: int) -> np.ndarray:
     """The n - 1 inner boundaries of n equal bins over [-1, 1]."""
@@ -118,6 +133,7 @@ def speed_state(speed_mps: float, n: int) -> int:
 
 # --- the env ---
 
+
 def make_base_env(vision_task: str, cfg: Config, **changes: Any):
     """The robot task under a vision task, with the vision camera (gray, ``vision.width`` x
     ``vision.height``; obstacles: the wide-angle camera and its pitch). ``changes`` are further
@@ -133,8 +149,15 @@ def make_base_env(vision_task: str, cfg: Config, **changes: Any):
     v = cfg.vision
     if obstacle and not 0.0 <= v.obstacle_min_speed_mps <= top:
         raise ValueError(f"vision.obstacle_min_speed_mps must be in [0, {top}], got {v.obstacle_min_speed_mps}")
-    base_cfg = cfg.replace(**{"env.width": v.width, "env.height": v.height, "nav.obs_channels": "gray",
-                              "env.fov_deg": v.obstacle_fov_deg if obstacle else cfg.env.fov_deg, **changes})
+    base_cfg = cfg.replace(
+        **{
+            "env.width": v.width,
+            "env.height": v.height,
+            "nav.obs_channels": "gray",
+            "env.fov_deg": v.obstacle_fov_deg if obstacle else cfg.env.fov_deg,
+            **changes,
+        }
+    )
     env = (ObstacleAvoidanceEnv if obstacle else LineTrackingEnv)(base_cfg)
     if obstacle:
         env.camera_tilt_rad = math.radians(v.obstacle_tilt_deg)  # used from the next reset on
@@ -169,8 +192,10 @@ class VisionNavEnv(gym.Wrapper):
     def _load(self) -> Recognizer:
         if self.recognizer is None:
             if not Path(self.recognizer_path).exists():
-                raise FileNotFoundError(f"{self.vision_task}: no recognizer at {self.recognizer_path}; train one with "
-                                        "`lookout eval vision-nav` (or set vision.recognizer)")
+                raise FileNotFoundError(
+                    f"{self.vision_task}: no recognizer at {self.recognizer_path}; train one with "
+                    "`lookout eval vision-nav` (or set vision.recognizer)"
+                )
             self.recognizer = Recognizer.load(self.recognizer_path)
         return self.recognizer
 
@@ -205,8 +230,16 @@ class VisionNavEnv(gym.Wrapper):
 
     def log_episode(self, info: dict[str, Any]) -> None:
         sim_s = self._steps * self.cfg.nav.control_period_s
-        row = {"time": time.time(), "pid": os.getpid(), "task": self.vision_task, "seed": self._seed,
-               "steps": self._steps, "sim_s": sim_s, "return": self._return,
-               "reward_per_s": self._return / max(sim_s, 1e-9), "success": bool(info.get("success", False))}
+        row = {
+            "time": time.time(),
+            "pid": os.getpid(),
+            "task": self.vision_task,
+            "seed": self._seed,
+            "steps": self._steps,
+            "sim_s": sim_s,
+            "return": self._return,
+            "reward_per_s": self._return / max(sim_s, 1e-9),
+            "success": bool(info.get("success", False)),
+        }
         with open(self.episode_log, "a") as f:  # one short O_APPEND write per line: safe across actors
             f.write(json.dumps(row) + "\n")

@@ -15,19 +15,19 @@ import json
 import logging
 import os
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
 
+from lookout import checkpoint, codec, keys
+from lookout.config import Config
 from lookout.envs.registry import env_spec
-from lookout import checkpoint
 from lookout.learner.losses import make_algorithm
 from lookout.learner.recording import Metrics, Recording
 from lookout.learner.replay import Replay
-from lookout import codec, keys
-from lookout.config import Config
 from lookout.lifecycle import Every, StopFlag
 from lookout.messages import ActorStats, Control, LearnerStats, TransitionBatch, WeightsUpdate
 from lookout.transport import Bus, Inbox
@@ -102,8 +102,14 @@ class Learner:
         self.t_start = time.monotonic()
         self.stats_due = Every(cfg.run.stats_interval_s)
         self.checkpoint_due = Every(cfg.learner.checkpoint_interval_s)
-        self._interval = {"t": time.monotonic(), "updates": self.c.updates, "env_steps": self.env_steps(),
-                          "loss": [], "q": [], "returns": []}
+        self._interval = {
+            "t": time.monotonic(),
+            "updates": self.c.updates,
+            "env_steps": self.env_steps(),
+            "loss": [],
+            "q": [],
+            "returns": [],
+        }
         self.publish_weights()
         self.publish_stats()
 
@@ -188,12 +194,18 @@ class Learner:
 
     # --- checkpoint ---
     def save_checkpoint(self) -> Path:
-        state = {"algorithm": self.algo.state_dict(), "counters": dataclasses.asdict(self.c),
-                 "actors": [dataclasses.asdict(r) for r in self.actors.values()],
-                 "policy": self.algo.policy.state_dict(), "config": self.cfg.to_dict(),
-                 "obs_shape": list(self.obs_shape), "num_actions": self.num_actions}
-        path = checkpoint.save(self.run_dir, f"ckpt-{self.c.updates:09d}", state, self.replay.save,
-                               keep=self.cfg.learner.keep_checkpoints)
+        state = {
+            "algorithm": self.algo.state_dict(),
+            "counters": dataclasses.asdict(self.c),
+            "actors": [dataclasses.asdict(r) for r in self.actors.values()],
+            "policy": self.algo.policy.state_dict(),
+            "config": self.cfg.to_dict(),
+            "obs_shape": list(self.obs_shape),
+            "num_actions": self.num_actions,
+        }
+        path = checkpoint.save(
+            self.run_dir, f"ckpt-{self.c.updates:09d}", state, self.replay.save, keep=self.cfg.learner.keep_checkpoints
+        )
         log.info("checkpoint %s (replay %d, updates %d)", path.name, len(self.replay), self.c.updates)
         return path
 
@@ -207,8 +219,13 @@ class Learner:
         self.c = Counters(**state["counters"])
         self.actors = {(r["actor_id"], r["incarnation"]): ActorRecord(**r) for r in state["actors"]}
         self.replay.load(path / "replay")
-        log.info("resumed from %s: updates %d, policy version %d, replay %d", path.name, self.c.updates,
-                 self.c.policy_version, len(self.replay))
+        log.info(
+            "resumed from %s: updates %d, policy version %d, replay %d",
+            path.name,
+            self.c.updates,
+            self.c.policy_version,
+            len(self.replay),
+        )
         return path
 
     # --- stats ---
@@ -231,37 +248,72 @@ class Learner:
         live = self.live()
         lat = np.asarray(self.latencies) * 1e3
         s = LearnerStats(
-            updates=self.c.updates, policy_version=self.c.policy_version,
-            transitions_accepted=self.c.transitions_accepted, transitions_rejected=self.c.transitions_rejected,
-            messages_rejected=self.c.messages_rejected, seq_gaps=self.c.seq_gaps, replay_size=len(self.replay),
+            updates=self.c.updates,
+            policy_version=self.c.policy_version,
+            transitions_accepted=self.c.transitions_accepted,
+            transitions_rejected=self.c.transitions_rejected,
+            messages_rejected=self.c.messages_rejected,
+            seq_gaps=self.c.seq_gaps,
+            replay_size=len(self.replay),
             priority_sum=self.replay.priority_sum(),
-            env_steps=env_steps, transitions_published=sum(r.published for r in self.actors.values()),
-            actor_restarts=self.actor_restarts(), bytes_received=self.bytes_received,
+            env_steps=env_steps,
+            transitions_published=sum(r.published for r in self.actors.values()),
+            actor_restarts=self.actor_restarts(),
+            bytes_received=self.bytes_received,
             latency_ms_p50=float(np.percentile(lat, 50)) if lat.size else None,
             latency_ms_p99=float(np.percentile(lat, 99)) if lat.size else None,
             updates_per_s=(self.c.updates - iv["updates"]) / dt,
-            env_steps_per_s=(env_steps - iv["env_steps"]) / dt, loss=mean(iv["loss"]),
-            return_mean=mean(iv["returns"]), final=final,
-            actor_versions=np.array([[r.actor_id, r.policy_version] for r in live], dtype=np.int64).reshape(-1, 2))
-        self.metrics.write({
-            "time": time.time(), "wall_s": now - self.t_start, "charts/env_steps": s.env_steps,
-            "charts/env_steps_per_s": s.env_steps_per_s, "charts/updates": s.updates,
-            "charts/updates_per_s": s.updates_per_s, "charts/policy_version": s.policy_version,
-            "charts/return_mean": s.return_mean, "charts/actor_restarts": s.actor_restarts,
-            "losses/loss": s.loss, "losses/q_mean": mean(iv["q"]),
-            "transport/transitions_accepted": s.transitions_accepted,
-            "transport/transitions_rejected": s.transitions_rejected,
-            "transport/messages_rejected": s.messages_rejected, "transport/seq_gaps": s.seq_gaps,
-            "transport/transitions_published": s.transitions_published, "replay/size": s.replay_size,
-            "replay/priority_sum": s.priority_sum, "replay/stale_samples": self.replay.stale_samples, "transport/bytes_received": s.bytes_received,
-            "transport/latency_ms_p50": s.latency_ms_p50, "transport/latency_ms_p99": s.latency_ms_p99,
-            "replay/samples_per_insert": self.c.samples / max(self.c.transitions_accepted, 1)})
-        self.recording.scalars(self.c.updates, {"charts/return_mean": s.return_mean, "losses/loss": s.loss,
-                                                "charts/env_steps_per_s": s.env_steps_per_s,
-                                                "charts/updates_per_s": s.updates_per_s,
-                                                "replay/size": s.replay_size})
-        self._interval = {"t": now, "updates": self.c.updates, "env_steps": env_steps, "loss": [], "q": [],
-                          "returns": []}
+            env_steps_per_s=(env_steps - iv["env_steps"]) / dt,
+            loss=mean(iv["loss"]),
+            return_mean=mean(iv["returns"]),
+            final=final,
+            actor_versions=np.array([[r.actor_id, r.policy_version] for r in live], dtype=np.int64).reshape(-1, 2),
+        )
+        self.metrics.write(
+            {
+                "time": time.time(),
+                "wall_s": now - self.t_start,
+                "charts/env_steps": s.env_steps,
+                "charts/env_steps_per_s": s.env_steps_per_s,
+                "charts/updates": s.updates,
+                "charts/updates_per_s": s.updates_per_s,
+                "charts/policy_version": s.policy_version,
+                "charts/return_mean": s.return_mean,
+                "charts/actor_restarts": s.actor_restarts,
+                "losses/loss": s.loss,
+                "losses/q_mean": mean(iv["q"]),
+                "transport/transitions_accepted": s.transitions_accepted,
+                "transport/transitions_rejected": s.transitions_rejected,
+                "transport/messages_rejected": s.messages_rejected,
+                "transport/seq_gaps": s.seq_gaps,
+                "transport/transitions_published": s.transitions_published,
+                "replay/size": s.replay_size,
+                "replay/priority_sum": s.priority_sum,
+                "replay/stale_samples": self.replay.stale_samples,
+                "transport/bytes_received": s.bytes_received,
+                "transport/latency_ms_p50": s.latency_ms_p50,
+                "transport/latency_ms_p99": s.latency_ms_p99,
+                "replay/samples_per_insert": self.c.samples / max(self.c.transitions_accepted, 1),
+            }
+        )
+        self.recording.scalars(
+            self.c.updates,
+            {
+                "charts/return_mean": s.return_mean,
+                "losses/loss": s.loss,
+                "charts/env_steps_per_s": s.env_steps_per_s,
+                "charts/updates_per_s": s.updates_per_s,
+                "replay/size": s.replay_size,
+            },
+        )
+        self._interval = {
+            "t": now,
+            "updates": self.c.updates,
+            "env_steps": env_steps,
+            "loss": [],
+            "q": [],
+            "returns": [],
+        }
         return s
 
     def publish_stats(self, final: bool = False) -> None:
@@ -290,8 +342,10 @@ class Learner:
         # --- end of run ---
         lc, rc = self.cfg.learner, self.cfg.run
         if rc.env_steps and self.env_steps() >= rc.env_steps and self.c.updates >= lc.min_updates:
-            self.end_run(f"env_steps {self.env_steps()} >= {rc.env_steps}"
-                         + (f", updates {self.c.updates} >= {lc.min_updates}" if lc.min_updates else ""))
+            self.end_run(
+                f"env_steps {self.env_steps()} >= {rc.env_steps}"
+                + (f", updates {self.c.updates} >= {lc.min_updates}" if lc.min_updates else "")
+            )
         elif lc.max_updates and self.c.updates >= lc.max_updates:
             self.end_run(f"updates {self.c.updates} >= {lc.max_updates}")
 
@@ -312,13 +366,21 @@ class Learner:
             if not self.live() and not pending and not len(self.transitions_in):
                 return
             time.sleep(0.01)
-        log.warning("drain timed out: live %s, batches in flight %s", [r.actor_id for r in self.live()],
-                    [(r.actor_id, r.batches - r.next_seq) for r in self.actors.values() if r.next_seq < r.batches])
+        log.warning(
+            "drain timed out: live %s, batches in flight %s",
+            [r.actor_id for r in self.live()],
+            [(r.actor_id, r.batches - r.next_seq) for r in self.actors.values() if r.next_seq < r.batches],
+        )
 
     def run(self) -> None:
         self.run_complete = False
-        log.info("learner: %s on %s, obs %s, %d actions", self.cfg.learner.algorithm, self.cfg.env.task,
-                 self.obs_shape, self.num_actions)
+        log.info(
+            "learner: %s on %s, obs %s, %d actions",
+            self.cfg.learner.algorithm,
+            self.cfg.env.task,
+            self.obs_shape,
+            self.num_actions,
+        )
         while not self.stop:
             self.step()
         self.finish(self.cfg.run.stop_drain_timeout_s if self.run_complete else 3.0)

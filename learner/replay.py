@@ -41,8 +41,12 @@ class Replay:
     def __init__(self, cfg: LearnerConfig, frame_capacity_factor: float | None = None):
         self.cfg = cfg
         self.buffer = TensorDictPrioritizedReplayBuffer(
-            alpha=cfg.priority_alpha, beta=cfg.priority_beta, priority_key=PRIORITY_KEY,
-            storage=LazyTensorStorage(cfg.replay_capacity), batch_size=cfg.batch_size)
+            alpha=cfg.priority_alpha,
+            beta=cfg.priority_beta,
+            priority_key=PRIORITY_KEY,
+            storage=LazyTensorStorage(cfg.replay_capacity),
+            batch_size=cfg.batch_size,
+        )
         factor = cfg.frame_capacity_factor if frame_capacity_factor is None else frame_capacity_factor
         self.frame_capacity = int(cfg.replay_capacity * factor) + FRAME_SLACK
         self.frames: torch.Tensor | None = None  # (frame_capacity, C, H, W) uint8, allocated on first use
@@ -71,8 +75,11 @@ class Replay:
 
     @staticmethod
     def _fields(batch: TransitionBatch) -> dict:
-        return {td_key: _tensor(getattr(batch, name)) for name, td_key in TRANSITION_TD_KEYS.items()
-                if getattr(batch, name) is not None}
+        return {
+            td_key: _tensor(getattr(batch, name))
+            for name, td_key in TRANSITION_TD_KEYS.items()
+            if getattr(batch, name) is not None
+        }
 
     def insert(self, batch: TransitionBatch) -> None:
         """Insert a batch from an actor: its new frames, then its transitions. Raises DecodeError
@@ -83,14 +90,17 @@ class Replay:
         refs = set(batch.obs_id.tolist()) | set(batch.next_obs_id.tolist())
         missing = [i for i in refs if i not in fresh and i not in known]
         if missing:
-            raise DecodeError("frame", f"actor {batch.actor_id} references {len(missing)} frames never received "
-                                       f"(e.g. id {missing[0]})")
+            raise DecodeError(
+                "frame",
+                f"actor {batch.actor_id} references {len(missing)} frames never received (e.g. id {missing[0]})",
+            )
         if new_ids:
             for fid, w in zip(new_ids, self._write_frames(_tensor(batch.frames)).tolist()):
                 known[fid] = w
         lookup = np.vectorize(known.__getitem__, otypes=[np.int64])
-        self._extend(torch.from_numpy(lookup(batch.obs_id)), torch.from_numpy(lookup(batch.next_obs_id)),
-                     self._fields(batch))
+        self._extend(
+            torch.from_numpy(lookup(batch.obs_id)), torch.from_numpy(lookup(batch.next_obs_id)), self._fields(batch)
+        )
         if len(known) > 2 * FRAME_ID_WINDOW:  # forget ids no later batch can still reference
             newest = max(known)
             for fid in [f for f in known if f < newest - FRAME_ID_WINDOW]:
@@ -137,8 +147,11 @@ class Replay:
     def storage_bytes(self) -> int:
         """Bytes held for transitions and frames (the replay's memory, excluding the sum trees)."""
         storage = self.buffer.storage._storage
-        n = 0 if storage is None else sum(t.numel() * t.element_size()
-                                          for t in storage.values(include_nested=True, leaves_only=True))
+        n = (
+            0
+            if storage is None
+            else sum(t.numel() * t.element_size() for t in storage.values(include_nested=True, leaves_only=True))
+        )
         frames = 0 if self.frames is None else self.frames.numel()
         return n + frames + self.frame_written.numel() * 8
 
@@ -146,11 +159,16 @@ class Replay:
     def save(self, path: Path) -> None:
         self.buffer.dumps(path)
         used = min(self.frames_written, self.frame_capacity)
-        torch.save({"frames": None if self.frames is None else self.frames[:used].clone(),
-                    "frame_shape": None if self.frames is None else list(self.frames.shape[1:]),
-                    "frame_written": self.frame_written, "frames_written": self.frames_written,
-                    "ids": [[a, i, list(m.keys()), list(m.values())] for (a, i), m in self.ids.items()]},
-                   Path(path) / "frames.pt")
+        torch.save(
+            {
+                "frames": None if self.frames is None else self.frames[:used].clone(),
+                "frame_shape": None if self.frames is None else list(self.frames.shape[1:]),
+                "frame_written": self.frame_written,
+                "frames_written": self.frames_written,
+                "ids": [[a, i, list(m.keys()), list(m.values())] for (a, i), m in self.ids.items()],
+            },
+            Path(path) / "frames.pt",
+        )
 
     def load(self, path: Path) -> None:
         self.buffer.loads(path)
@@ -159,5 +177,5 @@ class Replay:
         self.frames_written = int(state["frames_written"])
         if state["frames"] is not None:
             self.frames = torch.zeros((self.frame_capacity, *state["frame_shape"]), dtype=torch.uint8)
-            self.frames[:len(state["frames"])] = state["frames"]
+            self.frames[: len(state["frames"])] = state["frames"]
         self.ids = {(a, i): dict(zip(k, v)) for a, i, k, v in state["ids"]}

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import os
 import shutil
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import torch
 
@@ -18,8 +19,9 @@ def checkpoint_dir(run_dir: str | Path) -> Path:
     return Path(run_dir) / "checkpoints"
 
 
-def save(run_dir: str | Path, name: str, state: dict[str, Any], save_replay: Callable[[Path], None],
-         keep: int = 2) -> Path:
+def save(
+    run_dir: str | Path, name: str, state: dict[str, Any], save_replay: Callable[[Path], None], keep: int = 2
+) -> Path:
     root = checkpoint_dir(run_dir)
     root.mkdir(parents=True, exist_ok=True)
     final = root / name
@@ -33,7 +35,9 @@ def save(run_dir: str | Path, name: str, state: dict[str, Any], save_replay: Cal
     latest_tmp = root / f".LATEST-{os.getpid()}"
     latest_tmp.write_text(name)
     os.replace(latest_tmp, root / "LATEST")
-    kept = sorted((p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")), key=lambda p: p.stat().st_mtime)
+    kept = sorted(
+        (p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")), key=lambda p: p.stat().st_mtime
+    )
     for old in kept[:-keep]:
         if old != final:
             shutil.rmtree(old, ignore_errors=True)
@@ -67,8 +71,8 @@ def load_state(path: Path) -> dict[str, Any]:
 def load_policy(run_dir: str | Path):
     """(config, acting network with the checkpoint's weights, state, checkpoint path) of the newest
     checkpoint of ``run_dir``; FileNotFoundError when there is none."""
-    from lookout.networks import build_policy
     from lookout.config import from_dict
+    from lookout.networks import build_policy
 
     path = latest(run_dir)
     if path is None:

@@ -8,31 +8,53 @@ from __future__ import annotations
 
 import importlib
 import sys
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 from lookout import config as config_mod
-from lookout.flags import parse_config, setup_logging
 from lookout.experiments import BENCHES, EVALS
+from lookout.flags import parse_config, setup_logging
 
 #: name -> (entry point, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("lookout.supervisor:main", "start a router, the learner and N actors on loopback and supervise them"),
-    "prepare": ("lookout.envs.registry:prepare_main", "build what the task needs once before actors start (victim_search: segmentation models)"),
+    "prepare": (
+        "lookout.envs.registry:prepare_main",
+        "build what the task needs once before actors start (victim_search: segmentation models)",
+    ),
     "router": ("lookout.cli:router_main", "run a Zenoh router on the configured endpoint"),
     "learner": ("lookout.learner.loop:main", "run the learner process"),
     "actor": ("lookout.actors.loop:main", "run one actor process (--id K)"),
-    "evaluate": ("lookout.experiments.eval_policy:main", "greedy return of a checkpoint vs a random policy (= lookout eval policy)"),
+    "evaluate": (
+        "lookout.experiments.eval_policy:main",
+        "greedy return of a checkpoint vs a random policy (= lookout eval policy)",
+    ),
     "config": ("lookout.cli:config_main", "print the resolved config (or --doc: every field with its doc)"),
     "bench": ("lookout.cli:bench_main", "benchmarks: lookout bench <name> (see lookout bench --help)"),
     "eval": ("lookout.cli:eval_main", "end-to-end evaluations: lookout eval <name> (see lookout eval --help)"),
     "sim": ("lookout.envs.sim_twin:main", "run the sim twin: one simulated robot serving robot/<id>/* (--robot-id R)"),
     "bridge": ("lookout.bridge.loop:main", "run the hardware bridge: robot topics over Zenoh <-> CAN (--robot-id R)"),
-    "can-sim": ("lookout.bridge.emulator:main", "emulate the robot's four CAN Simple axes (virtual/socketcan bus or --slcan-pty)"),
-    "export": ("lookout.deploy.export:main", "export a run's policy as a self-contained bundle (TorchScript, ONNX, manifest, config)"),
-    "pilot": ("lookout.deploy.pilot:main", "run an exported policy on a robot: camera + state topics in, robot/<id>/cmd/* out"),
-    "camera": ("lookout.deploy.camera:main", "publish frames from a V4L2 camera, a video file or an image folder on robot/<id>/camera/rgb"),
-    "deploy": ("lookout.deploy.install:main", "ship bundle, code and config to a robot over ssh/rsync and install systemd units"),
+    "can-sim": (
+        "lookout.bridge.emulator:main",
+        "emulate the robot's four CAN Simple axes (virtual/socketcan bus or --slcan-pty)",
+    ),
+    "export": (
+        "lookout.deploy.export:main",
+        "export a run's policy as a self-contained bundle (TorchScript, ONNX, manifest, config)",
+    ),
+    "pilot": (
+        "lookout.deploy.pilot:main",
+        "run an exported policy on a robot: camera + state topics in, robot/<id>/cmd/* out",
+    ),
+    "camera": (
+        "lookout.deploy.camera:main",
+        "publish frames from a V4L2 camera, a video file or an image folder on robot/<id>/camera/rgb",
+    ),
+    "deploy": (
+        "lookout.deploy.install:main",
+        "ship bundle, code and config to a robot over ssh/rsync and install systemd units",
+    ),
 }
+
 
 def _resolve(target: str) -> Callable[[Sequence[str]], int | None]:
     module, _, fn = target.partition(":")
@@ -41,13 +63,20 @@ def _resolve(target: str) -> Callable[[Sequence[str]], int | None]:
 
 # --- small commands ---
 
+
 def router_main(argv: Sequence[str]) -> int:
     from lookout.lifecycle import StopFlag
     from lookout.transport import run_router
 
-    args, cfg = parse_config("router", argv, lambda p: p.add_argument(
-        "--ready-file", help="once listening, write the endpoint listened on here (port 0: the port the "
-                             "kernel picked; lookout.procs)"))
+    args, cfg = parse_config(
+        "router",
+        argv,
+        lambda p: p.add_argument(
+            "--ready-file",
+            help="once listening, write the endpoint listened on here (port 0: the port the "
+            "kernel picked; lookout.procs)",
+        ),
+    )
     setup_logging("router")
     run_router(cfg.transport.router_endpoint, StopFlag(), ready_file=args.ready_file)
     return 0

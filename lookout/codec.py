@@ -18,7 +18,8 @@ import dataclasses
 import json
 import math
 import struct
-from typing import Any, Mapping, TypeVar
+from collections.abc import Mapping
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -46,10 +47,11 @@ def _specs(cls: type[Message]) -> list[tuple[str, Any]]:
 
 
 def _in_range(value: Any, spec: ScalarSpec) -> bool:
-    return ((spec.low is None or value >= spec.low) and (spec.high is None or value <= spec.high))
+    return (spec.low is None or value >= spec.low) and (spec.high is None or value <= spec.high)
 
 
 # --- encode ---
+
 
 def encode(msg: Message) -> bytes:
     """Serialize a message. Raises TypeError/ValueError for a message that does not fit its spec."""
@@ -92,12 +94,14 @@ def encode(msg: Message) -> bytes:
         header_arrays[name] = [arr.dtype.str, list(arr.shape), offset, arr.nbytes]
         chunks.append(memoryview(arr).cast("B") if arr.nbytes else b"")
         offset += arr.nbytes
-    header = json.dumps({"kind": msg.KIND, "scalars": scalars, "arrays": header_arrays},
-                        separators=(",", ":"), allow_nan=False).encode()
+    header = json.dumps(
+        {"kind": msg.KIND, "scalars": scalars, "arrays": header_arrays}, separators=(",", ":"), allow_nan=False
+    ).encode()
     return b"".join([_PREFIX.pack(MAGIC, SCHEMA_VERSION, len(header)), header, *chunks])
 
 
 # --- decode ---
+
 
 def _split(data: bytes | memoryview, max_bytes: int) -> tuple[dict[str, Any], memoryview]:
     if len(data) > max_bytes:
@@ -113,19 +117,29 @@ def _split(data: bytes | memoryview, max_bytes: int) -> tuple[dict[str, Any], me
         raise DecodeError("header", f"header length {hlen} does not fit a {len(data)}-byte message")
     view = memoryview(data)
     try:
-        header = json.loads(bytes(view[_PREFIX.size:_PREFIX.size + hlen]).decode("utf-8"))
+        header = json.loads(bytes(view[_PREFIX.size : _PREFIX.size + hlen]).decode("utf-8"))
     except ValueError as e:  # not UTF-8, not JSON, or an int longer than Python parses (4300 digits)
         raise DecodeError("header", f"header is not JSON: {e}") from None
-    if (not isinstance(header, dict) or not isinstance(header.get("kind"), str)
-            or not isinstance(header.get("scalars"), dict) or not isinstance(header.get("arrays"), dict)):
+    if (
+        not isinstance(header, dict)
+        or not isinstance(header.get("kind"), str)
+        or not isinstance(header.get("scalars"), dict)
+        or not isinstance(header.get("arrays"), dict)
+    ):
         raise DecodeError("header", "header lacks kind / scalars / arrays")
-    return header, view[_PREFIX.size + hlen:]
+    return header, view[_PREFIX.size + hlen :]
 
 
 def _array(name: str, entry: Any, payload: memoryview, dtype: str) -> tuple[np.ndarray, int, int]:
-    if not (isinstance(entry, list) and len(entry) == 4 and isinstance(entry[0], str)
-            and isinstance(entry[1], list) and all(type(d) is int and d >= 0 for d in entry[1])
-            and type(entry[2]) is int and type(entry[3]) is int):
+    if not (
+        isinstance(entry, list)
+        and len(entry) == 4
+        and isinstance(entry[0], str)
+        and isinstance(entry[1], list)
+        and all(type(d) is int and d >= 0 for d in entry[1])
+        and type(entry[2]) is int
+        and type(entry[3]) is int
+    ):
         raise DecodeError("header", f"bad array descriptor for {name}")
     wire_dtype, shape, offset, nbytes = entry
     want = np.dtype(dtype)
@@ -149,8 +163,7 @@ def _check_values(name: str, arr: np.ndarray, spec: ArraySpec | ArrayMapSpec, di
             raise DecodeError("range", f"{name} has values >= {spec.below}={dims[spec.below]}")
 
 
-def decode(data: bytes | memoryview, cls: type[M], *, max_bytes: int,
-           dims: Mapping[str, int] | None = None) -> M:
+def decode(data: bytes | memoryview, cls: type[M], *, max_bytes: int, dims: Mapping[str, int] | None = None) -> M:
     """Parse and validate ``data`` as a ``cls`` message. ``dims`` pins symbolic dims, e.g.
     ``{"C": 3, "H": 24, "W": 48, "NUM_ACTIONS": 3}``. Raises DecodeError."""
     header, payload = _split(data, max_bytes)
@@ -207,7 +220,7 @@ def decode(data: bytes | memoryview, cls: type[M], *, max_bytes: int,
                     if arr.ndim > spec.max_ndim:
                         raise DecodeError("shape", f"{key} has {arr.ndim} dims")
                     _check_values(key, arr, spec, bound)
-                    mapping[key[len(prefix):]] = arr
+                    mapping[key[len(prefix) :]] = arr
                     seen_arrays.add(key)
                     used.append((off, n))
             values[name] = mapping

@@ -19,9 +19,10 @@ import dataclasses
 import os
 import types
 import typing
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import yaml
 
@@ -40,7 +41,9 @@ def doc(default: Any, text: str) -> Any:
 @dataclass
 class RunConfig:
     name: str = doc("default", "run id: the <run> in every lookout/<run>/... key")
-    run_dir: str = doc("", "directory for config.yaml, metrics, checkpoints, recording, summary ('' = runs/<name>-<time>)")
+    run_dir: str = doc(
+        "", "directory for config.yaml, metrics, checkpoints, recording, summary ('' = runs/<name>-<time>)"
+    )
     seed: int = doc(0, "base seed; actor K uses seed + 1000*K, env j of it + j")
     env_steps: int = doc(20_000, "stop once actors have taken this many env steps in total (0 = never)")
     resume: bool = doc(False, "learner restores the latest checkpoint in run_dir before training")
@@ -64,11 +67,17 @@ class EnvConfig:
     """What every task shares: the task, the cameras and the physics. A task's own settings live in
     its section (TASK_SECTIONS: seek, nav, vision, victim)."""
 
-    task: str = doc("victim_search", "the task: a name in envs.registry (victim_search: the flagship, guided Q for a pan-tilt thermal camera; seek: pan a camera onto a red target, the fast spine task; line_tracking, obstacle_avoidance, vision_line, vision_obstacle), 'module:callable' (your own make_env(cfg) -> env) or 'gym:<id>' (a registered Gymnasium id); the env contract: envs/registry.py, docs/user-envs.md")
+    task: str = doc(
+        "victim_search",
+        "the task: a name in envs.registry (victim_search: the flagship, guided Q for a pan-tilt thermal camera; seek: pan a camera onto a red target, the fast spine task; line_tracking, obstacle_avoidance, vision_line, vision_obstacle), 'module:callable' (your own make_env(cfg) -> env) or 'gym:<id>' (a registered Gymnasium id); the env contract: envs/registry.py, docs/user-envs.md",
+    )
     width: int = doc(48, "camera image width in pixels")
     height: int = doc(24, "camera image height in pixels")
     fov_deg: float = doc(60.0, "horizontal field of view of the camera")
-    episode_steps: int = doc(0, "steps per episode before truncation (0 = the task's own: seek 24, line_tracking 120, obstacle_avoidance 200; victim_search: victim.positions)")
+    episode_steps: int = doc(
+        0,
+        "steps per episode before truncation (0 = the task's own: seek 24, line_tracking 120, obstacle_avoidance 200; victim_search: victim.positions)",
+    )
     physics_hz: float = doc(60.0, "robot tasks and sim twin: physics steps per simulated second")
     thermal_fov_deg: float = doc(24.0, "horizontal field of view of the thermal camera (narrower than fov_deg)")
     thermal_noise_c: float = doc(0.2, "thermal sensor noise (NETD), standard deviation in degrees C")
@@ -87,21 +96,30 @@ class NavConfig:
     """The simulated robot's navigation tasks (envs/tasks.py: line_tracking, obstacle_avoidance; the vision tasks wrap them)."""
 
     layout: str = doc("train", "'train' layouts, or 'eval' (unseen seeds, sharper corners, two obstacles)")
-    corridor_min_corner_deg: float = doc(20.0, "obstacle tasks: training corridors' corners are drawn from this to 90 degrees (eval corridors: one right angle, one of 50-75)")
+    corridor_min_corner_deg: float = doc(
+        20.0,
+        "obstacle tasks: training corridors' corners are drawn from this to 90 degrees (eval corridors: one right angle, one of 50-75)",
+    )
     obs_channels: str = doc("", "observation channels from gray,rgb,depth,thermal ('' = task default)")
-    control_period_s: float = doc(0.5, "simulated seconds per env step (the paper's control period; the pilot decides at this rate)")
+    control_period_s: float = doc(
+        0.5, "simulated seconds per env step (the paper's control period; the pilot decides at this rate)"
+    )
 
 
 @dataclass
 class VisionConfig:
     """The vision tasks vision_line / vision_obstacle (envs/vision_nav.py): recognizer state -> tabular Q."""
 
-    recognizer: str = doc("", "recognizer file (.npz from lookout eval vision-nav; '' = runs/vision_nav/recognizer_<task>.npz)")
+    recognizer: str = doc(
+        "", "recognizer file (.npz from lookout eval vision-nav; '' = runs/vision_nav/recognizer_<task>.npz)"
+    )
     width: int = doc(80, "camera width before the 40x30 resize")
     height: int = doc(40, "camera height before the 40x30 resize")
     obstacle_fov_deg: float = doc(90.0, "vision_obstacle: horizontal field of view of its wide-angle camera")
     obstacle_tilt_deg: float = doc(-30.0, "vision_obstacle: camera pitch in degrees (negative = down)")
-    obstacle_min_speed_mps: float = doc(0.2, "vision_obstacle: the speed actions never go below this (0 = the robot may stop)")
+    obstacle_min_speed_mps: float = doc(
+        0.2, "vision_obstacle: the speed actions never go below this (0 = the robot may stop)"
+    )
     line_states: int = doc(7, "vision_line: states = bins of the recognizer output in [-1, 1]")
     visual_states: int = doc(5, "vision_obstacle: visual states = bins of the recognizer output in [-1, 1]")
     speed_states: int = doc(6, "vision_obstacle: velocity states = speed 0..1 m/s in 0.2 m/s steps")
@@ -123,39 +141,60 @@ class ActorConfig:
     n_step: int = doc(3, "n of the n-step returns formed on the actor")
     publish_batch: int = doc(32, "transitions per published batch")
     startup_wait_s: float = doc(60.0, "how long an actor waits at start for the learner to subscribe")
-    backlog_batches: int = doc(2000, "batches held while no learner subscribes; beyond this the oldest are dropped (counted)")
+    backlog_batches: int = doc(
+        2000, "batches held while no learner subscribes; beyond this the oldest are dropped (counted)"
+    )
     frame_interval_s: float = doc(5.0, "seconds between camera thumbnails sent in actor stats (0 = never)")
     max_steps_per_s: float = doc(0.0, "throttle each actor to this many env steps/s (0 = as fast as it can)")
-    follow_expert_start: float = doc(-1.0, "probability of taking the env's info['expert_action'] at start (guided Q; 0 = never; -1 = auto: 1 for guided_q, else 0)")
-    follow_expert_steps: int = doc(0, "env steps of one actor over which that probability decays linearly to 0 (0 = auto: 80% of run.env_steps / num_actors, 50 000 when the run has no limit)")
+    follow_expert_start: float = doc(
+        -1.0,
+        "probability of taking the env's info['expert_action'] at start (guided Q; 0 = never; -1 = auto: 1 for guided_q, else 0)",
+    )
+    follow_expert_steps: int = doc(
+        0,
+        "env steps of one actor over which that probability decays linearly to 0 (0 = auto: 80% of run.env_steps / num_actors, 50 000 when the run has no limit)",
+    )
 
 
 @dataclass
 class LearnerConfig:
-    algorithm: str = doc("auto", "loss / algorithm name in learner.losses (auto = the task's own: config.TASK_ALGORITHM, else double_dqn)")
+    algorithm: str = doc(
+        "auto",
+        "loss / algorithm name in learner.losses (auto = the task's own: config.TASK_ALGORITHM, else double_dqn)",
+    )
     gamma: float = doc(0.95, "discount per env step")
     lr: float = doc(5e-4, "Adam learning rate")
     batch_size: int = doc(64, "transitions per update")
     replay_capacity: int = doc(50_000, "transitions the replay holds")
-    frame_capacity_factor: float = doc(1.07, "frame slots per transition slot: a frame is stored once, so ~1 + 1/episode length is needed (short episodes: raise it; replay/stale_samples counts overwritten frames)")
+    frame_capacity_factor: float = doc(
+        1.07,
+        "frame slots per transition slot: a frame is stored once, so ~1 + 1/episode length is needed (short episodes: raise it; replay/stale_samples counts overwritten frames)",
+    )
     priority_alpha: float = doc(0.6, "prioritized replay exponent alpha")
     priority_beta: float = doc(0.4, "importance-sampling exponent beta")
     learning_starts: int = doc(500, "transitions in replay before the first update")
-    samples_per_insert: float = doc(8.0, "upper bound on sampled / inserted transitions; the learner waits for data beyond it")
+    samples_per_insert: float = doc(
+        8.0, "upper bound on sampled / inserted transitions; the learner waits for data beyond it"
+    )
     target_update_interval: int = doc(200, "updates between hard target-network copies")
     publish_interval: int = doc(20, "updates between weight broadcasts")
     checkpoint_interval_s: float = doc(30.0, "seconds between checkpoints (one more is written at stop)")
     keep_checkpoints: int = doc(2, "checkpoints kept in run_dir/checkpoints")
     max_grad_norm: float = doc(10.0, "gradient norm clip")
     max_updates: int = doc(0, "stop after this many updates (0 = never)")
-    min_updates: int = doc(0, "the run does not end at run.env_steps before this many updates (0 = no minimum): ends a short run on progress, not on how fast actors are next to the learner")
+    min_updates: int = doc(
+        0,
+        "the run does not end at run.env_steps before this many updates (0 = no minimum): ends a short run on progress, not on how fast actors are next to the learner",
+    )
 
 
 @dataclass
 class TrimmedConfig:
     """trimmed and clipped_double_q (learner/losses/trimmed.py; guided_q's trimmed rows too)."""
 
-    candidates: int = doc(2, "C, the top-C actions of Q^U searched by Q^P (1..num_actions; num_actions = clipped double Q)")
+    candidates: int = doc(
+        2, "C, the top-C actions of Q^U searched by Q^P (1..num_actions; num_actions = clipped double Q)"
+    )
     use_target: bool = doc(True, "bootstrap from hard-copied target twins (else from the online twins)")
 
 
@@ -164,7 +203,9 @@ class TabularConfig:
     """tabular_q (learner/losses/tabular_q.py): a Q-table over the vision tasks' discrete states."""
 
     lr: float = doc(0.2, "learning rate alpha of the per-sample Q-learning update")
-    lr_decay_updates: int = doc(0, "alpha falls linearly from lr to lr_final over this many updates, then stays (0 = constant lr)")
+    lr_decay_updates: int = doc(
+        0, "alpha falls linearly from lr to lr_final over this many updates, then stays (0 = constant lr)"
+    )
     lr_final: float = doc(0.002, "alpha after lr_decay_updates updates")
 
 
@@ -174,7 +215,9 @@ class GuidedConfig:
 
     gain_net_path: str = doc("", "weights of a pretrained gain sub-network g(x) to start from ('' = none)")
     freeze_gain_updates: int = doc(0, "updates with g(x) frozen before fine-tuning g and q together")
-    trimmed_mix: bool = doc(False, "trimmed-Q TD targets (trimmed.candidates) for transitions without planner targets (guided + trimmed)")
+    trimmed_mix: bool = doc(
+        False, "trimmed-Q TD targets (trimmed.candidates) for transitions without planner targets (guided + trimmed)"
+    )
 
 
 @dataclass
@@ -203,7 +246,9 @@ class RobotConfig:
 class BridgeConfig:
     """The hardware bridge (Zenoh <-> CAN, ODrive CAN Simple axes) and its device emulator."""
 
-    can_interface: str = doc("socketcan", "python-can interface: socketcan (robot), slcan (serial line), virtual (tests)")
+    can_interface: str = doc(
+        "socketcan", "python-can interface: socketcan (robot), slcan (serial line), virtual (tests)"
+    )
     can_channel: str = doc("can0", "python-can channel: can0, a serial port for slcan, a virtual bus name")
     can_bitrate: int = doc(500_000, "CAN bitrate, bit/s (slcan sets it on the adapter)")
     node_left: int = doc(0, "CAN Simple node id of the left wheel axis (0..63)")
@@ -214,7 +259,9 @@ class BridgeConfig:
     pan_gear_ratio: float = doc(1.0, "motor turns per pan joint turn")
     tilt_gear_ratio: float = doc(1.0, "motor turns per tilt joint turn")
     wheel_directions: tuple = doc((1, -1), "sign of motor turns per forward wheel turn (left, right): mirrored motors")
-    control_period_s: float = doc(0.01, "bridge loop period: setpoints are re-sent (and the axes' watchdogs fed) this often")
+    control_period_s: float = doc(
+        0.01, "bridge loop period: setpoints are re-sent (and the axes' watchdogs fed) this often"
+    )
     heartbeat_period_s: float = doc(0.1, "axis heartbeat period (emulator sends at it; bridge expects it)")
     missed_heartbeats: int = doc(3, "heartbeat periods without a heartbeat before an axis counts as silent")
     encoder_period_s: float = doc(0.01, "encoder estimate period of the emulated axes")
@@ -224,22 +271,30 @@ class BridgeConfig:
     max_command_age_s: float = doc(0.5, "commands stamped longer ago than this are stale and dropped")
     max_message_bytes: int = doc(4096, "robot messages larger than this are rejected unread")
     auto_configure: bool = doc(True, "configure at start (open bus, wait for heartbeats); activation stays explicit")
-    estop_odrive_frame: bool = doc(False, "on e-stop also send CAN Simple Estop (0x002) besides idle, so axes latch an error")
+    estop_odrive_frame: bool = doc(
+        False, "on e-stop also send CAN Simple Estop (0x002) besides idle, so axes latch an error"
+    )
 
 
 @dataclass
 class DeployConfig:
     """The policy on the robot: the pilot, the camera publisher, the systemd units (lookout export / pilot / camera / deploy)."""
 
-    control_rate_hz: float = doc(0.0, "pilot: policy decisions per second (0 = 1 / env.control_period_s, the rate it was trained at)")
-    command_rate_hz: float = doc(10.0, "pilot: the current command is re-sent this often (must beat robot.watchdog_timeout_s)")
+    control_rate_hz: float = doc(
+        0.0, "pilot: policy decisions per second (0 = 1 / env.control_period_s, the rate it was trained at)"
+    )
+    command_rate_hz: float = doc(
+        10.0, "pilot: the current command is re-sent this often (must beat robot.watchdog_timeout_s)"
+    )
     max_frame_age_s: float = doc(0.5, "pilot: a camera frame older than this is stale -> stop commanding")
     camera_device: str = doc("/dev/video0", "camera: V4L2 device, a video file or an image folder")
     camera_width: int = doc(0, "camera: published width in pixels (0 = env.width)")
     camera_height: int = doc(0, "camera: published height in pixels (0 = env.height)")
     install_root: str = doc("/opt/lookout", "deploy: where code, bundle and venv live on the robot")
     python: str = doc("/opt/lookout/venv/bin/python", "deploy: the robot's Python that runs the units")
-    watchdog_sec: float = doc(5.0, "deploy: systemd WatchdogSec of the units (the processes notify WATCHDOG=1 well within it)")
+    watchdog_sec: float = doc(
+        5.0, "deploy: systemd WatchdogSec of the units (the processes notify WATCHDOG=1 well within it)"
+    )
 
 
 @dataclass
@@ -252,40 +307,155 @@ class VictimConfig:
     max_step_deg: float = doc(30.0, "motion constraint: the next viewpoint is at most this far from the current one")
     horizon: int = doc(6, "planning horizon of the MILP coverage planner, positions")
     voxel_m: float = doc(0.1, "voxel edge of the map")
-    gain_mode: str = doc("models", "voxel probabilities: 'models' (trained S_theta / S_psi CNNs) or 'ground_truth' (analytic stand-in from labels, ablation)")
-    gain_target: str = doc("dh", "gain the planner and reward use: 'dh' (labelled cross-entropy drop) or 'kl' (self-supervised D_KL(psi || theta))")
-    seg_model_path: str = doc("", "cache of the trained segmentation models ('' = ~/.cache/lookout/victim_seg.pt); trained on first use")
-    guide: bool = doc(True, "compute info['guide'] (relative targets q'/q*) and info['expert_action'] with the MILP at every step")
-    state_gain: str = doc("map", "state plane 0: 'map' (gain of the mapped voxels, as greedy and optimal-incomplete see it) or 'rgbd' (S_theta entropy: RGB-D only)")
-    features: str = doc("dH+D+dH_cog", "state planes the policy sees: 'dH', 'dH+D' or 'dH+D+dH_cog' (see envs/victim/env.py)")
+    gain_mode: str = doc(
+        "models",
+        "voxel probabilities: 'models' (trained S_theta / S_psi CNNs) or 'ground_truth' (analytic stand-in from labels, ablation)",
+    )
+    gain_target: str = doc(
+        "dh",
+        "gain the planner and reward use: 'dh' (labelled cross-entropy drop) or 'kl' (self-supervised D_KL(psi || theta))",
+    )
+    seg_model_path: str = doc(
+        "", "cache of the trained segmentation models ('' = ~/.cache/lookout/victim_seg.pt); trained on first use"
+    )
+    guide: bool = doc(
+        True, "compute info['guide'] (relative targets q'/q*) and info['expert_action'] with the MILP at every step"
+    )
+    state_gain: str = doc(
+        "map",
+        "state plane 0: 'map' (gain of the mapped voxels, as greedy and optimal-incomplete see it) or 'rgbd' (S_theta entropy: RGB-D only)",
+    )
+    features: str = doc(
+        "dH+D+dH_cog", "state planes the policy sees: 'dH', 'dH+D' or 'dH+D+dH_cog' (see envs/victim/env.py)"
+    )
     reward_scale: float = doc(0.1, "reward = reward_scale * gain (nats) of the newly covered voxels")
     astar_max_nodes: int = doc(100_000, "A* baseline: expanded-node limit")
     min_gain: float = doc(0.05, "voxel gains below this (nats) count as 0: the noise floor of near-certain background")
-    solver: str = doc("auto", "exact horizon planner: 'milp' (HiGHS), 'enumerate' (vectorized), 'auto' (enumerate when <= 200k sequences)")
-    scene_pool: int = doc(64, "training scenes (seeds 0..scene_pool-1) an actor's envs cycle through, each built once per process (~0.7 s: rendering + segmentation); 0 = a new scene every episode")
-    guide_prob: float = doc(1.0, "probability that a step's info carries the planner's guide (< 1: some transitions have no target)")
+    solver: str = doc(
+        "auto",
+        "exact horizon planner: 'milp' (HiGHS), 'enumerate' (vectorized), 'auto' (enumerate when <= 200k sequences)",
+    )
+    scene_pool: int = doc(
+        64,
+        "training scenes (seeds 0..scene_pool-1) an actor's envs cycle through, each built once per process (~0.7 s: rendering + segmentation); 0 = a new scene every episode",
+    )
+    guide_prob: float = doc(
+        1.0, "probability that a step's info carries the planner's guide (< 1: some transitions have no target)"
+    )
+
+
+@dataclass
+class RoutesConfig:
+    """The routes task (envs/routes.py): route pairs in an 8 x 8 m arena for view-sequence navigation (docs/view-sequence-nav.md)."""
+
+    scenario: str = doc(
+        "country",
+        "country (textured panorama walls), urban (box buildings, cars, signs) or urban_changed (urban plus one car near the shared segment, added after teaching)",
+    )
+    split: str = doc(
+        "train",
+        "seed stream of the layouts: 'train' (radius calibration) or 'eval' (held-out pairs); the reset seed picks the pair in it",
+    )
+    heading: str = doc(
+        "same", "'same': L2 joins L1 in the same heading; 'opposite': L2 runs the shared segment the other way"
+    )
+    start: str = doc("L1", "where reset puts the robot: the start of L1 or L2")
+    changed: bool = doc(
+        False, "urban_changed's car is in the scene (the eval adds it after teaching; the sim twin shows it when set)"
+    )
+    width: int = doc(80, "camera width in pixels (the paper's 80 x 64 = 5120-byte view)")
+    height: int = doc(64, "camera height in pixels")
+    fov_deg: float = doc(40.0, "horizontal field of view (the paper's camera: about 40 degrees)")
+    control_period_s: float = doc(0.1, "simulated seconds per env step (one camera frame at 10 Hz)")
+
+
+@dataclass
+class SdmConfig:
+    """View-sequence navigation with a sparse distributed memory (lookout sdm teach|repeat, lookout eval sdm-nav)."""
+
+    radius: float = doc(
+        0.0,
+        "activation radius, mean absolute grey-level difference per pixel (0 = the radius stored in the memory file; lookout eval sdm-nav calibrates it)",
+    )
+    min_locations: int = doc(1, "Randomised Reallocation: a datum is stored in at least this many hard locations")
+    alpha: float = doc(1.0, "learning rate of h_t = h_{t-1} + alpha (x - h_{t-1}); 1 = one-shot")
+    spread: int = doc(
+        2, "Randomised Reallocation: a new location is the datum's address plus up to this many grey levels per pixel"
+    )
+    filtering: bool = doc(True, "store a view only when no location lies within the radius (paper 5.1)")
+    connect_hits: int = doc(3, "consecutive reads within the radius of another route that establish connection point A")
+    split_misses: int = doc(3, "consecutive reads out of the radius that mark the divergence B")
+    lost_reads: int = doc(3, "consecutive reads out of the radius after which the navigator stops (LOST)")
+    window_back: int = doc(2, "read window: stored views behind the last match")
+    window_ahead: int = doc(8, "read window: stored views ahead of the last match")
+    max_shift_px: int = doc(8, "lateral correction: horizontal shifts searched, +- pixels")
+    drift_gain: float = doc(1.0, "lateral correction: yaw rate per radian of image shift, 1/s")
+    speed_mps: float = doc(0.3, "forward speed while teaching and repeating")
+    turn_rps: float = doc(0.3, "yaw rate of the motions l / r")
+    sharp_turn_rps: float = doc(0.7, "yaw rate of the motions L / R")
+    max_frame_age_s: float = doc(0.5, "repeat: a camera frame older than this is stale -> hold (stop commanding)")
+    command_rate_hz: float = doc(
+        10.0, "repeat: the current command is re-sent this often (must beat robot.watchdog_timeout_s)"
+    )
+
+
+@dataclass
+class InterestConfig:
+    """Interestingness with a visual memory that loses interest (lookout/interest.py: lookout interest, lookout eval interestingness, lookout prepare --task tunnels)."""
+
+    encoder_path: str = doc(
+        "",
+        "the long-term stage's autoencoder ('' = ~/.cache/lookout/interest_ae.pt); lookout prepare --task tunnels trains it on first use",
+    )
+    memory_size: int = doc(100, "N, cubes in the visual memory")
+    gamma_r: float = doc(5.0, "read sharpness: weights softmax(gamma_r tan(pi/2 s))")
+    gamma_w: float = doc(5.0, "write sharpness: weights softmax(gamma_w tan(pi/2 c))")
+    usage: bool = doc(True, "usage damping of the write weights")
+    translation: bool = doc(True, "translation-invariant read (circular correlation by FFT); off: cosine read")
+    online_write: bool = doc(True, "write each frame after reading it (losing interest); off: the memory only changes by fleet maps")
+    threshold: float = doc(0.25, "a frame is flagged interesting when its smoothed level is >= this")
+    smoothing: float = doc(0.6, "weight of the newest level in the smoothed level (exponential moving average)")
+    fleet_writes: int = doc(3, "times a fleet 'uninteresting' feature map is written into the memory")
+    max_map_bytes: int = doc(1 << 20, "fleet feature-map messages larger than this are rejected unread")
+    ae_frames: int = doc(3000, "lookout prepare: frames rendered from the seek / line_tracking / obstacle_avoidance scenes")
+    ae_steps: int = doc(1500, "lookout prepare: autoencoder training steps (batch 32)")
+    tunnels_cache: str = doc("", "rendered tunnel sequences ('' = ~/.cache/lookout/tunnels)")
+    top_k: int = doc(8, "lookout interest: thumbnails of the k most interesting frames kept in the rerun recording")
 
 
 #: learner.algorithm "auto" -> the algorithm of the task (any task not named here: double_dqn)
-TASK_ALGORITHM: dict[str, str] = {"victim_search": "guided_q", "vision_line": "tabular_q", "vision_obstacle": "tabular_q"}
+TASK_ALGORITHM: dict[str, str] = {
+    "victim_search": "guided_q",
+    "vision_line": "tabular_q",
+    "vision_obstacle": "tabular_q",
+}
 
 
 #: env.task -> the sections of its own settings (every task also reads env and robot)
 TASK_SECTIONS: dict[str, tuple[str, ...]] = {
-    "seek": ("seek",), "line_tracking": ("nav",), "obstacle_avoidance": ("nav",),
-    "vision_line": ("nav", "vision"), "vision_obstacle": ("nav", "vision"), "victim_search": ("victim",)}
+    "seek": ("seek",),
+    "line_tracking": ("nav",),
+    "obstacle_avoidance": ("nav",),
+    "vision_line": ("nav", "vision"),
+    "vision_obstacle": ("nav", "vision"),
+    "victim_search": ("victim",),
+    "routes": ("routes", "sdm"),
+}
 #: learner.algorithm -> the sections of its own settings (every algorithm also reads learner)
 ALGORITHM_SECTIONS: dict[str, tuple[str, ...]] = {
-    "trimmed": ("trimmed",), "clipped_double_q": ("trimmed",), "tabular_q": ("tabular",),
-    "guided_q": ("guided", "trimmed")}
+    "trimmed": ("trimmed",),
+    "clipped_double_q": ("trimmed",),
+    "tabular_q": ("tabular",),
+    "guided_q": ("guided", "trimmed"),
+}
 
 
-def selected_sections(cfg: "Config") -> tuple[str, ...]:
+def selected_sections(cfg: Config) -> tuple[str, ...]:
     """The task and algorithm sections that cfg.env.task and cfg.learner.algorithm select."""
     return TASK_SECTIONS.get(cfg.env.task, ()) + ALGORITHM_SECTIONS.get(algorithm_of(cfg), ())
 
 
-def algorithm_of(cfg: "Config") -> str:
+def algorithm_of(cfg: Config) -> str:
     """cfg.learner.algorithm with 'auto' resolved from cfg.env.task."""
     a = cfg.learner.algorithm
     return TASK_ALGORITHM.get(cfg.env.task, "double_dqn") if a == "auto" else a
@@ -295,25 +465,48 @@ def algorithm_of(cfg: "Config") -> str:
 class Config:
     run: RunConfig = field(default_factory=RunConfig, metadata={"doc": "the run"})
     transport: TransportConfig = field(default_factory=TransportConfig, metadata={"doc": "Zenoh transport"})
-    env: EnvConfig = field(default_factory=EnvConfig, metadata={"doc": "the task and what every task shares: cameras, physics, episode length"})
+    env: EnvConfig = field(
+        default_factory=EnvConfig,
+        metadata={"doc": "the task and what every task shares: cameras, physics, episode length"},
+    )
     net: NetConfig = field(default_factory=NetConfig, metadata={"doc": "network shapes"})
     actor: ActorConfig = field(default_factory=ActorConfig, metadata={"doc": "actor processes"})
     learner: LearnerConfig = field(default_factory=LearnerConfig, metadata={"doc": "the learner"})
     robot: RobotConfig = field(default_factory=RobotConfig, metadata={"doc": "robot constants and limits"})
     bridge: BridgeConfig = field(default_factory=BridgeConfig, metadata={"doc": "hardware bridge (Zenoh <-> CAN)"})
-    deploy: DeployConfig = field(default_factory=DeployConfig, metadata={"doc": "the policy on the robot: pilot, camera, systemd units"})
+    deploy: DeployConfig = field(
+        default_factory=DeployConfig, metadata={"doc": "the policy on the robot: pilot, camera, systemd units"}
+    )
     seek: SeekConfig = field(default_factory=SeekConfig, metadata={"doc": "task seek"})
-    nav: NavConfig = field(default_factory=NavConfig, metadata={"doc": "tasks line_tracking, obstacle_avoidance, vision_line, vision_obstacle"})
+    nav: NavConfig = field(
+        default_factory=NavConfig,
+        metadata={"doc": "tasks line_tracking, obstacle_avoidance, vision_line, vision_obstacle"},
+    )
     vision: VisionConfig = field(default_factory=VisionConfig, metadata={"doc": "tasks vision_line, vision_obstacle"})
     victim: VictimConfig = field(default_factory=VictimConfig, metadata={"doc": "task victim_search"})
-    trimmed: TrimmedConfig = field(default_factory=TrimmedConfig, metadata={"doc": "algorithms trimmed, clipped_double_q (and guided.trimmed_mix)"})
+    trimmed: TrimmedConfig = field(
+        default_factory=TrimmedConfig, metadata={"doc": "algorithms trimmed, clipped_double_q (and guided.trimmed_mix)"}
+    )
     tabular: TabularConfig = field(default_factory=TabularConfig, metadata={"doc": "algorithm tabular_q"})
     guided: GuidedConfig = field(default_factory=GuidedConfig, metadata={"doc": "algorithm guided_q"})
+    routes: RoutesConfig = field(
+        default_factory=RoutesConfig, metadata={"doc": "task routes (view-sequence navigation)"}
+    )
+    sdm: SdmConfig = field(
+        default_factory=SdmConfig,
+        metadata={"doc": "view-sequence memory and navigator: lookout sdm teach|repeat, lookout eval sdm-nav"},
+    )
+    interest: InterestConfig = field(
+        default_factory=InterestConfig,
+        metadata={"doc": "interestingness memory: lookout interest, lookout eval interestingness"},
+    )
 
     # --- conversions ---
     def to_dict(self) -> dict[str, Any]:
         return {
-            s.name: {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(getattr(self, s.name)).items()}
+            s.name: {
+                k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(getattr(self, s.name)).items()
+            }
             for s in dataclasses.fields(self)
         }
 
@@ -327,14 +520,14 @@ class Config:
         tmp.write_text(self.to_yaml())
         os.replace(tmp, path)
 
-    def replace(self, **dotted: Any) -> "Config":
+    def replace(self, **dotted: Any) -> Config:
         """A copy with ``section__field=value`` or ``{"section.field": value}`` overrides applied."""
         cfg = from_dict(self.to_dict())
         for k, v in dotted.items():
             set_value(cfg, k.replace("__", "."), v)
         return cfg
 
-    def resolve_run_dir(self) -> "Config":
+    def resolve_run_dir(self) -> Config:
         """Give an empty ``run.run_dir`` a fresh ``runs/<name>-<YYYYmmdd-HHMMSS>``."""
         if not self.run.run_dir:
             import time
@@ -342,18 +535,19 @@ class Config:
             self.run.run_dir = f"runs/{self.run.name}-{time.strftime('%Y%m%d-%H%M%S')}"
         return self
 
-    def resolve_auto(self) -> "Config":
+    def resolve_auto(self) -> Config:
         """Fill the 'auto' fields from the task and the run (idempotent; load() calls it)."""
         self.learner.algorithm = algorithm_of(self)
         a = self.actor
         if a.follow_expert_start < 0:
             a.follow_expert_start = 1.0 if self.learner.algorithm == "guided_q" else 0.0
         if a.follow_expert_steps <= 0:
-            a.follow_expert_steps = (max(1, int(0.8 * self.run.env_steps / max(a.num_actors, 1)))
-                                     if self.run.env_steps > 0 else 50_000)
+            a.follow_expert_steps = (
+                max(1, int(0.8 * self.run.env_steps / max(a.num_actors, 1))) if self.run.env_steps > 0 else 50_000
+            )
         return self
 
-    def validate(self) -> "Config":
+    def validate(self) -> Config:
         """Raise ConfigError on values that parse but make no sense."""
         checks = [
             (self.actor.num_actors >= 0, "actor.num_actors must be >= 0"),
@@ -372,10 +566,14 @@ class Config:
             (self.env.episode_steps >= 0, "env.episode_steps must be >= 0"),
             (self.run.env_steps >= 0, "run.env_steps must be >= 0"),
             (self.learner.min_updates >= 0, "learner.min_updates must be >= 0"),
-            (not self.learner.max_updates or self.learner.min_updates <= self.learner.max_updates,
-             "learner.min_updates must be <= learner.max_updates"),
-            (self.transport.router_endpoint.startswith(("tcp/", "udp/", "unixsock-stream/")),
-             "transport.router_endpoint must be an explicit endpoint like tcp/127.0.0.1:7447"),
+            (
+                not self.learner.max_updates or self.learner.min_updates <= self.learner.max_updates,
+                "learner.min_updates must be <= learner.max_updates",
+            ),
+            (
+                self.transport.router_endpoint.startswith(("tcp/", "udp/", "unixsock-stream/")),
+                "transport.router_endpoint must be an explicit endpoint like tcp/127.0.0.1:7447",
+            ),
         ]
         for ok, msg in checks:
             if not ok:
@@ -438,17 +636,35 @@ def _parse(value: Any, typ: Any, where: str) -> Any:
 #: config (a run dir's config.yaml, a checkpoint) is read with them migrated; a flag or an environment
 #: variable that names an old key is an error naming the new one.
 RENAMED: dict[str, str] = {
-    "env.pan_step_deg": "seek.pan_step_deg", "env.distractors": "seek.distractors",
-    "env.nav_episode_steps": "env.episode_steps", "env.layout": "nav.layout",
-    "env.corridor_min_corner_deg": "nav.corridor_min_corner_deg", "env.obs_channels": "nav.obs_channels",
+    "env.pan_step_deg": "seek.pan_step_deg",
+    "env.distractors": "seek.distractors",
+    "env.nav_episode_steps": "env.episode_steps",
+    "env.layout": "nav.layout",
+    "env.corridor_min_corner_deg": "nav.corridor_min_corner_deg",
+    "env.obs_channels": "nav.obs_channels",
     "env.control_period_s": "nav.control_period_s",
-    **{f"env.vision_{k}": f"vision.{k}" for k in (
-        "recognizer", "width", "height", "obstacle_fov_deg", "obstacle_tilt_deg", "obstacle_min_speed_mps",
-        "line_states", "visual_states", "speed_states", "episode_log")},
-    "learner.trimmed_candidates": "trimmed.candidates", "learner.trimmed_use_target": "trimmed.use_target",
-    "learner.tabular_lr": "tabular.lr", "learner.tabular_lr_decay_updates": "tabular.lr_decay_updates",
+    **{
+        f"env.vision_{k}": f"vision.{k}"
+        for k in (
+            "recognizer",
+            "width",
+            "height",
+            "obstacle_fov_deg",
+            "obstacle_tilt_deg",
+            "obstacle_min_speed_mps",
+            "line_states",
+            "visual_states",
+            "speed_states",
+            "episode_log",
+        )
+    },
+    "learner.trimmed_candidates": "trimmed.candidates",
+    "learner.trimmed_use_target": "trimmed.use_target",
+    "learner.tabular_lr": "tabular.lr",
+    "learner.tabular_lr_decay_updates": "tabular.lr_decay_updates",
     "learner.tabular_lr_final": "tabular.lr_final",
-    "victim.gain_net_path": "guided.gain_net_path", "victim.freeze_gain_updates": "guided.freeze_gain_updates",
+    "victim.gain_net_path": "guided.gain_net_path",
+    "victim.freeze_gain_updates": "guided.freeze_gain_updates",
     "victim.trimmed_mix": "guided.trimmed_mix",
 }
 
@@ -501,13 +717,14 @@ def from_env(cfg: Config, environ: Mapping[str, str] | None = None) -> Config:
     environ = os.environ if environ is None else environ
     for key, value in environ.items():
         if key.startswith("LOOKOUT_") and "__" in key:
-            section, _, name = key[len("LOOKOUT_"):].lower().partition("__")
+            section, _, name = key[len("LOOKOUT_") :].lower().partition("__")
             set_value(cfg, f"{section}.{name}", value)
     return cfg
 
 
-def load(path: str | Path | None = None, overrides: list[str] | None = None,
-         environ: Mapping[str, str] | None = None) -> Config:
+def load(
+    path: str | Path | None = None, overrides: list[str] | None = None, environ: Mapping[str, str] | None = None
+) -> Config:
     """Defaults <- YAML file <- environment <- ``section.field=value`` overrides."""
     cfg = Config()
     if path:
@@ -544,11 +761,13 @@ def apply_override(cfg: Config, item: str) -> None:
 
 def describe() -> str:
     """Every field with its type, default and doc (``lookout config --doc``)."""
-    lines = ["# shared sections: run transport env net actor learner robot bridge deploy; a task's own settings are",
-             "# in the sections env.task selects, an algorithm's in those learner.algorithm selects:",
-             "#   " + ", ".join(f"{t} -> {'+'.join(s)}" for t, s in TASK_SECTIONS.items()),
-             "#   " + ", ".join(f"{a} -> {'+'.join(s)}" for a, s in ALGORITHM_SECTIONS.items()),
-             "# set any field with --set section.field=value or LOOKOUT_<SECTION>__<FIELD>=value"]
+    lines = [
+        "# shared sections: run transport env net actor learner robot bridge deploy; a task's own settings are",
+        "# in the sections env.task selects, an algorithm's in those learner.algorithm selects:",
+        "#   " + ", ".join(f"{t} -> {'+'.join(s)}" for t, s in TASK_SECTIONS.items()),
+        "#   " + ", ".join(f"{a} -> {'+'.join(s)}" for a, s in ALGORITHM_SECTIONS.items()),
+        "# set any field with --set section.field=value or LOOKOUT_<SECTION>__<FIELD>=value",
+    ]
     for sec in dataclasses.fields(Config):
         lines.append(f"{sec.name}:  # {sec.metadata.get('doc', '')}")
         for f in dataclasses.fields(sec.default_factory()):  # type: ignore[misc]

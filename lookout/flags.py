@@ -11,16 +11,17 @@ import argparse
 import logging
 import os
 import sys
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Sequence
 
 from lookout import config as config_mod
 
 
 def setup_logging(role: str) -> None:
     level = os.environ.get("LOOKOUT_LOG", "INFO").upper()
-    logging.basicConfig(level=level, stream=sys.stderr,
-                        format=f"%(asctime)s {role} %(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=level, stream=sys.stderr, format=f"%(asctime)s {role} %(levelname)s %(name)s: %(message)s"
+    )
 
 
 # --- shared config flags ---
@@ -50,8 +51,13 @@ def add_config_args(parser: argparse.ArgumentParser) -> None:
     """The flags every process understands; they override the one config."""
     g = parser.add_argument_group("config")
     g.add_argument("--config", help="YAML config file (e.g. a run dir's config.yaml)")
-    g.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
-                   help="override any config field (repeatable; lookout config --doc lists them)")
+    g.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.FIELD=VALUE",
+        help="override any config field (repeatable; lookout config --doc lists them)",
+    )
     for dest, (_, typ, text) in SHORTCUTS.items():
         g.add_argument("--" + dest.replace("_", "-"), dest=dest, type=typ, help=text)
     g.add_argument("--resume", action="store_true", default=None, help="run.resume")
@@ -62,8 +68,13 @@ _COMMAND_SHORTCUT = "shortcut:"
 
 def add_shortcut(parser: argparse.ArgumentParser, flag: str, key: str, text: str = "", typ: type = str) -> None:
     """A command's own shortcut flag for ``--set <key>=VALUE`` (e.g. the bridge's ``--can-channel``)."""
-    parser.add_argument(flag, dest=_COMMAND_SHORTCUT + key, type=typ, metavar=flag.lstrip("-").upper().replace("-", "_"),
-                        help=f"{key} {text}".strip())
+    parser.add_argument(
+        flag,
+        dest=_COMMAND_SHORTCUT + key,
+        type=typ,
+        metavar=flag.lstrip("-").upper().replace("-", "_"),
+        help=f"{key} {text}".strip(),
+    )
 
 
 def overrides_from_args(args: argparse.Namespace) -> list[str]:
@@ -75,7 +86,7 @@ def overrides_from_args(args: argparse.Namespace) -> list[str]:
             overrides.append(f"{key}={value}")
     for dest, value in vars(args).items():
         if dest.startswith(_COMMAND_SHORTCUT) and value is not None:
-            overrides.append(f"{dest[len(_COMMAND_SHORTCUT):]}={value}")
+            overrides.append(f"{dest[len(_COMMAND_SHORTCUT) :]}={value}")
     if getattr(args, "resume", None):
         overrides.append("run.resume=true")
     return overrides
@@ -93,9 +104,14 @@ def config_from_args(args: argparse.Namespace, base: str | Path | None = None) -
     return config_mod.load(args.config or base, overrides_from_args(args))
 
 
-def parse_config(prog: str, argv: Sequence[str], extra: Callable[[argparse.ArgumentParser], None] | None = None,
-                 *, base: str | Path | None = None, description: str | None = None
-                 ) -> tuple[argparse.Namespace, config_mod.Config]:
+def parse_config(
+    prog: str,
+    argv: Sequence[str],
+    extra: Callable[[argparse.ArgumentParser], None] | None = None,
+    *,
+    base: str | Path | None = None,
+    description: str | None = None,
+) -> tuple[argparse.Namespace, config_mod.Config]:
     """Parse ``argv`` for a process: its own flags (``extra``) plus the config flags."""
     parser = argparse.ArgumentParser(prog=f"lookout {prog}", description=description)
     if extra:

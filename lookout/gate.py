@@ -69,8 +69,9 @@ class CommandCounts:
 class CommandGate(Generic[C]):
     """Decodes and admits the commands of one stream (see the module docstring for the rules)."""
 
-    def __init__(self, cls: type[C], limits: BridgeConfig, counts: CommandCounts,
-                 wall_clock: Callable[[], float] = time.time):
+    def __init__(
+        self, cls: type[C], limits: BridgeConfig, counts: CommandCounts, wall_clock: Callable[[], float] = time.time
+    ):
         self.cls: type[C] = cls
         self.counts, self.wall = counts, wall_clock
         self.max_bytes, self.max_age_s = limits.max_message_bytes, limits.max_command_age_s

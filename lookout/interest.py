@@ -72,8 +72,19 @@ class VisualMemory:
     FFT, unless ``translation`` is off: plain cosine, no shift); ``write`` blends the key into the
     cubes that resemble it, damped by how much each cube was used (unless ``usage`` is off)."""
 
-    def __init__(self, n: int, c: int, h: int, w: int, *, gamma_r: float = 5.0, gamma_w: float = 5.0,
-                 usage: bool = True, translation: bool = True, seed: int = 0):
+    def __init__(
+        self,
+        n: int,
+        c: int,
+        h: int,
+        w: int,
+        *,
+        gamma_r: float = 5.0,
+        gamma_w: float = 5.0,
+        usage: bool = True,
+        translation: bool = True,
+        seed: int = 0,
+    ):
         if min(n, c, h, w) < 1:
             raise ValueError("memory dims must be >= 1")
         self.n, self.c, self.h, self.w = n, c, h, w
@@ -142,13 +153,21 @@ class ConvAutoencoder(nn.Module):
         super().__init__()
         self.channels, self.width = channels, width
         self.encoder = nn.Sequential(
-            nn.Conv2d(3, width, 4, 2, 1), nn.ReLU(),
-            nn.Conv2d(width, width, 4, 2, 1), nn.ReLU(),
-            nn.Conv2d(width, channels, 4, 2, 1), nn.ReLU())
+            nn.Conv2d(3, width, 4, 2, 1),
+            nn.ReLU(),
+            nn.Conv2d(width, width, 4, 2, 1),
+            nn.ReLU(),
+            nn.Conv2d(width, channels, 4, 2, 1),
+            nn.ReLU(),
+        )
         self.decoder = nn.Sequential(
-            nn.ConvTranspose2d(channels, width, 4, 2, 1), nn.ReLU(),
-            nn.ConvTranspose2d(width, width, 4, 2, 1), nn.ReLU(),
-            nn.ConvTranspose2d(width, 3, 4, 2, 1), nn.Sigmoid())
+            nn.ConvTranspose2d(channels, width, 4, 2, 1),
+            nn.ReLU(),
+            nn.ConvTranspose2d(width, width, 4, 2, 1),
+            nn.ReLU(),
+            nn.ConvTranspose2d(width, 3, 4, 2, 1),
+            nn.Sigmoid(),
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.decoder(self.encoder(x))
@@ -168,8 +187,9 @@ FRAME_SIZE = 96  # frames are encoded at 96 x 96 (the tunnels renderer's size; t
 _AE_FORMAT = "lookout-interest-autoencoder-1"
 
 
-def train_autoencoder(frames: np.ndarray, *, steps: int = 1500, batch: int = 32, lr: float = 2e-3,
-                      seed: int = 0, channels: int = 32) -> tuple[ConvAutoencoder, dict]:
+def train_autoencoder(
+    frames: np.ndarray, *, steps: int = 1500, batch: int = 32, lr: float = 2e-3, seed: int = 0, channels: int = 32
+) -> tuple[ConvAutoencoder, dict]:
     """Train the long-term stage on uint8 (B, 96, 96, 3) frames (MSE reconstruction)."""
     torch.manual_seed(seed)
     model = ConvAutoencoder(channels)
@@ -194,8 +214,9 @@ def save_autoencoder(model: ConvAutoencoder, path: str | Path) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".{os.getpid()}.tmp")
-    torch.save({"format": _AE_FORMAT, "channels": model.channels, "width": model.width,
-                "state_dict": model.state_dict()}, tmp)
+    torch.save(
+        {"format": _AE_FORMAT, "channels": model.channels, "width": model.width, "state_dict": model.state_dict()}, tmp
+    )
     tmp.replace(path)  # atomic: a reader never sees half a file
 
 
@@ -240,17 +261,26 @@ class InterestModel:
         c = autoencoder.channels
         s = FRAME_SIZE // 8
         o = self.opt
-        self.memory = VisualMemory(o.memory_size, c, s, s, gamma_r=o.gamma_r, gamma_w=o.gamma_w,
-                                   usage=o.usage, translation=o.translation, seed=o.seed)
+        self.memory = VisualMemory(
+            o.memory_size,
+            c,
+            s,
+            s,
+            gamma_r=o.gamma_r,
+            gamma_w=o.gamma_w,
+            usage=o.usage,
+            translation=o.translation,
+            seed=o.seed,
+        )
 
     @torch.no_grad()
     def encode(self, frames: np.ndarray, batch: int = 256) -> torch.Tensor:
         """uint8 (B, 96, 96, 3) -> codes (B, C, 12, 12)."""
         x = to_tensor(frames)
-        return torch.cat([self.ae.encoder(x[i:i + batch]) for i in range(0, len(x), batch)])
+        return torch.cat([self.ae.encoder(x[i : i + batch]) for i in range(0, len(x), batch)])
 
     def short_term(self, frames: np.ndarray | None = None, codes: torch.Tensor | None = None) -> None:
-        for code in (self.encode(frames) if codes is None else codes):
+        for code in self.encode(frames) if codes is None else codes:
             self.memory.write(code)
 
     def online_code(self, code: torch.Tensor) -> float:

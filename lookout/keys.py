@@ -22,6 +22,7 @@ def _check(part: str | int, what: str) -> str:
 
 # --- training (lookout/<run>/...) ---
 
+
 def transitions(run: str, actor_id: int | str = "*") -> str:
     """TransitionBatch, actor -> learner (``*`` subscribes to every actor)."""
     return f"lookout/{_check(run, 'run')}/transitions/{_check(actor_id, 'actor id')}"
@@ -53,6 +54,7 @@ def control(run: str) -> str:
 
 
 # --- robot (robot/<id>/...) ---
+
 
 def robot_cmd_drive(robot_id: str) -> str:
     """DriveCommand, pilot -> sim twin / bridge."""

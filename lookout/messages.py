@@ -51,16 +51,31 @@ class ArrayMapSpec:
     max_ndim: int = 6
 
 
-def scalar(typ: type, doc: str, optional: bool = False, default: Any = dataclasses.MISSING, *,
-           low: float | None = None, high: float | None = None) -> Any:
+def scalar(
+    typ: type,
+    doc: str,
+    optional: bool = False,
+    default: Any = dataclasses.MISSING,
+    *,
+    low: float | None = None,
+    high: float | None = None,
+) -> Any:
     if optional and default is dataclasses.MISSING:
         default = None
     return field(default=default, metadata={"spec": ScalarSpec(typ, optional, low, high), "doc": doc})
 
 
-def array(dtype: str, shape: tuple[int | str, ...], doc: str, *, finite: bool = True,
-          low: float | None = None, high: float | None = None, optional: bool = False,
-          below: str | None = None) -> Any:
+def array(
+    dtype: str,
+    shape: tuple[int | str, ...],
+    doc: str,
+    *,
+    finite: bool = True,
+    low: float | None = None,
+    high: float | None = None,
+    optional: bool = False,
+    below: str | None = None,
+) -> Any:
     kw: dict[str, Any] = {"default": None} if optional else {}
     spec = ArraySpec(dtype, shape, finite, low, high, optional, below)
     return field(metadata={"spec": spec, "doc": doc}, **kw)
@@ -90,6 +105,7 @@ def message(cls: type) -> type:
 
 # --- training messages ---
 
+
 @message
 class TransitionBatch(Message):
     """B n-step transitions from one actor. Frames are uint8 (C, H, W), sent once each and named by
@@ -101,8 +117,11 @@ class TransitionBatch(Message):
     seq: int = scalar(int, "per-(actor, incarnation) batch counter, starting at 0, no gaps")
     policy_version: int = scalar(int, "version of the weights that chose the actions")
     sent_at: float = scalar(float, "sender's time.time() when the batch was formed (latency measurement)")
-    frames: np.ndarray = array("uint8", ("F", "C", "H", "W"), "camera frames this batch is the first to "
-                               "reference; each frame goes on the wire once, whether s_t or s_{t+k}")
+    frames: np.ndarray = array(
+        "uint8",
+        ("F", "C", "H", "W"),
+        "camera frames this batch is the first to reference; each frame goes on the wire once, whether s_t or s_{t+k}",
+    )
     frame_ids: np.ndarray = array("int64", ("F",), "per-incarnation ids of those frames", low=0)
     obs_id: np.ndarray = array("int64", ("B",), "frame id of s_t (in this or an earlier batch)", low=0)
     action: np.ndarray = array("int64", ("B",), "a_t", low=0, below="NUM_ACTIONS")
@@ -112,9 +131,13 @@ class TransitionBatch(Message):
     terminated: np.ndarray = array("bool", ("B",), "episode ended in a terminal state: no bootstrap")
     discount: np.ndarray = array("float32", ("B",), "gamma^k, the bootstrap factor", low=0.0, high=1.0)
     priority: np.ndarray = array("float32", ("B",), "initial priority |n-step TD error|", low=0.0)
-    guide: np.ndarray = array("float32", ("B", "NUM_ACTIONS"), "per-action targets from a privileged planner "
-                              "at s_t (guided Q-learning); present when the env supplies info['guide']",
-                              optional=True)
+    guide: np.ndarray = array(
+        "float32",
+        ("B", "NUM_ACTIONS"),
+        "per-action targets from a privileged planner "
+        "at s_t (guided Q-learning); present when the env supplies info['guide']",
+        optional=True,
+    )
     has_guide: np.ndarray = array("bool", ("B",), "which rows of guide hold a planner target", optional=True)
 
     def __len__(self) -> int:
@@ -185,8 +208,9 @@ class LearnerStats(Message):
     actor_restarts: int = scalar(int, "actor incarnations seen beyond the first per actor id")
     bytes_received: int = scalar(int, "bytes of transition messages received")
     latency_ms_p50: float = scalar(float, "median publish-to-insert latency of recent batches, ms", optional=True)
-    latency_ms_p99: float = scalar(float, "99th percentile publish-to-insert latency of recent batches, ms",
-                                   optional=True)
+    latency_ms_p99: float = scalar(
+        float, "99th percentile publish-to-insert latency of recent batches, ms", optional=True
+    )
     updates_per_s: float = scalar(float, "updates per second since the last stats")
     env_steps_per_s: float = scalar(float, "env steps per second since the last stats")
     loss: float = scalar(float, "mean loss since the last stats", optional=True)
@@ -206,15 +230,18 @@ class Control(Message):
 
 # --- robot topics (robot/<id>/...) ---
 
+
 @message
 class DriveCommand(Message):
     """Body velocity command for the differential drive."""
 
     KIND = "drive_command"
-    incarnation: int = scalar(int, "sender's time.time_ns() at process start (lookout.gate.new_incarnation)",
-                              low=0, high=INT63)
-    seq: int = scalar(int, "per-incarnation counter from 0; (incarnation, seq) must increase (lookout.gate)",
-                      low=0, high=INT63)
+    incarnation: int = scalar(
+        int, "sender's time.time_ns() at process start (lookout.gate.new_incarnation)", low=0, high=INT63
+    )
+    seq: int = scalar(
+        int, "per-incarnation counter from 0; (incarnation, seq) must increase (lookout.gate)", low=0, high=INT63
+    )
     stamp: float = scalar(float, "sender's time.time() when sent")
     linear: float = scalar(float, "forward speed, m/s")
     angular: float = scalar(float, "yaw rate, rad/s (positive = left)")
@@ -225,10 +252,12 @@ class PanTiltCommand(Message):
     """Target angles for the pan-tilt head (the head slews at its maximum rate)."""
 
     KIND = "pan_tilt_command"
-    incarnation: int = scalar(int, "sender's time.time_ns() at process start (lookout.gate.new_incarnation)",
-                              low=0, high=INT63)
-    seq: int = scalar(int, "per-incarnation counter from 0; (incarnation, seq) must increase (lookout.gate)",
-                      low=0, high=INT63)
+    incarnation: int = scalar(
+        int, "sender's time.time_ns() at process start (lookout.gate.new_incarnation)", low=0, high=INT63
+    )
+    seq: int = scalar(
+        int, "per-incarnation counter from 0; (incarnation, seq) must increase (lookout.gate)", low=0, high=INT63
+    )
     stamp: float = scalar(float, "sender's time.time() when sent")
     pan: float = scalar(float, "target pan angle, rad (positive = left)")
     tilt: float = scalar(float, "target tilt angle, rad (positive = up)")
@@ -288,7 +317,9 @@ class BridgeControl(Message):
     """Lifecycle request to the bridge: configure, activate, deactivate, rearm."""
 
     KIND = "bridge_control"
-    request: str = scalar(str, "configure | activate | deactivate | rearm (clears a latched e-stop and the axes' errors)")
+    request: str = scalar(
+        str, "configure | activate | deactivate | rearm (clears a latched e-stop and the axes' errors)"
+    )
     stamp: float = scalar(float, "time sent")
 
 
@@ -306,9 +337,14 @@ class BridgeStatus(Message):
     frames_sent: int = scalar(int, "CAN frames sent")
     frames_received: int = scalar(int, "CAN frames received")
     watchdog_stops: int = scalar(int, "times the command watchdog zeroed the drive")
-    commands_malformed: int = scalar(int, "of the rejected: undecodable, non-finite, wrong type or oversized", default=0)
-    commands_stale: int = scalar(int, "of the rejected: stamp too old or in the future, or (incarnation, seq) "
-                                 "not after the last accepted", default=0)
+    commands_malformed: int = scalar(
+        int, "of the rejected: undecodable, non-finite, wrong type or oversized", default=0
+    )
+    commands_stale: int = scalar(
+        int,
+        "of the rejected: stamp too old or in the future, or (incarnation, seq) not after the last accepted",
+        default=0,
+    )
     frames_rejected: int = scalar(int, "received CAN frames that failed to decode (garbage, wrong length)", default=0)
     refusal: str = scalar(str, "why the last lifecycle request was refused, '' when none", default="")
     last_rejection: str = scalar(str, "reason of the last rejected command (lookout.gate), '' when none", default="")

@@ -68,7 +68,7 @@ class TabularQ(nn.Module):
         self.register_buffer("high", torch.tensor(self.state_dims, dtype=torch.long) - 1, persistent=False)
 
     @classmethod
-    def from_config(cls, cfg: Config, obs_shape: tuple[int, ...], num_actions: int) -> "TabularQ":
+    def from_config(cls, cfg: Config, obs_shape: tuple[int, ...], num_actions: int) -> TabularQ:
         v = cfg.vision
         dims = {1: (v.line_states,), 2: (v.visual_states, v.speed_states)}.get(obs_shape[0])
         if dims is None or tuple(obs_shape[1:]) != (1, 1):
@@ -99,13 +99,26 @@ class GainQNetwork(nn.Module):
         super().__init__()
         c, h, w = obs_shape
         if c < 6 or w != num_actions:
-            raise ValueError(f"GainQNetwork needs the 6 victim-search planes with one column per action, got {obs_shape}")
-        self.g = nn.Sequential(nn.Conv2d(len(self.GAIN_IN), 16, 1), nn.ReLU(), nn.Conv2d(16, 16, 1), nn.ReLU(),
-                               nn.Conv2d(16, 1, 1), nn.Softplus())
+            raise ValueError(
+                f"GainQNetwork needs the 6 victim-search planes with one column per action, got {obs_shape}"
+            )
+        self.g = nn.Sequential(
+            nn.Conv2d(len(self.GAIN_IN), 16, 1),
+            nn.ReLU(),
+            nn.Conv2d(16, 16, 1),
+            nn.ReLU(),
+            nn.Conv2d(16, 1, 1),
+            nn.Softplus(),
+        )
         c1, c2 = (tuple(channels) + (32,))[:2]
-        self.q_torso = nn.Sequential(nn.Conv2d(1 + len(self.Q_IN), c1, 3, padding=1), nn.ReLU(),
-                                     nn.Conv2d(c1, c2, 3, padding=1), nn.ReLU(),
-                                     nn.Conv2d(c2, c2, 3, padding=1), nn.ReLU())
+        self.q_torso = nn.Sequential(
+            nn.Conv2d(1 + len(self.Q_IN), c1, 3, padding=1),
+            nn.ReLU(),
+            nn.Conv2d(c1, c2, 3, padding=1),
+            nn.ReLU(),
+            nn.Conv2d(c2, c2, 3, padding=1),
+            nn.ReLU(),
+        )
         # the head sees each column's features and, beside them, their max and mean over all columns:
         # the targets are relative to the best reachable plan (q'/q*), a global quantity that a
         # stack of 3x3 convs alone cannot see once N exceeds its receptive field (+-3 columns)
@@ -139,8 +152,9 @@ def build_policy(cfg: Config, obs_shape: tuple[int, ...], num_actions: int) -> n
     try:
         cls = POLICY_OF[name]
     except KeyError:
-        raise ValueError(f"no acting network registered for algorithm {name!r}; "
-                         f"known: {', '.join(sorted(POLICY_OF))}") from None
+        raise ValueError(
+            f"no acting network registered for algorithm {name!r}; known: {', '.join(sorted(POLICY_OF))}"
+        ) from None
     if hasattr(cls, "from_config"):  # networks whose shape comes from more than obs/actions (TabularQ)
         return cls.from_config(cfg, obs_shape, num_actions)
     return cls(obs_shape, num_actions, tuple(cfg.net.channels), cfg.net.hidden)

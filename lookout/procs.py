@@ -35,8 +35,9 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import IO, Mapping, Sequence
+from typing import IO
 
 #: listen on a port the kernel picks; the router reports which (module docstring)
 ANY_ENDPOINT = "tcp/127.0.0.1:0"
@@ -50,6 +51,7 @@ def lookout_argv(*args: str) -> list[str]:
 
 
 # --- endpoints ---
+
 
 def free_port(host: str = "127.0.0.1") -> int:
     """A port that was free a moment ago. Racy (module docstring): prefer :data:`ANY_ENDPOINT`."""
@@ -105,8 +107,13 @@ def bound_endpoint(requested: str, timeout_s: float = 5.0) -> str:
     want = host.strip("[]")
     deadline = time.monotonic() + timeout_s
     while True:
-        ports = sorted({c.laddr.port for c in psutil.Process().net_connections(kind="tcp")
-                        if c.status == psutil.CONN_LISTEN and (want in ("0.0.0.0", "::") or c.laddr.ip == want)})
+        ports = sorted(
+            {
+                c.laddr.port
+                for c in psutil.Process().net_connections(kind="tcp")
+                if c.status == psutil.CONN_LISTEN and (want in ("0.0.0.0", "::") or c.laddr.ip == want)
+            }
+        )
         if len(ports) == 1:
             return f"tcp/{host}:{ports[0]}"
         if len(ports) > 1:
@@ -125,7 +132,7 @@ def report_endpoint(path: str | Path, endpoint: str) -> None:
     os.replace(tmp, path)
 
 
-def wait_for_endpoint(path: str | Path, child: "Child | None", timeout_s: float) -> str:
+def wait_for_endpoint(path: str | Path, child: Child | None, timeout_s: float) -> str:
     """The endpoint a router reported in ``path`` (:func:`report_endpoint`). Raises RuntimeError
     when ``child`` (the router, or the launcher that starts it) exits first, TimeoutError after
     ``timeout_s``."""
@@ -137,15 +144,20 @@ def wait_for_endpoint(path: str | Path, child: "Child | None", timeout_s: float)
             if text:
                 return text
         if child is not None and child.poll() is not None:
-            raise RuntimeError(f"{child.name} exited with {child.returncode} before reporting its endpoint; "
-                               f"log {child.log_path}:\n{child.log()[-2000:]}")
+            raise RuntimeError(
+                f"{child.name} exited with {child.returncode} before reporting its endpoint; "
+                f"log {child.log_path}:\n{child.log()[-2000:]}"
+            )
         if time.monotonic() > deadline:
-            raise TimeoutError(f"no endpoint in {path} within {timeout_s:.0f} s"
-                               + (f"; log {child.log_path}:\n{child.log()[-2000:]}" if child is not None else ""))
+            raise TimeoutError(
+                f"no endpoint in {path} within {timeout_s:.0f} s"
+                + (f"; log {child.log_path}:\n{child.log()[-2000:]}" if child is not None else "")
+            )
         time.sleep(0.05)
 
 
 # --- processes ---
+
 
 class Child:
     """One process in its own session (process group), output appended to ``log_path``.
@@ -154,9 +166,16 @@ class Child:
     be called again after the process ended (the supervisor's restarts; ``restarts`` counts them
     for it)."""
 
-    def __init__(self, name: str, argv: Sequence[str], log_path: str | Path,
-                 env: Mapping[str, str | None] | None = None, cwd: str | Path | None = None,
-                 stdin: int | IO | None = subprocess.DEVNULL, stdout: int | IO | None = None):
+    def __init__(
+        self,
+        name: str,
+        argv: Sequence[str],
+        log_path: str | Path,
+        env: Mapping[str, str | None] | None = None,
+        cwd: str | Path | None = None,
+        stdin: int | IO | None = subprocess.DEVNULL,
+        stdout: int | IO | None = None,
+    ):
         self.name, self.argv = name, list(argv)
         self.log_path = Path(log_path)
         self.env, self.cwd = dict(env or {}), cwd
@@ -165,16 +184,21 @@ class Child:
         self.restarts = 0
 
     # --- start ---
-    def start(self, extra: Sequence[str] = ()) -> "Child":
+    def start(self, extra: Sequence[str] = ()) -> Child:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         env = {**os.environ, "PYTHONUNBUFFERED": "1", **self.env}
         with self.log_path.open("ab") as log:
             # own session: a terminal's Ctrl-C reaches only the launcher, which stops its children
             # in order; and the whole group can be signalled at once
-            self.proc = subprocess.Popen([*self.argv, *extra], stdin=self.stdin,
-                                         stdout=log if self.stdout is None else self.stdout,
-                                         stderr=log, cwd=self.cwd, start_new_session=True,
-                                         env={k: v for k, v in env.items() if v is not None})
+            self.proc = subprocess.Popen(
+                [*self.argv, *extra],
+                stdin=self.stdin,
+                stdout=log if self.stdout is None else self.stdout,
+                stderr=log,
+                cwd=self.cwd,
+                start_new_session=True,
+                env={k: v for k, v in env.items() if v is not None},
+            )
         return self
 
     # --- state ---
@@ -261,7 +285,7 @@ class Child:
         self._kill_rest(descendants)
         return self.returncode
 
-    def __enter__(self) -> "Child":
+    def __enter__(self) -> Child:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -276,16 +300,22 @@ class Group:
     ``with`` block, also on an exception) stops them all. ``env`` and ``cwd`` apply to every child
     (``start`` may override them)."""
 
-    def __init__(self, log_dir: str | Path, env: Mapping[str, str | None] | None = None,
-                 cwd: str | Path | None = None):
+    def __init__(self, log_dir: str | Path, env: Mapping[str, str | None] | None = None, cwd: str | Path | None = None):
         self.log_dir = Path(log_dir)
         self.env, self.cwd = dict(env or {}), cwd
         self.children: list[Child] = []
 
-    def start(self, name: str, argv: Sequence[str], env: Mapping[str, str | None] | None = None,
-              cwd: str | Path | None = None, **kw) -> Child:
-        return self.add(Child(name, argv, self.log_dir / f"{name}.log", {**self.env, **(env or {})},
-                              cwd or self.cwd, **kw)).start()
+    def start(
+        self,
+        name: str,
+        argv: Sequence[str],
+        env: Mapping[str, str | None] | None = None,
+        cwd: str | Path | None = None,
+        **kw,
+    ) -> Child:
+        return self.add(
+            Child(name, argv, self.log_dir / f"{name}.log", {**self.env, **(env or {})}, cwd or self.cwd, **kw)
+        ).start()
 
     def add(self, child: Child) -> Child:
         """Track a child (started or not) so ``close()`` stops it."""
@@ -312,15 +342,16 @@ class Group:
         for c, descendants in found:
             c._kill_rest(descendants)
 
-    def __enter__(self) -> "Group":
+    def __enter__(self) -> Group:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
 
 
-def start_router(group: Group, name: str = "router", endpoint: str = ANY_ENDPOINT, extra: Sequence[str] = (),
-                 timeout_s: float = 30.0) -> tuple[Child, str]:
+def start_router(
+    group: Group, name: str = "router", endpoint: str = ANY_ENDPOINT, extra: Sequence[str] = (), timeout_s: float = 30.0
+) -> tuple[Child, str]:
     """``lookout router`` on ``endpoint`` (default: a port the kernel picks) in ``group``; returns
     it and the endpoint it listens on, once it listens (module docstring)."""
     ready = group.log_dir / f"{name}.endpoint"

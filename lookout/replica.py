@@ -43,6 +43,7 @@ def actor_id(text: str) -> int:
         raise argparse.ArgumentTypeError(f"--id auto: no {ACTOR_ID_ENV} and no container name ({e})") from None
     n = ordinal_of(name)
     if n is None or n < 1:
-        raise argparse.ArgumentTypeError(f"--id auto: container name {name!r} has no replica number; "
-                                         f"set {ACTOR_ID_ENV} or pass --id K")
+        raise argparse.ArgumentTypeError(
+            f"--id auto: container name {name!r} has no replica number; set {ACTOR_ID_ENV} or pass --id K"
+        )
     return n - 1

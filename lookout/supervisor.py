@@ -23,8 +23,8 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 from lookout import codec, keys
 from lookout.config import Config
@@ -42,9 +42,11 @@ def progress_line(s: LearnerStats | None, t0: float) -> str:
     if s is None:
         return f"[{time.monotonic() - t0:6.0f}s] waiting for the learner..."
     ret = "-" if s.return_mean is None else f"{s.return_mean:6.2f}"
-    return (f"[{time.monotonic() - t0:6.0f}s] env {s.env_steps:>8d} ({s.env_steps_per_s:6.0f}/s) | "
-            f"updates {s.updates:>7d} ({s.updates_per_s:5.1f}/s) | return {ret} | policy v{s.policy_version} | "
-            f"replay {s.replay_size} | rejected {s.transitions_rejected} | restarts {s.actor_restarts}")
+    return (
+        f"[{time.monotonic() - t0:6.0f}s] env {s.env_steps:>8d} ({s.env_steps_per_s:6.0f}/s) | "
+        f"updates {s.updates:>7d} ({s.updates_per_s:5.1f}/s) | return {ret} | policy v{s.policy_version} | "
+        f"replay {s.replay_size} | rejected {s.transitions_rejected} | restarts {s.actor_restarts}"
+    )
 
 
 class Supervisor:
@@ -60,8 +62,9 @@ class Supervisor:
         self.endpoint_file = self.run_dir / ROUTER_ENDPOINT_FILE
 
         def child(name: str, *argv: str) -> Child:
-            return self.group.add(Child(name, lookout_argv(*argv, *conf), self.group.log_dir / f"{name}.log",
-                                        self.group.env))
+            return self.group.add(
+                Child(name, lookout_argv(*argv, *conf), self.group.log_dir / f"{name}.log", self.group.env)
+            )
 
         self.router = child("router", "router", "--ready-file", str(self.endpoint_file))
         self.learner = child("learner", "learner")
@@ -81,8 +84,11 @@ class Supervisor:
                 return False
             if not told and time.monotonic() - t0 > 3.0:
                 told = True
-                print(f"preparing {self.cfg.env.task} (first run on this machine: training its models, a few "
-                      f"minutes; log {self.prep.log_path})", flush=True)
+                print(
+                    f"preparing {self.cfg.env.task} (first run on this machine: training its models, a few "
+                    f"minutes; log {self.prep.log_path})",
+                    flush=True,
+                )
         if rc != 0:
             print(f"lookout prepare failed with {rc}; see {self.prep.log_path}", flush=True)
             return False
@@ -92,8 +98,9 @@ class Supervisor:
         child.restarts += 1
         if child.restarts > MAX_RESTARTS:
             raise RuntimeError(f"{child.name} crashed {child.restarts} times; giving up (see {child.log_path})")
-        print(f"\n{child.name} exited with {rc}; restarting (restart {child.restarts}, log {child.log_path})",
-              flush=True)
+        print(
+            f"\n{child.name} exited with {rc}; restarting (restart {child.restarts}, log {child.log_path})", flush=True
+        )
         child.start(extra)
 
     def run(self) -> int:
@@ -178,8 +185,17 @@ class Supervisor:
             return 1
         summary = json.loads(path.read_text())
         print("summary (" + str(path) + "):")
-        for k in ("env_steps", "transitions_published", "transitions_accepted", "transitions_rejected",
-                  "updates", "policy_version", "actor_restarts", "wall_seconds", "final_return_mean"):
+        for k in (
+            "env_steps",
+            "transitions_published",
+            "transitions_accepted",
+            "transitions_rejected",
+            "updates",
+            "policy_version",
+            "actor_restarts",
+            "wall_seconds",
+            "final_return_mean",
+        ):
             print(f"  {k:24s} {summary.get(k)}")
         return 0 if learner_rc in (0, None) else 1
 
@@ -195,12 +211,17 @@ def main(argv: Sequence[str]) -> int:
     run_dir = Path(cfg.resolve_run_dir().run.run_dir)
     endpoint = cfg.transport.router_endpoint
     if not port_is_free(endpoint):
-        print(f"lookout train: {endpoint} is already in use (another run?); pass --router "
-              f"tcp/127.0.0.1:<free port>, or tcp/127.0.0.1:0 for one the kernel picks", file=sys.stderr)
+        print(
+            f"lookout train: {endpoint} is already in use (another run?); pass --router "
+            f"tcp/127.0.0.1:<free port>, or tcp/127.0.0.1:0 for one the kernel picks",
+            file=sys.stderr,
+        )
         return 2
     if not cfg.run.resume and (run_dir / "checkpoints" / "LATEST").exists():
-        print(f"lookout train: {run_dir} already holds a run; pass --resume to continue it or choose "
-              f"another --run-dir", file=sys.stderr)
+        print(
+            f"lookout train: {run_dir} already holds a run; pass --resume to continue it or choose another --run-dir",
+            file=sys.stderr,
+        )
         return 2
     config_path = run_dir / "config.yaml"
     cfg.save(config_path)

@@ -12,7 +12,8 @@ import json
 import logging
 import threading
 import time
-from typing import TYPE_CHECKING, Callable, Protocol
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Protocol
 
 import zenoh
 
@@ -128,6 +129,7 @@ class ZenohBus(_Closing):
 
     def request(self, key: str, handler: Handler, timeout_s: float = 5.0) -> None:
         """Ask a queryable; ``handler`` runs on each reply, on zenoh's thread. Never blocks."""
+
         def cb(reply: zenoh.Reply) -> None:
             if reply.ok is not None:
                 handler(str(reply.ok.key_expr), reply.ok.payload.to_bytes())
@@ -230,7 +232,7 @@ class Latest:
         return item
 
 
-def run_router(endpoint: str, stop: "threading.Event | StopFlag | None" = None, ready_file: str | None = None) -> None:
+def run_router(endpoint: str, stop: threading.Event | StopFlag | None = None, ready_file: str | None = None) -> None:
     """Run a Zenoh router (zenoh-python in router mode) until ``stop`` is set. Port 0 listens on a
     port the kernel picks; ``ready_file`` receives the endpoint listened on (lookout.procs)."""
     from lookout import procs

@@ -6,13 +6,22 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from lookout.procs import ANY_ENDPOINT, ROUTER_ENDPOINT_FILE, Child, Group, lookout_argv, wait_for_endpoint
 
-__all__ = ["ANY_ENDPOINT", "Child", "Group", "REPO", "Recorder", "lookout_cmd", "read_jsonl", "train_endpoint",
-           "wait_until"]
+__all__ = [
+    "ANY_ENDPOINT",
+    "Child",
+    "Group",
+    "REPO",
+    "Recorder",
+    "lookout_cmd",
+    "read_jsonl",
+    "train_endpoint",
+    "wait_until",
+]
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -62,6 +71,7 @@ class Recorder:
             msg = codec.decode(data, cls, max_bytes=self.max_bytes)
             with self.lock:
                 self.items.setdefault(key, []).append((time.time(), msg))
+
         return h
 
     def timed(self, key: str) -> list[tuple[float, object]]:

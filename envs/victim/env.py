@@ -44,9 +44,9 @@ from lookout.envs.victim.gain import entropy
 
 ENT_SCALE, P_SCALE, COUNT_SCALE = 30.0, 15.0, 120.0
 NUM_PLANES = 6
-EVAL_SEED0 = 20_000_000   # held-out evaluation scenes: EVAL_SEED0 + j (training seeds stay below)
+EVAL_SEED0 = 20_000_000  # held-out evaluation scenes: EVAL_SEED0 + j (training seeds stay below)
 FEATURE_SETS = ("dH", "dH+D", "dH+D+dH_cog")
-_POOL: dict[tuple, object] = {}   # scene maps of the training pool, shared by the envs of a process
+_POOL: dict[tuple, object] = {}  # scene maps of the training pool, shared by the envs of a process
 
 
 class VictimSearchEnv(gym.Env):
@@ -73,8 +73,16 @@ class VictimSearchEnv(gym.Env):
     def _scene(self, seed: int):
         from lookout.envs.victim.world import scene_map_from_config
 
-        key = (seed, self.vc.positions, self.vc.viewpoints, self.vc.span_deg, self.vc.max_step_deg,
-               self.vc.voxel_m, self.vc.gain_mode, self.vc.seg_model_path)
+        key = (
+            seed,
+            self.vc.positions,
+            self.vc.viewpoints,
+            self.vc.span_deg,
+            self.vc.max_step_deg,
+            self.vc.voxel_m,
+            self.vc.gain_mode,
+            self.vc.seg_model_path,
+        )
         if key in _POOL:
             return _POOL[key]
         models = None
@@ -144,12 +152,14 @@ class VictimSearchEnv(gym.Env):
         unc = mapped & ~self.covered
         rows = max(0, min(H, self.K - k))
         if rows:
-            vis = m.vis[k:k + rows].astype(np.float64)              # (rows, N, M)
+            vis = m.vis[k : k + rows].astype(np.float64)  # (rows, N, M)
             obs[0, :rows] = vis @ ((self.gain if self.vc.state_gain == "map" else self.ent) * unc) / ENT_SCALE
             obs[1, :rows] = vis @ (m.p_theta * unc) / P_SCALE
             obs[2, :rows] = vis @ unc.astype(np.float64) / COUNT_SCALE
             seen = vis @ mapped.astype(np.float64)
-            obs[3, :rows] = np.where(seen > 0, (vis @ (mapped & self.covered).astype(np.float64)) / np.maximum(seen, 1), 0)
+            obs[3, :rows] = np.where(
+                seen > 0, (vis @ (mapped & self.covered).astype(np.float64)) / np.maximum(seen, 1), 0
+            )
         if self.prev is not None:
             obs[4] = m.dist[self.prev][None, :] / math.pi  # the head starts at self.start
         obs[5] = (self.K - k) / self.K
@@ -168,7 +178,7 @@ class VictimSearchEnv(gym.Env):
         rows = max(0, min(self.H, self.K - k))
         if rows:
             unc = (m.first_seen <= min(k, self.K - 1)) & ~self.covered
-            out[:rows] = m.vis[k:k + rows].astype(np.float64) @ (self.gain * unc) / ENT_SCALE
+            out[:rows] = m.vis[k : k + rows].astype(np.float64) @ (self.gain * unc) / ENT_SCALE
         return out
 
     def action_values(self) -> np.ndarray:
@@ -183,8 +193,9 @@ class VictimSearchEnv(gym.Env):
             if self.prev is not None and not m.reach[self.prev, u]:
                 continue
             new = m.vis[k, u] & ~self.covered
-            rest, _ = P.plan_milp(m.vis, self.gain, self.covered | new, k + 1, u, m.reach, self.H - 1) \
-                if H > 1 else (0.0, [])
+            rest, _ = (
+                P.plan_milp(m.vis, self.gain, self.covered | new, k + 1, u, m.reach, self.H - 1) if H > 1 else (0.0, [])
+            )
             q[u] = float(self.gain[new].sum()) + rest
         return q
 

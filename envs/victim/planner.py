@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from scipy import sparse
@@ -48,8 +48,16 @@ def _groups(vis_h: np.ndarray, gain: np.ndarray, covered: np.ndarray) -> tuple[n
     return cols[first], w
 
 
-def plan_milp(vis: np.ndarray, gain: np.ndarray, covered: np.ndarray, k: int, prev: int | None,
-              reach: np.ndarray, horizon: int, time_limit_s: float | None = None) -> tuple[float, list[int]]:
+def plan_milp(
+    vis: np.ndarray,
+    gain: np.ndarray,
+    covered: np.ndarray,
+    k: int,
+    prev: int | None,
+    reach: np.ndarray,
+    horizon: int,
+    time_limit_s: float | None = None,
+) -> tuple[float, list[int]]:
     """Best value and viewpoints over positions k .. k+H-1 (H clipped to the path's end).
 
     vis (K, N, M) bool, gain (M,) >= 0, covered (M,) bool, prev the viewpoint at position k-1
@@ -59,7 +67,7 @@ def plan_milp(vis: np.ndarray, gain: np.ndarray, covered: np.ndarray, k: int, pr
     H = min(horizon, K - k)
     if H <= 0:
         return 0.0, []
-    P, w = _groups(vis[k:k + H], gain, covered)
+    P, w = _groups(vis[k : k + H], gain, covered)
     G, nu = len(w), H * N
     if G == 0:  # nothing left to gain: any feasible sequence (stay put when allowed)
         seq, cur = [], prev
@@ -80,7 +88,7 @@ def plan_milp(vis: np.ndarray, gain: np.ndarray, covered: np.ndarray, k: int, pr
         blk = sparse.hstack([-sparse.csr_matrix(reach.T.astype(float)), sparse.identity(N)])  # (N, 2N)
         cm = sparse.lil_matrix(((H - 1) * N, nu + G))
         for r in range(H - 1):
-            cm[r * N:(r + 1) * N, r * N:(r + 2) * N] = blk
+            cm[r * N : (r + 1) * N, r * N : (r + 2) * N] = blk
         rows.append(LinearConstraint(cm.tocsr(), -np.inf, 0))
     ub = np.ones(nu + G)
     if prev is not None:
@@ -95,7 +103,7 @@ def plan_milp(vis: np.ndarray, gain: np.ndarray, covered: np.ndarray, k: int, pr
         raise RuntimeError(f"MILP failed: {res.message}")
     u = res.x[:nu].reshape(H, N)
     seq = [int(np.argmax(u[r])) for r in range(H)]
-    return plan_value(vis[k:k + H], gain, covered, seq), seq
+    return plan_value(vis[k : k + H], gain, covered, seq), seq
 
 
 def count_sequences(N: int, reach: np.ndarray, prev: int | None, H: int) -> int:
@@ -106,8 +114,9 @@ def count_sequences(N: int, reach: np.ndarray, prev: int | None, H: int) -> int:
     return int(n.sum()) if H > 0 else 1
 
 
-def plan_enumerate(vis: np.ndarray, gain: np.ndarray, covered: np.ndarray, k: int, prev: int | None,
-                   reach: np.ndarray, horizon: int) -> tuple[float, list[int], np.ndarray]:
+def plan_enumerate(
+    vis: np.ndarray, gain: np.ndarray, covered: np.ndarray, k: int, prev: int | None, reach: np.ndarray, horizon: int
+) -> tuple[float, list[int], np.ndarray]:
     """Exact optimum by vectorized enumeration of every feasible sequence (over voxel groups).
 
     Also returns the best value of the plans that start with each first viewpoint (-inf where
@@ -118,9 +127,9 @@ def plan_enumerate(vis: np.ndarray, gain: np.ndarray, covered: np.ndarray, k: in
     first_ok = reach[prev] if prev is not None else np.ones(N, bool)
     if H <= 0:
         return 0.0, [], np.where(first_ok, 0.0, -np.inf)
-    Pm, w = _groups(vis[k:k + H], gain, covered)
-    views = Pm.T.reshape(H, N, len(w))                       # (H, N, G)
-    seqs = np.flatnonzero(first_ok)[:, None]                 # (n, r)
+    Pm, w = _groups(vis[k : k + H], gain, covered)
+    views = Pm.T.reshape(H, N, len(w))  # (H, N, G)
+    seqs = np.flatnonzero(first_ok)[:, None]  # (n, r)
     cov = views[0, seqs[:, 0]]
     for r in range(1, H):
         node, j = np.nonzero(reach[seqs[:, -1]])
@@ -133,8 +142,17 @@ def plan_enumerate(vis: np.ndarray, gain: np.ndarray, covered: np.ndarray, k: in
     return float(values[best]), [int(x) for x in seqs[best]], per_first
 
 
-def plan(vis: np.ndarray, gain: np.ndarray, covered: np.ndarray, k: int, prev: int | None, reach: np.ndarray,
-         horizon: int, solver: str = "auto", max_enumerate: int = 200_000) -> tuple[float, list[int]]:
+def plan(
+    vis: np.ndarray,
+    gain: np.ndarray,
+    covered: np.ndarray,
+    k: int,
+    prev: int | None,
+    reach: np.ndarray,
+    horizon: int,
+    solver: str = "auto",
+    max_enumerate: int = 200_000,
+) -> tuple[float, list[int]]:
     """The optimum over the horizon with the chosen exact solver: 'milp', 'enumerate', or 'auto'
     (enumeration when at most ``max_enumerate`` sequences are feasible, else the MILP)."""
     H = min(horizon, vis.shape[0] - k)
@@ -152,8 +170,9 @@ def plan_value(vis_h: np.ndarray, gain: np.ndarray, covered: np.ndarray, seq: Se
     return float(gain[seen & ~covered].sum())
 
 
-def plan_brute_force(vis: np.ndarray, gain: np.ndarray, covered: np.ndarray, k: int, prev: int | None,
-                     reach: np.ndarray, horizon: int) -> tuple[float, list[int]]:
+def plan_brute_force(
+    vis: np.ndarray, gain: np.ndarray, covered: np.ndarray, k: int, prev: int | None, reach: np.ndarray, horizon: int
+) -> tuple[float, list[int]]:
     """Exhaustive search over every feasible sequence (small instances, tests)."""
     K, N, _ = vis.shape
     H = min(horizon, K - k)
@@ -163,13 +182,14 @@ def plan_brute_force(vis: np.ndarray, gain: np.ndarray, covered: np.ndarray, k: 
             continue
         if any(not reach[a, b] for a, b in zip(seq, seq[1:])):
             continue
-        v = plan_value(vis[k:k + H], gain, covered, seq)
+        v = plan_value(vis[k : k + H], gain, covered, seq)
         if v > best + 1e-12:
             best, best_seq = v, list(seq)
     return best, best_seq
 
 
 # --- policies over a whole path (baselines); each returns the viewpoint sequence ---
+
 
 def run_greedy(vis: np.ndarray, gain: np.ndarray, reach: np.ndarray, start: int | None = None) -> list[int]:
     """``start``: the head's viewpoint before position 0 (None: any first viewpoint)."""
@@ -186,8 +206,9 @@ def run_greedy(vis: np.ndarray, gain: np.ndarray, reach: np.ndarray, start: int 
     return seq
 
 
-def run_optimal_incomplete(vis: np.ndarray, gain: np.ndarray, reach: np.ndarray, first_seen: np.ndarray,
-                           horizon: int, start: int | None = None) -> list[int]:
+def run_optimal_incomplete(
+    vis: np.ndarray, gain: np.ndarray, reach: np.ndarray, first_seen: np.ndarray, horizon: int, start: int | None = None
+) -> list[int]:
     """Re-plan at every position with the MILP on the voxels seen so far (first_seen <= k)."""
     K, N, M = vis.shape
     covered, prev, seq = np.zeros(M, bool), start, []
@@ -201,15 +222,17 @@ def run_optimal_incomplete(vis: np.ndarray, gain: np.ndarray, reach: np.ndarray,
     return seq
 
 
-def run_optimal(vis: np.ndarray, gain: np.ndarray, reach: np.ndarray, time_limit_s: float | None = None,
-                start: int | None = None) -> tuple[float, list[int]]:
+def run_optimal(
+    vis: np.ndarray, gain: np.ndarray, reach: np.ndarray, time_limit_s: float | None = None, start: int | None = None
+) -> tuple[float, list[int]]:
     """The MILP over the whole path on the full map (the reference of rs_dH); with a time limit
     the best plan found by then (``plan_milp.last_gap`` holds HiGHS's relative gap)."""
     return plan_milp(vis, gain, np.zeros(vis.shape[-1], bool), 0, start, reach, vis.shape[0], time_limit_s)
 
 
-def run_astar(vis: np.ndarray, gain: np.ndarray, reach: np.ndarray, max_nodes: int = 100_000,
-              start: int | None = None) -> tuple[list[int], int, bool]:
+def run_astar(
+    vis: np.ndarray, gain: np.ndarray, reach: np.ndarray, max_nodes: int = 100_000, start: int | None = None
+) -> tuple[list[int], int, bool]:
     """A* (maximising) over viewpoint sequences on the full map, at most ``max_nodes`` expansions.
 
     Returns (sequence, nodes expanded, proved optimal). On reaching the limit, the 32 best frontier
@@ -222,7 +245,7 @@ def run_astar(vis: np.ndarray, gain: np.ndarray, reach: np.ndarray, max_nodes: i
     vis, gain = np.ascontiguousarray(P.T.reshape(K, N, len(w))), w
     M = len(w)
     per_view = vis.astype(np.float64) * gain  # (K, N, M)
-    rem0 = per_view.sum(axis=2)             # (K, N) remaining gain of each viewpoint
+    rem0 = per_view.sum(axis=2)  # (K, N) remaining gain of each viewpoint
 
     def h(rem: np.ndarray, k_next: int) -> float:
         return float(rem[k_next:].max(axis=1).sum()) if k_next < K else 0.0
@@ -241,11 +264,11 @@ def run_astar(vis: np.ndarray, gain: np.ndarray, reach: np.ndarray, max_nodes: i
         covered = np.unpackbits(cpk, count=M).astype(bool)
         prev = seq[-1] if seq else start
         kids = np.arange(N) if prev is None else np.flatnonzero(reach[prev])
-        new = vis[k, kids] & ~covered                          # (c, M) newly covered by each child
-        g2 = g + new.astype(np.float64) @ gain                 # (c,)
+        new = vis[k, kids] & ~covered  # (c, M) newly covered by each child
+        g2 = g + new.astype(np.float64) @ gain  # (c,)
         if k + 1 < K:  # h of each child: best remaining gain per later position, after its view
-            later = per_view[k + 1:]                           # (R, N, M), R = K - k - 1
-            rem = later @ ~covered                             # (R, N)
+            later = per_view[k + 1 :]  # (R, N, M), R = K - k - 1
+            rem = later @ ~covered  # (R, N)
             taken = (later.reshape(-1, M) @ new.T.astype(np.float64)).reshape(*rem.shape, len(kids))
             h2 = (rem[:, :, None] - taken).max(axis=1).sum(axis=0)
         else:
@@ -254,8 +277,9 @@ def run_astar(vis: np.ndarray, gain: np.ndarray, reach: np.ndarray, max_nodes: i
             s2 = seq + (int(i),)
             if k + 1 == K and g2[c] > best_done:
                 best_done, best_seq = float(g2[c]), list(s2)
-            heapq.heappush(heap, (-(g2[c] + h2[c]), next(counter), float(g2[c]), k + 1, s2,
-                                  np.packbits(covered | new[c])))
+            heapq.heappush(
+                heap, (-(g2[c] + h2[c]), next(counter), float(g2[c]), k + 1, s2, np.packbits(covered | new[c]))
+            )
     # limit reached: complete the best frontier nodes (by f) greedily, keep the best plan
     for _, _, g, k, seq, cpk in heapq.nsmallest(32, heap):
         covered = np.unpackbits(cpk, count=M).astype(bool)

@@ -32,12 +32,12 @@ from lookout.envs.thermal import synthesize
 BACKGROUND, PERSON, DECOY, DOLL = 0, 1, 2, 3
 CLASS_NAMES = ("background", "person", "decoy", "doll")
 
-PATH_STEP_M = 0.5        # spacing of the path positions along x
-CAMERA_HEIGHT_M = 1.0    # head height of the robot
-RGBD = CameraSpec(48, 36, 90.0, near=0.05, far=8.0)       # wide RGB-D camera (small for CPU speed)
-RGBD_YAWS_DEG = (-60.0, 0.0, 60.0)                          # RGB-D frames per position
-THERMAL_HFOV_DEG, THERMAL_VFOV_DEG = 24.0, 44.0             # narrow thermal camera (portrait)
-THERMAL_TILT_DEG = -20.0                                    # fixed tilt of the thermal viewpoints
+PATH_STEP_M = 0.5  # spacing of the path positions along x
+CAMERA_HEIGHT_M = 1.0  # head height of the robot
+RGBD = CameraSpec(48, 36, 90.0, near=0.05, far=8.0)  # wide RGB-D camera (small for CPU speed)
+RGBD_YAWS_DEG = (-60.0, 0.0, 60.0)  # RGB-D frames per position
+THERMAL_HFOV_DEG, THERMAL_VFOV_DEG = 24.0, 44.0  # narrow thermal camera (portrait)
+THERMAL_TILT_DEG = -20.0  # fixed tilt of the thermal viewpoints
 CLOTHES = ((0.2, 0.25, 0.5), (0.5, 0.15, 0.1), (0.15, 0.35, 0.15), (0.35, 0.3, 0.25), (0.6, 0.5, 0.2))
 SKIN = ((0.85, 0.65, 0.5), (0.6, 0.42, 0.3), (0.95, 0.78, 0.65))
 
@@ -71,8 +71,8 @@ class SceneSpec:
     """What was placed (for tests and plots); the PyBullet bodies live in :class:`Scene`."""
 
     seed: int
-    boxes: list = field(default_factory=list)     # (center, half, yaw) of walls and rubble
-    objects: list = field(default_factory=list)   # (class, pose name, x, y)
+    boxes: list = field(default_factory=list)  # (center, half, yaw) of walls and rubble
+    objects: list = field(default_factory=list)  # (class, pose name, x, y)
 
 
 class Scene:
@@ -92,8 +92,9 @@ class Scene:
     def _box(self, pos, half, rgba, yaw=0.0, temp=AMBIENT_C, cls=BACKGROUND) -> int:
         c = self.client
         vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=rgba, physicsClientId=c)
-        b = p.createMultiBody(0, -1, vis, basePosition=pos, baseOrientation=p.getQuaternionFromEuler([0, 0, yaw]),
-                              physicsClientId=c)
+        b = p.createMultiBody(
+            0, -1, vis, basePosition=pos, baseOrientation=p.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=c
+        )
         self.body_class[b], self.temperatures[b] = cls, temp
         self.spec.boxes.append((tuple(pos), tuple(half), yaw))
         return b
@@ -110,38 +111,60 @@ class Scene:
             poss.append(list(pos))
             orns.append(list(p.getQuaternionFromEuler(eul)))
             cols.append(list(rgba) + [1.0])
-        vis = p.createVisualShapeArray(shapeTypes=types, radii=radii, lengths=lengths, halfExtents=halves,
-                                       rgbaColors=cols, visualFramePositions=poss, visualFrameOrientations=orns,
-                                       physicsClientId=c)
-        b = p.createMultiBody(0, -1, vis, basePosition=[x, y, 0], baseOrientation=p.getQuaternionFromEuler([0, 0, yaw]),
-                              physicsClientId=c)
+        vis = p.createVisualShapeArray(
+            shapeTypes=types,
+            radii=radii,
+            lengths=lengths,
+            halfExtents=halves,
+            rgbaColors=cols,
+            visualFramePositions=poss,
+            visualFrameOrientations=orns,
+            physicsClientId=c,
+        )
+        b = p.createMultiBody(
+            0, -1, vis, basePosition=[x, y, 0], baseOrientation=p.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=c
+        )
         self.body_class[b], self.temperatures[b] = cls, temp
         self.spec.objects.append((cls, name, x, y))
         return b
 
     def _human(self, x, y, yaw, temp, cls) -> int:
         r = self.rng
-        cloth, trousers, skin = (CLOTHES[i] for i in r.integers(0, len(CLOTHES), 2)), None, SKIN[r.integers(0, len(SKIN))]
+        cloth, trousers, skin = (
+            (CLOTHES[i] for i in r.integers(0, len(CLOTHES), 2)),
+            None,
+            SKIN[r.integers(0, len(SKIN))],
+        )
         cloth, trousers = list(cloth)
         pose = ("standing", "sitting", "lying")[r.integers(0, 3)]
         if pose == "standing":
-            parts = [("cyl", (0.16, 0.7), (0, 0, 1.05), (0, 0, 0), cloth), ("sph", (0.11,), (0, 0, 1.55), (0, 0, 0), skin),
-                     ("box", (0.08, 0.14, 0.35), (0, 0, 0.35), (0, 0, 0), trousers)]
+            parts = [
+                ("cyl", (0.16, 0.7), (0, 0, 1.05), (0, 0, 0), cloth),
+                ("sph", (0.11,), (0, 0, 1.55), (0, 0, 0), skin),
+                ("box", (0.08, 0.14, 0.35), (0, 0, 0.35), (0, 0, 0), trousers),
+            ]
         elif pose == "sitting":
-            parts = [("cyl", (0.16, 0.6), (0, 0, 0.6), (0, 0, 0), cloth), ("sph", (0.11,), (0, 0, 1.05), (0, 0, 0), skin),
-                     ("box", (0.25, 0.14, 0.08), (0.2, 0, 0.25), (0, 0, 0), trousers)]
+            parts = [
+                ("cyl", (0.16, 0.6), (0, 0, 0.6), (0, 0, 0), cloth),
+                ("sph", (0.11,), (0, 0, 1.05), (0, 0, 0), skin),
+                ("box", (0.25, 0.14, 0.08), (0.2, 0, 0.25), (0, 0, 0), trousers),
+            ]
         else:
-            parts = [("cyl", (0.16, 0.7), (0, 0, 0.16), (0, math.pi / 2, 0), cloth),
-                     ("sph", (0.11,), (0.48, 0, 0.13), (0, 0, 0), skin),
-                     ("box", (0.35, 0.14, 0.08), (-0.7, 0, 0.08), (0, 0, 0), trousers)]
+            parts = [
+                ("cyl", (0.16, 0.7), (0, 0, 0.16), (0, math.pi / 2, 0), cloth),
+                ("sph", (0.11,), (0.48, 0, 0.13), (0, 0, 0), skin),
+                ("box", (0.35, 0.14, 0.08), (-0.7, 0, 0.08), (0, 0, 0), trousers),
+            ]
         return self._compound(parts, x, y, yaw, temp, cls, pose)
 
     def _decoy(self, x, y, yaw, temp) -> int:
         r = self.rng
         cloth = CLOTHES[r.integers(0, len(CLOTHES))]
         if r.random() < 0.5:  # a coat draped over rubble
-            parts = [("box", (0.3, 0.25, 0.05), (0, 0, 0.45), (0.2, 0, 0), cloth),
-                     ("box", (0.3, 0.05, 0.2), (0, 0.25, 0.25), (0, 0, 0), cloth)]
+            parts = [
+                ("box", (0.3, 0.25, 0.05), (0, 0, 0.45), (0.2, 0, 0), cloth),
+                ("box", (0.3, 0.05, 0.2), (0, 0.25, 0.25), (0, 0, 0), cloth),
+            ]
             name = "coat"
         else:  # a heated bag
             parts = [("box", (0.22, 0.15, 0.2), (0, 0, 0.2), (0, 0, 0), cloth)]
@@ -152,7 +175,7 @@ class Scene:
         r = self.rng
         for _ in range(100):
             x, y = r.uniform(xlo, xhi), r.choice([-1, 1]) * r.uniform(0.9, 2.6)
-            if all((x - a) ** 2 + (y - b) ** 2 > 0.8 ** 2 for a, b in taken):
+            if all((x - a) ** 2 + (y - b) ** 2 > 0.8**2 for a, b in taken):
                 taken.append((x, y))
                 return x, y
         taken.append((x, y))
@@ -161,8 +184,9 @@ class Scene:
     def _build(self) -> None:
         r, c = self.rng, self.client
         p.resetSimulation(physicsClientId=c)
-        floor_vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[15, 15, 0.001], rgbaColor=[0.55, 0.52, 0.48, 1],
-                                        physicsClientId=c)
+        floor_vis = p.createVisualShape(
+            p.GEOM_BOX, halfExtents=[15, 15, 0.001], rgbaColor=[0.55, 0.52, 0.48, 1], physicsClientId=c
+        )
         self.floor = p.createMultiBody(0, -1, floor_vis, basePosition=[0, 0, -0.001], physicsClientId=c)
         self.body_class[self.floor], self.temperatures[self.floor] = BACKGROUND, AMBIENT_C - 1.0
         length = (self.positions - 1) * PATH_STEP_M
@@ -200,11 +224,18 @@ class Scene:
                 x, y = r.uniform(xlo, xhi), r.choice([-1, 1]) * r.uniform(0.7, 2.8)
             half = [r.uniform(0.1, 0.35), r.uniform(0.1, 0.3), r.uniform(0.1, 0.35)]
             grey = r.uniform(0.35, 0.6)
-            self._box([x, y, half[2]], half, (grey, grey * 0.95, grey * 0.9, 1), yaw=r.uniform(0, math.pi),
-                      temp=AMBIENT_C + r.uniform(-2.0, 1.0))
+            self._box(
+                [x, y, half[2]],
+                half,
+                (grey, grey * 0.95, grey * 0.9, 1),
+                yaw=r.uniform(0, math.pi),
+                temp=AMBIENT_C + r.uniform(-2.0, 1.0),
+            )
 
     # --- rendering ---
-    def camera_pose(self, k: int, yaw: float, tilt: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def camera_pose(
+        self, k: int, yaw: float, tilt: float = 0.0
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(origin, forward, right, up) of a camera at path position k looking at (yaw, tilt)."""
         x, y = path_points(self.positions)[k]
         o = np.array([x, y, CAMERA_HEIGHT_M])
@@ -218,8 +249,15 @@ class Scene:
         the RGB-D frame) thermal (H, W) C from the wide camera at position k, heading ``yaw``."""
         o, f, _, up = self.camera_pose(k, yaw)
         view = p.computeViewMatrix(o.tolist(), (o + f).tolist(), up.tolist())
-        _, _, rgba, zbuf, seg = p.getCameraImage(RGBD.width, RGBD.height, view, self._proj,
-                                                 renderer=p.ER_TINY_RENDERER, shadow=0, physicsClientId=self.client)
+        _, _, rgba, zbuf, seg = p.getCameraImage(
+            RGBD.width,
+            RGBD.height,
+            view,
+            self._proj,
+            renderer=p.ER_TINY_RENDERER,
+            shadow=0,
+            physicsClientId=self.client,
+        )
         h, w = RGBD.height, RGBD.width
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)[:, :, :3]
         z = np.asarray(zbuf, dtype=np.float32).reshape(h, w)
@@ -242,8 +280,9 @@ class Scene:
         self.client = None  # type: ignore[assignment]
 
 
-def backproject(depth: np.ndarray, origin: np.ndarray, fwd: np.ndarray, right: np.ndarray, up: np.ndarray,
-                spec: CameraSpec = RGBD) -> np.ndarray:
+def backproject(
+    depth: np.ndarray, origin: np.ndarray, fwd: np.ndarray, right: np.ndarray, up: np.ndarray, spec: CameraSpec = RGBD
+) -> np.ndarray:
     """(H*W, 3) world points of a depth image (eye-space z, as RGBD renders it)."""
     h, w = depth.shape
     tx = math.tan(math.radians(spec.fov_deg) / 2)

@@ -39,10 +39,14 @@ class TinySeg(nn.Module):
     def __init__(self, in_ch: int, width: int = 16):
         super().__init__()
         self.net = nn.Sequential(
-            nn.Conv2d(in_ch, width, 3, padding=1), nn.ReLU(),
-            nn.Conv2d(width, width, 3, padding=2, dilation=2), nn.ReLU(),
-            nn.Conv2d(width, width, 3, padding=4, dilation=4), nn.ReLU(),
-            nn.Conv2d(width, 1, 1))
+            nn.Conv2d(in_ch, width, 3, padding=1),
+            nn.ReLU(),
+            nn.Conv2d(width, width, 3, padding=2, dilation=2),
+            nn.ReLU(),
+            nn.Conv2d(width, width, 3, padding=4, dilation=4),
+            nn.ReLU(),
+            nn.Conv2d(width, 1, 1),
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(x)[:, 0]
@@ -115,8 +119,10 @@ def train(scenes: int = 24, steps: int = 600, batch: int = 32, seed: int = 0) ->
             opt.step()
         with torch.no_grad():
             logits = net(xv[:, :ch])
-            report[name] = {"val_bce": float(nn.functional.binary_cross_entropy_with_logits(logits, yv)),
-                            "val_acc": float(((logits > 0).float() == yv).float().mean())}
+            report[name] = {
+                "val_bce": float(nn.functional.binary_cross_entropy_with_logits(logits, yv)),
+                "val_acc": float(((logits > 0).float() == yv).float().mean()),
+            }
         net.eval()
     log.info("victim segmentation models trained: %s", report)
     return models, report

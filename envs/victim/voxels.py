@@ -13,21 +13,29 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lookout.envs.victim.scene import (CAMERA_HEIGHT_M, RGBD, THERMAL_HFOV_DEG, THERMAL_TILT_DEG, THERMAL_VFOV_DEG, Scene,
-                               backproject, path_points)
+from lookout.envs.victim.scene import (
+    CAMERA_HEIGHT_M,
+    RGBD,
+    THERMAL_HFOV_DEG,
+    THERMAL_TILT_DEG,
+    THERMAL_VFOV_DEG,
+    Scene,
+    backproject,
+    path_points,
+)
 
-THERMAL_RAYS = (16, 8)     # (vertical, horizontal) rays cast per thermal viewpoint
-THERMAL_RANGE_M = 6.0      # farther than this the thermal camera resolves nothing useful
+THERMAL_RAYS = (16, 8)  # (vertical, horizontal) rays cast per thermal viewpoint
+THERMAL_RANGE_M = 6.0  # farther than this the thermal camera resolves nothing useful
 
 
 @dataclass(frozen=True)
 class Grid:
-    lo: np.ndarray      # (3,) min corner, m
-    shape: tuple        # (nx, ny, nz)
-    size: float         # voxel edge, m
+    lo: np.ndarray  # (3,) min corner, m
+    shape: tuple  # (nx, ny, nz)
+    size: float  # voxel edge, m
 
     @classmethod
-    def around_path(cls, positions: int, size: float) -> "Grid":
+    def around_path(cls, positions: int, size: float) -> Grid:
         length = (positions - 1) * 0.5
         lo = np.array([-2.5, -3.5, 0.0])
         hi = np.array([length + 2.5, 3.5, 2.0])
@@ -58,8 +66,16 @@ class VoxelMap:
         self.class_hits = np.zeros((n, num_classes), np.int32)
         self.first_seen = np.full(n, np.iinfo(np.int32).max, np.int32)
 
-    def add(self, pts: np.ndarray, valid: np.ndarray, position: int, temp: np.ndarray, p_theta: np.ndarray,
-            p_psi: np.ndarray, labels: np.ndarray) -> None:
+    def add(
+        self,
+        pts: np.ndarray,
+        valid: np.ndarray,
+        position: int,
+        temp: np.ndarray,
+        p_theta: np.ndarray,
+        p_psi: np.ndarray,
+        labels: np.ndarray,
+    ) -> None:
         idx = self.grid.index(pts)
         keep = valid & (idx >= 0)
         idx = idx[keep]
@@ -87,19 +103,20 @@ def thermal_rays(yaw: float, tilt: float = math.radians(THERMAL_TILT_DEG)) -> np
     return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1).reshape(-1, 3)
 
 
-def raycast_first_hits(grid: Grid, occupied: np.ndarray, origins: np.ndarray, dirs: np.ndarray,
-                       max_range: float = THERMAL_RANGE_M) -> np.ndarray:
+def raycast_first_hits(
+    grid: Grid, occupied: np.ndarray, origins: np.ndarray, dirs: np.ndarray, max_range: float = THERMAL_RANGE_M
+) -> np.ndarray:
     """First occupied voxel along each ray (vectorized march at half-voxel steps).
 
     origins (V, 3), dirs (V, R, 3) -> (V, R) flat voxel index, -1 where the ray hits nothing
     within ``max_range`` (or leaves the grid / goes below the floor first).
     """
     step = grid.size / 2
-    t = np.arange(1, int(max_range / step) + 1) * step                       # (S,)
-    pts = origins[:, None, None, :] + dirs[:, :, None, :] * t[None, None, :, None]   # (V, R, S, 3)
-    idx = grid.index(pts)                                                    # (V, R, S)
+    t = np.arange(1, int(max_range / step) + 1) * step  # (S,)
+    pts = origins[:, None, None, :] + dirs[:, :, None, :] * t[None, None, :, None]  # (V, R, S, 3)
+    idx = grid.index(pts)  # (V, R, S)
     occ = np.where(idx >= 0, occupied[np.maximum(idx, 0)], False)
-    occ &= pts[..., 2] >= grid.size                                          # the floor is not a target
+    occ &= pts[..., 2] >= grid.size  # the floor is not a target
     first = occ.argmax(axis=-1)
     hit = occ.any(axis=-1)
     return np.where(hit, np.take_along_axis(idx, first[..., None], -1)[..., 0], -1)
@@ -109,10 +126,10 @@ def thermal_visibility(grid: Grid, occupied: np.ndarray, positions: int, angles:
     """vis[k][i] = sorted unique voxels the thermal camera sees from position k, viewpoint i."""
     pts = path_points(positions)
     origins = np.array([[x, y, CAMERA_HEIGHT_M] for x, y in pts])
-    dirs = np.stack([thermal_rays(a) for a in angles])                       # (N, R, 3)
+    dirs = np.stack([thermal_rays(a) for a in angles])  # (N, R, 3)
     out = []
     for k in range(positions):
-        hits = raycast_first_hits(grid, occupied, np.repeat(origins[k:k + 1], len(angles), 0), dirs)
+        hits = raycast_first_hits(grid, occupied, np.repeat(origins[k : k + 1], len(angles), 0), dirs)
         out.append([np.unique(h[h >= 0]) for h in hits])
     return out
 

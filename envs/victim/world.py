@@ -32,21 +32,21 @@ class SceneMap:
     seed: int
     K: int
     N: int
-    angles: np.ndarray        # (N,) rad
-    reach: np.ndarray         # (N, N) bool motion constraint
-    dist: np.ndarray          # (N, N) angular distance, rad
-    vis: np.ndarray           # (K, N, M) bool: viewpoint (k, i) sees relevant voxel m
-    y: np.ndarray             # (M,) 1 = human
-    p_theta: np.ndarray       # (M,)
-    p_psi: np.ndarray         # (M,)
-    dh: np.ndarray            # (M,) cross-entropy drop (may be negative)
-    kl: np.ndarray            # (M,) self-supervised estimate
-    first_seen: np.ndarray    # (M,) first path position whose RGB-D frames saw the voxel
+    angles: np.ndarray  # (N,) rad
+    reach: np.ndarray  # (N, N) bool motion constraint
+    dist: np.ndarray  # (N, N) angular distance, rad
+    vis: np.ndarray  # (K, N, M) bool: viewpoint (k, i) sees relevant voxel m
+    y: np.ndarray  # (M,) 1 = human
+    p_theta: np.ndarray  # (M,)
+    p_psi: np.ndarray  # (M,)
+    dh: np.ndarray  # (M,) cross-entropy drop (may be negative)
+    kl: np.ndarray  # (M,) self-supervised estimate
+    first_seen: np.ndarray  # (M,) first path position whose RGB-D frames saw the voxel
     # every occupied (non-floor) voxel, for the final segmentation's average precision
     all_y: np.ndarray
     all_p_theta: np.ndarray
     all_p_psi: np.ndarray
-    relevant_in_all: np.ndarray   # (M,) index of each relevant voxel in the all_* arrays
+    relevant_in_all: np.ndarray  # (M,) index of each relevant voxel in the all_* arrays
 
     def gain(self, target: str = "dh", min_gain: float = 0.0) -> np.ndarray:
         """Per-voxel gain the planner and the reward use: the positive part of dH (a measurement
@@ -58,9 +58,17 @@ class SceneMap:
         return np.where(g >= max(min_gain, 1e-12), g, 0.0)
 
 
-def build_scene_map(seed: int, positions: int = 14, viewpoints: int = 13, span_deg: float = 180.0,
-                    max_step_deg: float = 30.0, voxel_m: float = 0.1, gain_mode: str = "ground_truth",
-                    models=None, noise_c: float = 0.2) -> SceneMap:
+def build_scene_map(
+    seed: int,
+    positions: int = 14,
+    viewpoints: int = 13,
+    span_deg: float = 180.0,
+    max_step_deg: float = 30.0,
+    voxel_m: float = 0.1,
+    gain_mode: str = "ground_truth",
+    models=None,
+    noise_c: float = 0.2,
+) -> SceneMap:
     """Render the scene of ``seed`` along its path and build its :class:`SceneMap`.
 
     gain_mode 'models' uses ``models`` (envs.victim.segmentation.SegModels) on the rendered frames;
@@ -79,9 +87,10 @@ def build_scene_map(seed: int, positions: int = 14, viewpoints: int = 13, span_d
             frames = rgbd_frames(scene, k, RGBD_YAWS_DEG, rng, noise_c)
             labels = [scene.labels(f[2]).reshape(-1) for f in frames]
             if gain_mode == "models":
-                pt, pp = models.predict(np.stack([f[0] for f in frames]), np.stack([f[1] for f in frames]),
-                                        np.stack([f[3] for f in frames]))
-            for j, (rgb, depth, seg, thermal, pts, valid) in enumerate(frames):
+                pt, pp = models.predict(
+                    np.stack([f[0] for f in frames]), np.stack([f[1] for f in frames]), np.stack([f[3] for f in frames])
+                )
+            for j, (_rgb, _depth, _seg, thermal, pts, valid) in enumerate(frames):
                 if gain_mode == "models":
                     p_t, p_p = pt[j].reshape(-1), pp[j].reshape(-1)
                 else:
@@ -104,13 +113,29 @@ def build_scene_map(seed: int, positions: int = 14, viewpoints: int = 13, span_d
     pt_all, pp_all = vmap.mean(vmap.p_theta_sum)[all_idx], vmap.mean(vmap.p_psi_sum)[all_idx]
     pos_in_all = np.searchsorted(all_idx, relevant)
     y, pt, pp = y_all[pos_in_all], pt_all[pos_in_all], pp_all[pos_in_all]
-    return SceneMap(seed=seed, K=positions, N=viewpoints, angles=angles, reach=reachable(angles, max_step_deg),
-                    dist=angular_distance(angles), vis=vis, y=y, p_theta=pt, p_psi=pp, dh=gain_dh(y, pt, pp),
-                    kl=gain_kl(pp, pt), first_seen=vmap.first_seen[relevant].astype(np.int64),
-                    all_y=y_all, all_p_theta=pt_all, all_p_psi=pp_all, relevant_in_all=pos_in_all)
+    return SceneMap(
+        seed=seed,
+        K=positions,
+        N=viewpoints,
+        angles=angles,
+        reach=reachable(angles, max_step_deg),
+        dist=angular_distance(angles),
+        vis=vis,
+        y=y,
+        p_theta=pt,
+        p_psi=pp,
+        dh=gain_dh(y, pt, pp),
+        kl=gain_kl(pp, pt),
+        first_seen=vmap.first_seen[relevant].astype(np.int64),
+        all_y=y_all,
+        all_p_theta=pt_all,
+        all_p_psi=pp_all,
+        relevant_in_all=pos_in_all,
+    )
 
 
 def scene_map_from_config(seed: int, vc, models=None) -> SceneMap:
     """build_scene_map with the settings of a VictimConfig (cfg.victim)."""
-    return build_scene_map(seed, vc.positions, vc.viewpoints, vc.span_deg, vc.max_step_deg, vc.voxel_m,
-                           vc.gain_mode, models)
+    return build_scene_map(
+        seed, vc.positions, vc.viewpoints, vc.span_deg, vc.max_step_deg, vc.voxel_m, vc.gain_mode, models
+    )

@@ -45,8 +45,12 @@ class Algorithm:
 
     # --- checkpoint (default: one acting network, its target copy and one optimizer) ---
     def state_dict(self) -> dict[str, Any]:
-        return {"policy": self.policy.state_dict(), "target": self.target.state_dict(),
-                "optim": self.optim.state_dict(), "updates": self.updates}
+        return {
+            "policy": self.policy.state_dict(),
+            "target": self.target.state_dict(),
+            "optim": self.optim.state_dict(),
+            "updates": self.updates,
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.policy.load_state_dict(state["policy"])

@@ -7,9 +7,9 @@ import copy
 
 import torch
 
+from lookout.config import Config
 from lookout.learner.losses.base import Algorithm, unpack, weighted_huber
 from lookout.networks import build_policy
-from lookout.config import Config
 
 
 def dqn_target(reward, discount, not_terminal, next_q_target, next_q_online=None):
@@ -41,7 +41,6 @@ class DoubleDQN(Algorithm):
         self.optimize(loss)
         td = (y - q.detach()).abs()
         return {"loss": float(loss.detach()), "q_mean": float(q.detach().mean())}, td
-
 
 
 class DQN(DoubleDQN):

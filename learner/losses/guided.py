@@ -24,14 +24,15 @@ import copy
 import torch
 from torch import nn
 
+from lookout.config import Config
 from lookout.learner.losses.base import Algorithm, unpack
 from lookout.learner.losses.trimmed import trimmed_target
 from lookout.networks import build_policy
-from lookout.config import Config
 
 
-def guided_loss(q_all: torch.Tensor, guide: torch.Tensor, has_guide: torch.Tensor, weight: torch.Tensor
-                ) -> tuple[torch.Tensor, torch.Tensor]:
+def guided_loss(
+    q_all: torch.Tensor, guide: torch.Tensor, has_guide: torch.Tensor, weight: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """(loss summed over the batch / B, per-row mean |Q - guide| over actions; 0 where no guide)."""
     per = nn.functional.smooth_l1_loss(q_all, guide, reduction="none").mean(dim=1)
     mask = has_guide.float()
@@ -73,22 +74,27 @@ class GuidedQ(Algorithm):
         metrics = {}
         if self.gc.trimmed_mix and bool(td_rows.any()):
             with torch.no_grad():
-                y = trimmed_target(reward, discount, not_terminal, self.policy(next_obs), self.target(next_obs),
-                                   self.candidates)
+                y = trimmed_target(
+                    reward, discount, not_terminal, self.policy(next_obs), self.target(next_obs), self.candidates
+                )
             q_sa = q_all.gather(1, action.unsqueeze(1)).squeeze(1)
             td = nn.functional.smooth_l1_loss(q_sa, y, reduction="none")
             loss = loss + (weight * td_rows.float() * td).sum() / B
             err = torch.where(td_rows, (y - q_sa.detach()).abs(), err)
             metrics["td_rows"] = float(td_rows.float().mean())
         self.optimize(loss)
-        metrics.update(loss=float(loss.detach()), q_mean=float(q_all.detach().mean()),
-                       guided_rows=float(has.float().mean()), gain_frozen=float(frozen))
+        metrics.update(
+            loss=float(loss.detach()),
+            q_mean=float(q_all.detach().mean()),
+            guided_rows=float(has.float().mean()),
+            gain_frozen=float(frozen),
+        )
         return metrics, err
 
 
-
-def pretrain_gain(net: nn.Module, obs: torch.Tensor, cell_gain: torch.Tensor, steps: int = 300, lr: float = 3e-3,
-                  seed: int = 0) -> float:
+def pretrain_gain(
+    net: nn.Module, obs: torch.Tensor, cell_gain: torch.Tensor, steps: int = 300, lr: float = 3e-3, seed: int = 0
+) -> float:
     """Supervised stage 1: fit ``net.gain(obs)`` (B, R, N) to per-cell gains (B, R, N) (dH or KL of
     the uncovered voxels each (position, viewpoint) sees, scaled like the state planes). Returns the
     final mean squared error."""

@@ -21,13 +21,21 @@ from typing import Any
 import numpy as np
 import torch
 
+from lookout.config import Config
 from lookout.learner.losses.base import Algorithm, unpack
 from lookout.networks import build_policy
-from lookout.config import Config
 
 
-def q_update(q: np.ndarray, s: np.ndarray, a: np.ndarray, r: np.ndarray, discount: np.ndarray,
-             not_terminal: np.ndarray, s2: np.ndarray, alpha: float) -> np.ndarray:
+def q_update(
+    q: np.ndarray,
+    s: np.ndarray,
+    a: np.ndarray,
+    r: np.ndarray,
+    discount: np.ndarray,
+    not_terminal: np.ndarray,
+    s2: np.ndarray,
+    alpha: float,
+) -> np.ndarray:
     """Apply the tabular rule to ``q`` (rows x actions, in place) sample by sample, in order;
     returns the TD errors (each before its own update, after the earlier samples')."""
     td = np.empty(len(s), dtype=np.float64)
@@ -66,12 +74,22 @@ class TabularQLearning(Algorithm):
         with torch.no_grad():
             s, s2 = self.policy.rows(obs).numpy(), self.policy.rows(next_obs).numpy()
             q = self.policy.q.data.numpy()  # shares memory with the parameter: updated in place
-            td = q_update(q, s, action.numpy(), reward.double().numpy(), discount.double().numpy(),
-                          not_terminal.double().numpy(), s2, alpha)
+            td = q_update(
+                q,
+                s,
+                action.numpy(),
+                reward.double().numpy(),
+                discount.double().numpy(),
+                not_terminal.double().numpy(),
+                s2,
+                alpha,
+            )
         self.updates += 1
         q_sa = q[s, action.numpy()]
-        return ({"loss": float(np.mean(td ** 2)), "q_mean": float(q_sa.mean())},
-                torch.from_numpy(np.abs(td).astype(np.float32)))
+        return (
+            {"loss": float(np.mean(td**2)), "q_mean": float(q_sa.mean())},
+            torch.from_numpy(np.abs(td).astype(np.float32)),
+        )
 
     def state_dict(self) -> dict[str, Any]:
         return {"policy": self.policy.state_dict(), "updates": self.updates}

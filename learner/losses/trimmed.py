@@ -26,9 +26,9 @@ from typing import Any
 
 import torch
 
+from lookout.config import Config
 from lookout.learner.losses.base import Algorithm, unpack, weighted_huber
 from lookout.networks import build_policy
-from lookout.config import Config
 
 
 def clipped_double_q_target(reward, discount, not_terminal, next_qp, next_qu):
@@ -96,15 +96,22 @@ class TrimmedQ(Algorithm):
         if self.use_target and self.updates % self.cfg.learner.target_update_interval == 0:
             self.target.load_state_dict(self.policy.state_dict())
         td = (y - q.detach()).abs()
-        metrics = {"loss": float(loss.detach()), "q_mean": float(q.detach().mean()), "target_mean": float(y.mean()),
-                   "updated_net": float(p)}
+        metrics = {
+            "loss": float(loss.detach()),
+            "q_mean": float(q.detach().mean()),
+            "target_mean": float(y.mean()),
+            "updated_net": float(p),
+        }
         return metrics, td
 
     def state_dict(self) -> dict[str, Any]:
-        return {"policy": self.policy.state_dict(),
-                "target": None if self.target is None else self.target.state_dict(),
-                "optims": [o.state_dict() for o in self.optims], "updates": self.updates,
-                "rng": self.gen.get_state()}
+        return {
+            "policy": self.policy.state_dict(),
+            "target": None if self.target is None else self.target.state_dict(),
+            "optims": [o.state_dict() for o in self.optims],
+            "updates": self.updates,
+            "rng": self.gen.get_state(),
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.policy.load_state_dict(state["policy"])

@@ -10,19 +10,44 @@ from __future__ import annotations
 
 #: lookout bench <name> -> (entry point, help)
 BENCHES: dict[str, tuple[str, str]] = {
-    "env": ("lookout.experiments.bench_env:main", "steps/s of each robot task at the default resolution, single process"),
-    "bridge": ("lookout.experiments.bench_bridge:main", "bridge command-to-frame latency, watchdog stop time, frames lost at 1 kHz (virtual CAN)"),
-    "bias": ("lookout.experiments.bench_bias:main", "tabular Q / double / clipped double / trimmed Q bias on the noisy grid world"),
-    "pilot": ("lookout.experiments.bench_pilot:main", "exported policy: frames -> Q-values latency, TorchScript and ONNX Runtime (--bundle B)"),
-    "qbias": ("lookout.experiments.bench_qbias:main", "deep Q(s0) vs Monte-Carlo return of DQN / DDQN / CDQ / trimmed, real processes"),
-    "throughput": ("lookout.experiments.bench_throughput:main", "env steps/s: machine limits, lookout over Zenoh, TorchRL's async collector"),
+    "env": (
+        "lookout.experiments.bench_env:main",
+        "steps/s of each robot task at the default resolution, single process",
+    ),
+    "bridge": (
+        "lookout.experiments.bench_bridge:main",
+        "bridge command-to-frame latency, watchdog stop time, frames lost at 1 kHz (virtual CAN)",
+    ),
+    "bias": (
+        "lookout.experiments.bench_bias:main",
+        "tabular Q / double / clipped double / trimmed Q bias on the noisy grid world",
+    ),
+    "pilot": (
+        "lookout.experiments.bench_pilot:main",
+        "exported policy: frames -> Q-values latency, TorchScript and ONNX Runtime (--bundle B)",
+    ),
+    "qbias": (
+        "lookout.experiments.bench_qbias:main",
+        "deep Q(s0) vs Monte-Carlo return of DQN / DDQN / CDQ / trimmed, real processes",
+    ),
+    "throughput": (
+        "lookout.experiments.bench_throughput:main",
+        "env steps/s: machine limits, lookout over Zenoh, TorchRL's async collector",
+    ),
 }
 
 #: lookout eval <name> -> (entry point, help)
 EVALS: dict[str, tuple[str, str]] = {
-    "policy": ("lookout.experiments.eval_policy:main", "greedy return of a checkpoint vs a uniformly random policy on held-out seeds"),
-    "vision-nav": ("lookout.experiments.eval_vision_nav:main",
-                   "Choi, Lee and Won 2011: edge features, feature selection, recognizer, tabular Q (real processes), unseen layouts"),
-    "victim-search": ("lookout.experiments.eval_victim_search:main",
-                      "Petricek et al.: rs_dH and AP of greedy / Q / GQ / optimal-incomplete / A* / optimal on held-out scenes"),
+    "policy": (
+        "lookout.experiments.eval_policy:main",
+        "greedy return of a checkpoint vs a uniformly random policy on held-out seeds",
+    ),
+    "vision-nav": (
+        "lookout.experiments.eval_vision_nav:main",
+        "Choi, Lee and Won 2011: edge features, feature selection, recognizer, tabular Q (real processes), unseen layouts",
+    ),
+    "victim-search": (
+        "lookout.experiments.eval_victim_search:main",
+        "Petricek et al.: rs_dH and AP of greedy / Q / GQ / optimal-incomplete / A* / optimal on held-out scenes",
+    ),
 }

@@ -24,9 +24,9 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -90,8 +90,17 @@ class NoisyGrid:
             v = new
 
 
-def run_method(env: NoisyGrid, method: str, runs: int, steps: int, seed: int, candidates: int = 2,
-               gamma: float = 0.95, lr_exp: float = 0.8, tail: int = 1000) -> dict[str, float]:
+def run_method(
+    env: NoisyGrid,
+    method: str,
+    runs: int,
+    steps: int,
+    seed: int,
+    candidates: int = 2,
+    gamma: float = 0.95,
+    lr_exp: float = 0.8,
+    tail: int = 1000,
+) -> dict[str, float]:
     """Train ``runs`` independent learners for ``steps`` steps; reward and bias as in the module doc."""
     rng = np.random.default_rng(seed)
     agent = TabularLearner(method, runs, env.states, env.actions, gamma, lr_exp, candidates)
@@ -121,7 +130,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--json", help="write the results here")
     ap.add_argument("--runs", type=int, default=1000, help="independent runs per method")
     ap.add_argument("--steps", type=int, default=10_000, help="environment steps per run")
-    ap.add_argument("--seed", type=int, default=0, help="base seed of every method's random draws (what --seed means everywhere: the base seed)")
+    ap.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="base seed of every method's random draws (what --seed means everywhere: the base seed)",
+    )
     ap.add_argument("--candidates", type=int, default=2, help="C of the trimmed method in the method table")
     ap.add_argument("--action-copies", type=int, default=1, help="repeat each of the 4 moves K times (|A| = 4K)")
     args = ap.parse_args(None if argv is None else list(argv))
@@ -141,19 +155,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     sweep = {str(c): run_method(env, "trimmed", candidates=c, **common) for c in range(1, env.actions + 1)}
     elapsed = time.perf_counter() - t0
 
-    print(f"noisy {env.rows}x{env.cols} grid, |A| = {env.actions}, V*(start) = {v_star:.4f}, "
-          f"{args.runs} runs x {args.steps} steps, seed {args.seed} ({elapsed:.0f} s)")
+    print(
+        f"noisy {env.rows}x{env.cols} grid, |A| = {env.actions}, V*(start) = {v_star:.4f}, "
+        f"{args.runs} runs x {args.steps} steps, seed {args.seed} ({elapsed:.0f} s)"
+    )
     print(f"{'method':>22s} {'reward/step':>12s} {'+-se':>7s} {'bias':>9s} {'+-se':>7s}")
     for name, res in methods.items():
         label = f"trimmed (C={args.candidates})" if name == "trimmed" else name
         print(f"{label:>22s} {res['reward']:12.4f} {res['reward_se']:7.4f} {res['bias']:9.4f} {res['bias_se']:7.4f}")
     for c, res in sweep.items():
-        print(f"{'trimmed C=' + c:>22s} {res['reward']:12.4f} {res['reward_se']:7.4f} {res['bias']:9.4f} {res['bias_se']:7.4f}")
+        print(
+            f"{'trimmed C=' + c:>22s} {res['reward']:12.4f} {res['reward_se']:7.4f} {res['bias']:9.4f} {res['bias_se']:7.4f}"
+        )
 
     if args.json:
-        out = {"methods": methods, "sweep_c": sweep, "runs": args.runs, "steps": args.steps,
-               "seed": args.seed, "actions": env.actions, "candidates": args.candidates,
-               "v_star_start": v_star, "gamma": gamma, "elapsed_s": elapsed}
+        out = {
+            "methods": methods,
+            "sweep_c": sweep,
+            "runs": args.runs,
+            "steps": args.steps,
+            "seed": args.seed,
+            "actions": env.actions,
+            "candidates": args.candidates,
+            "v_star_start": v_star,
+            "gamma": gamma,
+            "elapsed_s": elapsed,
+        }
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(out, indent=2))
     return 0

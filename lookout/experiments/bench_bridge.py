@@ -14,7 +14,7 @@ import json
 import math
 import tempfile
 import time
-from typing import Sequence
+from collections.abc import Sequence
 
 from lookout.bridge.testing import Rig
 from lookout.procs import Group, start_router
@@ -101,12 +101,16 @@ def main(argv: Sequence[str]) -> int:
         fig = {
             "latency_ms_p50": round(_percentile(lat, 50), 3) if lat else None,
             "latency_ms_p99": round(_percentile(lat, 99), 3) if lat else None,
-            "latency_commands": n, "latency_matched": len(lat),
+            "latency_commands": n,
+            "latency_matched": len(lat),
             "watchdog_timeout_ms": round(r.watchdog_timeout_s * 1e3, 3),
             "watchdog_stop_ms": round(watchdog_stop_ms, 3),
             "control_period_ms": rig.cfg.bridge.control_period_s * 1e3,
-            "commands_1khz": n2, "achieved_rate_hz": round(achieved, 1), "duration_s": args.duration,
-            "frames_sent": frames_sent, "frames_lost": lost,
+            "commands_1khz": n2,
+            "achieved_rate_hz": round(achieved, 1),
+            "duration_s": args.duration,
+            "frames_sent": frames_sent,
+            "frames_lost": lost,
             "commands_rejected": rig.bridge.counters.commands.rejected,
         }
     finally:

@@ -6,7 +6,7 @@ Random actions; resets (a full world rebuild) are included in the timing, as an 
 from __future__ import annotations
 
 import time
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -16,8 +16,12 @@ from lookout.flags import parse_config
 def _args(p) -> None:
     p.add_argument("--steps", type=int, default=300, help="env steps per task")
     p.add_argument("--tasks", default="line_tracking,obstacle_avoidance", help="comma-separated task names")
-    p.add_argument("--expert-episodes", type=int, default=0,
-                   help="also run the scripted experts on this many seeds per layout and print their completion rates")
+    p.add_argument(
+        "--expert-episodes",
+        type=int,
+        default=0,
+        help="also run the scripted experts on this many seeds per layout and print their completion rates",
+    )
 
 
 def bench_task(cfg, task: str, steps: int, seed: int = 0) -> tuple[float, int]:
@@ -45,8 +49,10 @@ def main(argv: Sequence[str]) -> int:
     import torch
 
     torch.set_num_threads(1)  # as in every actor (victim_search runs its segmentation CNNs per scene)
-    print(f"resolution {cfg.env.width}x{cfg.env.height}, control period {cfg.nav.control_period_s} s, "
-          f"physics {cfg.env.physics_hz:.0f} Hz, {args.steps} random steps per task, resets included")
+    print(
+        f"resolution {cfg.env.width}x{cfg.env.height}, control period {cfg.nav.control_period_s} s, "
+        f"physics {cfg.env.physics_hz:.0f} Hz, {args.steps} random steps per task, resets included"
+    )
     for task in [t.strip() for t in args.tasks.split(",") if t.strip()]:
         sps, eps = bench_task(cfg, task, args.steps, cfg.run.seed)
         print(f"  {task:20s} {sps:8.1f} steps/s  ({eps} episodes)")

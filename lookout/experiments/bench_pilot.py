@@ -7,8 +7,8 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -38,9 +38,11 @@ def main(argv: Sequence[str]) -> int:
     manifest, model = load_policy(a.bundle)
     ob = manifest["observation"]
     rng = np.random.default_rng(0)
-    frames = {"rgb": rng.integers(0, 256, (ob["height"], ob["width"], 3), dtype=np.uint8),
-              "depth": rng.uniform(0, 6, (ob["height"], ob["width"], 1)).astype(np.float32),
-              "thermal": rng.uniform(0, 60, (ob["height"], ob["width"], 1)).astype(np.float32)}
+    frames = {
+        "rgb": rng.integers(0, 256, (ob["height"], ob["width"], 3), dtype=np.uint8),
+        "depth": rng.uniform(0, 6, (ob["height"], ob["width"], 1)).astype(np.float32),
+        "thermal": rng.uniform(0, 60, (ob["height"], ob["width"], 1)).astype(np.float32),
+    }
     t = {k: torch.from_numpy(v) for k, v in frames.items()}
     result: dict[str, object] = {"observation": ob["shape"], "calls": a.calls}
     with torch.no_grad():

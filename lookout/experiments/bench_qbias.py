@@ -13,8 +13,8 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 ALGORITHMS = ("dqn", "double_dqn", "clipped_double_q", "trimmed")
 
@@ -24,8 +24,7 @@ def train(run_dir: Path, algorithm: str, flags: Sequence[str]) -> float:
 
     # port 0: the router takes a port the kernel gives it (lookout.procs)
     # the config flags given to the bench, forwarded: the child's own shortcuts come after them and win
-    cmd = lookout_argv("train", *flags, "--run-dir", str(run_dir),
-                       "--algorithm", algorithm, "--router", ANY_ENDPOINT)
+    cmd = lookout_argv("train", *flags, "--run-dir", str(run_dir), "--algorithm", algorithm, "--router", ANY_ENDPOINT)
     t0 = time.monotonic()
     with Child(f"train-{algorithm}", cmd, run_dir.parent / f"train-{algorithm}.log") as proc:
         rc = proc.wait(timeout=3600)
@@ -51,13 +50,25 @@ def measure(run_dir: Path, episodes: int, horizon: int) -> dict:
     cfg, policy, version = load_policy(run_dir)
     env = make_env(cfg)
     try:
-        res = estimate_q_bias(policy, env, episodes=episodes, gamma=cfg.learner.gamma, horizon=horizon,
-                              ignore_truncation=True, seed=EVAL_SEED)
+        res = estimate_q_bias(
+            policy,
+            env,
+            episodes=episodes,
+            gamma=cfg.learner.gamma,
+            horizon=horizon,
+            ignore_truncation=True,
+            seed=EVAL_SEED,
+        )
     finally:
         env.close()
     summary = json.loads((run_dir / "summary.json").read_text())
-    res.update(updates=summary["updates"], env_steps=summary["env_steps"], policy_version=version,
-               final_return_mean=summary["final_return_mean"], curve=curve(run_dir))
+    res.update(
+        updates=summary["updates"],
+        env_steps=summary["env_steps"],
+        policy_version=version,
+        final_return_mean=summary["final_return_mean"],
+        curve=curve(run_dir),
+    )
     return res
 
 
@@ -92,8 +103,10 @@ def plot(result: dict, path: Path) -> bool:
 def main(argv: Sequence[str]) -> int:
     from lookout.flags import add_config_args, config_from_args, forward_argv
 
-    p = argparse.ArgumentParser(prog="lookout bench qbias",
-                                description="The config flags (--task, --env-steps, --set, ...) go to every training run.")
+    p = argparse.ArgumentParser(
+        prog="lookout bench qbias",
+        description="The config flags (--task, --env-steps, --set, ...) go to every training run.",
+    )
     p.add_argument("--episodes", type=int, default=20, help="held-out start states for Q vs MC return")
     p.add_argument("--horizon", type=int, default=100, help="MC rollout steps (past truncation; gamma^h ~ 0)")
     p.add_argument("--algorithms", default=",".join(ALGORITHMS))
@@ -106,15 +119,24 @@ def main(argv: Sequence[str]) -> int:
     cfg = config_from_args(args)  # a bad override fails here, not in the first training run
     flags = forward_argv(args)
     out = Path(args.out_dir) / time.strftime("%Y%m%d-%H%M%S")
-    result: dict = {"task": cfg.env.task, "env_steps": cfg.run.env_steps, "actors": cfg.actor.num_actors, "seed": cfg.run.seed,
-                    "episodes": args.episodes, "methods": {}}
+    result: dict = {
+        "task": cfg.env.task,
+        "env_steps": cfg.run.env_steps,
+        "actors": cfg.actor.num_actors,
+        "seed": cfg.run.seed,
+        "episodes": args.episodes,
+        "methods": {},
+    }
     for algo in args.algorithms.split(","):
         run_dir = out / algo
         wall = train(run_dir, algo, flags)
         result["methods"][algo] = measure(run_dir, args.episodes, args.horizon) | {"wall_s": round(wall, 1)}
         m = result["methods"][algo]
-        print(f"{algo:18s} Q(s0) {m['q_start']:8.3f}  MC {m['mc_return']:8.3f}  bias {m['bias']:+8.3f} "
-              f"+- {m['bias_se']:.3f}  updates {m['updates']:6d}  return {m['final_return_mean']}", flush=True)
+        print(
+            f"{algo:18s} Q(s0) {m['q_start']:8.3f}  MC {m['mc_return']:8.3f}  bias {m['bias']:+8.3f} "
+            f"+- {m['bias_se']:.3f}  updates {m['updates']:6d}  return {m['final_return_mean']}",
+            flush=True,
+        )
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
     if args.png and not plot(result, Path(args.png)):

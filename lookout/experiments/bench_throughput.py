@@ -32,8 +32,9 @@ import statistics
 import tempfile
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -41,6 +42,7 @@ MODES = ("limit_env", "limit_policy", "lookout", "torchrl")
 
 
 # --- resource sampling ---
+
 
 class Resources:
     """Samples CPU time and RSS of a process tree (the root and all its descendants)."""
@@ -79,7 +81,7 @@ class Resources:
         while not self._stop.wait(0.25):
             self._sample()
 
-    def start(self) -> "Resources":
+    def start(self) -> Resources:
         self._sample()
         self._t0 = time.monotonic()
         self._thread.start()
@@ -96,12 +98,13 @@ class Resources:
 
 # --- limit modes: N processes, no transport ---
 
+
 def _limit_worker(cfg_dict: dict, worker: int, use_policy: bool, counter, stop) -> None:
     import torch
 
+    from lookout.config import from_dict
     from lookout.envs.registry import make_env
     from lookout.networks import build_policy
-    from lookout.config import from_dict
 
     torch.set_num_threads(1)
     cfg = from_dict(cfg_dict)
@@ -127,8 +130,10 @@ def run_limit(cfg, n: int, use_policy: bool, warmup: float, seconds: float) -> d
     ctx = mp.get_context("spawn")
     stop = ctx.Event()
     counters = [ctx.Value("q", 0) for _ in range(n)]
-    procs = [ctx.Process(target=_limit_worker, args=(cfg.to_dict(), k, use_policy, counters[k], stop), daemon=True)
-             for k in range(n)]
+    procs = [
+        ctx.Process(target=_limit_worker, args=(cfg.to_dict(), k, use_policy, counters[k], stop), daemon=True)
+        for k in range(n)
+    ]
     for p in procs:
         p.start()
     try:
@@ -158,6 +163,7 @@ def _wait_for(pred, timeout: float, what: str) -> None:
 
 # --- lookout: the real processes ---
 
+
 def run_lookout(cfg, n: int, warmup: float, seconds: float, overrides: list[str]) -> dict[str, Any]:
     from lookout import codec, keys
     from lookout.messages import LearnerStats
@@ -165,11 +171,30 @@ def run_lookout(cfg, n: int, warmup: float, seconds: float, overrides: list[str]
     from lookout.transport import Latest, ZenohBus
 
     run_dir = Path(tempfile.mkdtemp(prefix="lookout-bench-"))
-    cmd = lookout_argv("train", "--run-dir", str(run_dir / "run"), "--router", ANY_ENDPOINT,
-           "--actors", str(n), "--env-steps", "0", "--run-name", "bench", "--task", cfg.env.task,
-           "--algorithm", cfg.learner.algorithm,
-           "--set", "run.stats_interval_s=0.5", "--set", "run.rerun=false",
-           "--set", "learner.checkpoint_interval_s=100000", *sum((["--set", o] for o in overrides), []))
+    cmd = lookout_argv(
+        "train",
+        "--run-dir",
+        str(run_dir / "run"),
+        "--router",
+        ANY_ENDPOINT,
+        "--actors",
+        str(n),
+        "--env-steps",
+        "0",
+        "--run-name",
+        "bench",
+        "--task",
+        cfg.env.task,
+        "--algorithm",
+        cfg.learner.algorithm,
+        "--set",
+        "run.stats_interval_s=0.5",
+        "--set",
+        "run.rerun=false",
+        "--set",
+        "learner.checkpoint_interval_s=100000",
+        *sum((["--set", o] for o in overrides), []),
+    )
     train = Child("train", cmd, run_dir / "train.log").start()
     bus = None
     try:
@@ -183,8 +208,11 @@ def run_lookout(cfg, n: int, warmup: float, seconds: float, overrides: list[str]
             return None if item is None else codec.decode(item[1], LearnerStats, max_bytes=1 << 24)
 
         first: list[LearnerStats] = []
-        _wait_for(lambda: (s := stats()) is not None and s.env_steps > 0 and not first.append(s), 180,
-                  "lookout actors to report")
+        _wait_for(
+            lambda: (s := stats()) is not None and s.env_steps > 0 and not first.append(s),
+            180,
+            "lookout actors to report",
+        )
         time.sleep(warmup)
         res = Resources(train.pid).start()
         _wait_for(lambda: (s := stats()) is not None and not first.append(s), 10, "learner stats")
@@ -195,11 +223,14 @@ def run_lookout(cfg, n: int, warmup: float, seconds: float, overrides: list[str]
         z, t1 = b[-1], time.monotonic()
         usage = res.stop()
         accepted = z.transitions_accepted - a.transitions_accepted
-        out = {"env_steps_per_s": (z.env_steps - a.env_steps) / (t1 - t0),
-               "updates_per_s": (z.updates - a.updates) / (t1 - t0),
-               "latency_ms_p50": z.latency_ms_p50, "latency_ms_p99": z.latency_ms_p99,
-               "bytes_per_transition": (z.bytes_received - a.bytes_received) / max(accepted, 1),
-               "samples_per_insert": (z.updates - a.updates) * cfg.learner.batch_size / max(accepted, 1)} | usage
+        out = {
+            "env_steps_per_s": (z.env_steps - a.env_steps) / (t1 - t0),
+            "updates_per_s": (z.updates - a.updates) / (t1 - t0),
+            "latency_ms_p50": z.latency_ms_p50,
+            "latency_ms_p99": z.latency_ms_p99,
+            "bytes_per_transition": (z.bytes_received - a.bytes_received) / max(accepted, 1),
+            "samples_per_insert": (z.updates - a.updates) * cfg.learner.batch_size / max(accepted, 1),
+        } | usage
     finally:
         if bus is not None:
             bus.close()
@@ -212,6 +243,7 @@ def run_lookout(cfg, n: int, warmup: float, seconds: float, overrides: list[str]
 
 
 # --- torchrl: MultiAsyncCollector feeding the same replay and loss ---
+
 
 def _torchrl_env(cfg_dict: dict):
     from torchrl.envs import GymWrapper, SerialEnv, TransformedEnv
@@ -295,8 +327,9 @@ def run_torchrl(cfg, n: int, warmup: float, seconds: float) -> dict[str, Any]:
     replay = Replay(cfg.learner, frame_capacity_factor=2.05)
     lc = cfg.learner
     make = functools.partial(_torchrl_env, cfg.to_dict())
-    collector = MultiAsyncCollector(create_env_fn=[make] * n, policy=policy, total_frames=-1,
-                                    frames_per_batch=cfg.actor.publish_batch)
+    collector = MultiAsyncCollector(
+        create_env_fn=[make] * n, policy=policy, total_frames=-1, frames_per_batch=cfg.actor.publish_batch
+    )
     inserted = samples = updates = steps = 0
     latencies: list[float] = []
     t_start = time.monotonic()
@@ -308,15 +341,24 @@ def run_torchrl(cfg, n: int, warmup: float, seconds: float) -> dict[str, Any]:
             flat = td.reshape(-1)
             latencies.extend((now - flat["next", "stamp"]).tolist())
             b = flat.numel()
-            replay.insert_pairs(flat["observation"], flat["next", "observation"], {
-                "action": flat["action"], ("next", "reward"): flat["next", "reward"].view(-1),
-                ("next", "done"): flat["next", "done"].view(-1),
-                ("next", "terminated"): flat["next", "terminated"].view(-1),
-                "discount": torch.full((b,), lc.gamma), "td_error": torch.ones(b)})
+            replay.insert_pairs(
+                flat["observation"],
+                flat["next", "observation"],
+                {
+                    "action": flat["action"],
+                    ("next", "reward"): flat["next", "reward"].view(-1),
+                    ("next", "done"): flat["next", "done"].view(-1),
+                    ("next", "terminated"): flat["next", "terminated"].view(-1),
+                    "discount": torch.full((b,), lc.gamma),
+                    "td_error": torch.ones(b),
+                },
+            )
             inserted += b
             steps += b
-            while len(replay) >= max(lc.learning_starts, lc.batch_size) and \
-                    samples + lc.batch_size <= lc.samples_per_insert * inserted:
+            while (
+                len(replay) >= max(lc.learning_starts, lc.batch_size)
+                and samples + lc.batch_size <= lc.samples_per_insert * inserted
+            ):
                 sample = replay.sample()
                 _, td_error = algo.update(sample)
                 replay.update_priority(sample, td_error)
@@ -331,13 +373,18 @@ def run_torchrl(cfg, n: int, warmup: float, seconds: float) -> dict[str, Any]:
                 window = {"t": time.monotonic(), "steps": steps, "updates": updates, "lat": len(latencies)}
             elif window and time.monotonic() - window["t"] >= seconds:
                 dt = time.monotonic() - window["t"]
-                lat = np.asarray(latencies[window["lat"]:]) * 1e3
-                return {"env_steps_per_s": (steps - window["steps"]) / dt,
-                        "updates_per_s": (updates - window["updates"]) / dt,
-                        "latency_ms_p50": float(np.percentile(lat, 50)), "latency_ms_p99": float(np.percentile(lat, 99)),
-                        "bytes_per_transition": None, "transitions_lost": 0,
-                        "samples_per_insert": (updates - window["updates"]) * lc.batch_size
-                        / max(steps - window["steps"], 1)} | res.stop()
+                lat = np.asarray(latencies[window["lat"] :]) * 1e3
+                return {
+                    "env_steps_per_s": (steps - window["steps"]) / dt,
+                    "updates_per_s": (updates - window["updates"]) / dt,
+                    "latency_ms_p50": float(np.percentile(lat, 50)),
+                    "latency_ms_p99": float(np.percentile(lat, 99)),
+                    "bytes_per_transition": None,
+                    "transitions_lost": 0,
+                    "samples_per_insert": (updates - window["updates"])
+                    * lc.batch_size
+                    / max(steps - window["steps"], 1),
+                } | res.stop()
     finally:
         collector.shutdown()
     raise RuntimeError("collector ended early")
@@ -353,12 +400,25 @@ def replay_bytes_per_transition(cfg) -> dict[str, float]:
     obs_shape, _ = env_spec(cfg)
     r = Replay(cfg.learner)
     b = 8
-    r.insert(TransitionBatch(
-        actor_id=0, incarnation=0, seq=0, policy_version=0, sent_at=0.0,
-        frames=np.zeros((b + 1, *obs_shape), np.uint8), frame_ids=np.arange(b + 1), obs_id=np.arange(b),
-        action=np.zeros(b, np.int64), next_obs_id=np.arange(1, b + 1), reward=np.zeros(b, np.float32),
-        done=np.zeros(b, bool), terminated=np.zeros(b, bool), discount=np.ones(b, np.float32),
-        priority=np.ones(b, np.float32)))
+    r.insert(
+        TransitionBatch(
+            actor_id=0,
+            incarnation=0,
+            seq=0,
+            policy_version=0,
+            sent_at=0.0,
+            frames=np.zeros((b + 1, *obs_shape), np.uint8),
+            frame_ids=np.arange(b + 1),
+            obs_id=np.arange(b),
+            action=np.zeros(b, np.int64),
+            next_obs_id=np.arange(1, b + 1),
+            reward=np.zeros(b, np.float32),
+            done=np.zeros(b, bool),
+            terminated=np.zeros(b, bool),
+            discount=np.ones(b, np.float32),
+            priority=np.ones(b, np.float32),
+        )
+    )
     per = r.storage_bytes() / cfg.learner.replay_capacity
     obs_bytes = int(np.prod(obs_shape))
     return {"replay_bytes_per_transition": per, "obs_bytes": obs_bytes, "replay_ratio_to_one_obs": per / obs_bytes}
@@ -397,20 +457,34 @@ def main(argv: Sequence[str]) -> int:
             else:
                 raise SystemExit(f"unknown mode {m!r}")
             rounds[m].append(out)
-            print(f"round {r} {m:13s} env {out['env_steps_per_s']:8.1f}/s  updates {out['updates_per_s']:6.1f}/s  "
-                  f"cpu {out['cpu_percent']:5.0f}%  rss {out['peak_rss_mb']:7.0f} MB", flush=True)
+            print(
+                f"round {r} {m:13s} env {out['env_steps_per_s']:8.1f}/s  updates {out['updates_per_s']:6.1f}/s  "
+                f"cpu {out['cpu_percent']:5.0f}%  rss {out['peak_rss_mb']:7.0f} MB",
+                flush=True,
+            )
 
     def med(m: str, k: str):
         vals = [x[k] for x in rounds[m] if x.get(k) is not None]
         return statistics.median(vals) if vals else None
 
-    fields = ("env_steps_per_s", "updates_per_s", "samples_per_insert", "latency_ms_p50", "latency_ms_p99",
-              "bytes_per_transition", "cpu_percent", "peak_rss_mb")
+    fields = (
+        "env_steps_per_s",
+        "updates_per_s",
+        "samples_per_insert",
+        "latency_ms_p50",
+        "latency_ms_p99",
+        "bytes_per_transition",
+        "cpu_percent",
+        "peak_rss_mb",
+    )
     result: dict[str, Any] = {f: {m: med(m, f) for m in modes} for f in fields}
     eps = result["env_steps_per_s"]
-    result["ratio_lookout_torchrl"] = eps["lookout"] / eps["torchrl"] if eps.get("lookout") and eps.get("torchrl") else None
-    result["ratio_lookout_limit_policy"] = (eps["lookout"] / eps["limit_policy"]
-                                            if eps.get("lookout") and eps.get("limit_policy") else None)
+    result["ratio_lookout_torchrl"] = (
+        eps["lookout"] / eps["torchrl"] if eps.get("lookout") and eps.get("torchrl") else None
+    )
+    result["ratio_lookout_limit_policy"] = (
+        eps["lookout"] / eps["limit_policy"] if eps.get("lookout") and eps.get("limit_policy") else None
+    )
     result["transitions_lost"] = sum(x.get("transitions_lost", 0) for m in modes for x in rounds[m])
     result |= replay_bytes_per_transition(cfg)
     result["workers"], result["envs_per_worker"], result["task"] = args.workers, cfg.actor.envs_per_actor, cfg.env.task
@@ -419,21 +493,31 @@ def main(argv: Sequence[str]) -> int:
     for k in [int(x) for x in args.scaling.split(",") if x]:
         out = run_lookout(cfg, k, args.warmup, args.seconds, args.set)
         result["scaling"][str(k)] = out
-        print(f"scaling lookout x{k}: env {out['env_steps_per_s']:8.1f}/s  updates {out['updates_per_s']:6.1f}/s  "
-              f"lost {out['transitions_lost']}", flush=True)
+        print(
+            f"scaling lookout x{k}: env {out['env_steps_per_s']:8.1f}/s  updates {out['updates_per_s']:6.1f}/s  "
+            f"lost {out['transitions_lost']}",
+            flush=True,
+        )
         result["transitions_lost"] += out["transitions_lost"]
 
     print("\nmode           env steps/s  updates/s  samples/insert  lat p50/p99 ms   B/transition  cpu %  peak RSS MB")
     for m in modes:
-        lat = ("-" if result["latency_ms_p50"][m] is None
-               else f"{result['latency_ms_p50'][m]:.1f}/{result['latency_ms_p99'][m]:.1f}")
+        lat = (
+            "-"
+            if result["latency_ms_p50"][m] is None
+            else f"{result['latency_ms_p50'][m]:.1f}/{result['latency_ms_p99'][m]:.1f}"
+        )
         bpt = "-" if result["bytes_per_transition"][m] is None else f"{result['bytes_per_transition'][m]:.0f}"
         spi = "-" if result["samples_per_insert"][m] is None else f"{result['samples_per_insert'][m]:.2f}"
-        print(f"{m:14s} {result['env_steps_per_s'][m]:11.1f}  {result['updates_per_s'][m]:9.1f}  {spi:>14s}  {lat:>14s}  "
-              f"{bpt:>12s}  {result['cpu_percent'][m]:5.0f}  {result['peak_rss_mb'][m]:11.0f}")
-    print(f"lookout/torchrl {result['ratio_lookout_torchrl']}  lookout/limit_policy {result['ratio_lookout_limit_policy']}"
-          f"  transitions lost {result['transitions_lost']}  replay bytes/transition "
-          f"{result['replay_bytes_per_transition']:.0f} = {result['replay_ratio_to_one_obs']:.2f} x one obs")
+        print(
+            f"{m:14s} {result['env_steps_per_s'][m]:11.1f}  {result['updates_per_s'][m]:9.1f}  {spi:>14s}  {lat:>14s}  "
+            f"{bpt:>12s}  {result['cpu_percent'][m]:5.0f}  {result['peak_rss_mb'][m]:11.0f}"
+        )
+    print(
+        f"lookout/torchrl {result['ratio_lookout_torchrl']}  lookout/limit_policy {result['ratio_lookout_limit_policy']}"
+        f"  transitions lost {result['transitions_lost']}  replay bytes/transition "
+        f"{result['replay_bytes_per_transition']:.0f} = {result['replay_ratio_to_one_obs']:.2f} x one obs"
+    )
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
     return 0

@@ -9,20 +9,22 @@ training seeds.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 import torch
 
-from lookout.envs.registry import make_env
 from lookout import checkpoint
 from lookout.config import Config
+from lookout.envs.registry import make_env
 
 EVAL_SEED = 1_000_000
 
 
-def episode_returns(cfg: Config, choose: Callable[[np.ndarray], int], episodes: int, seed: int = EVAL_SEED) -> list[float]:
+def episode_returns(
+    cfg: Config, choose: Callable[[np.ndarray], int], episodes: int, seed: int = EVAL_SEED
+) -> list[float]:
     env = make_env(cfg)
     out = []
     try:
@@ -59,9 +61,15 @@ def evaluate(run_dir: str | Path, episodes: int = 20, seed: int = EVAL_SEED) -> 
     env.close()
     g = episode_returns(cfg, greedy, episodes, seed)
     r = episode_returns(cfg, lambda _obs: int(rng.integers(n_actions)), episodes, seed)
-    return {"greedy_return_mean": float(np.mean(g)), "greedy_return_std": float(np.std(g)),
-            "random_return_mean": float(np.mean(r)), "random_return_std": float(np.std(r)),
-            "episodes": episodes, "policy_version": version, "seed": seed}
+    return {
+        "greedy_return_mean": float(np.mean(g)),
+        "greedy_return_std": float(np.std(g)),
+        "random_return_mean": float(np.mean(r)),
+        "random_return_std": float(np.std(r)),
+        "episodes": episodes,
+        "policy_version": version,
+        "seed": seed,
+    }
 
 
 def main(argv: Sequence[str]) -> int:
@@ -70,8 +78,12 @@ def main(argv: Sequence[str]) -> int:
     p = argparse.ArgumentParser(prog="lookout evaluate")
     p.add_argument("--run-dir", required=True)
     p.add_argument("--episodes", type=int, default=20)
-    p.add_argument("--eval-seed", type=int, default=EVAL_SEED,
-                   help="episode i starts from seed S + i (default 1000000: disjoint from training's run.seed-derived seeds)")
+    p.add_argument(
+        "--eval-seed",
+        type=int,
+        default=EVAL_SEED,
+        help="episode i starts from seed S + i (default 1000000: disjoint from training's run.seed-derived seeds)",
+    )
     p.add_argument("--json", help="also write the result here")
     a = p.parse_args(list(argv))
     result = evaluate(a.run_dir, a.episodes, a.eval_seed)

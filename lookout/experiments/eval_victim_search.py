@@ -30,8 +30,8 @@ import logging
 import math
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -65,13 +65,23 @@ def train_policy(cfg, algorithm: str, features: str, env_steps: int, run_dir: Pa
     from lookout.experiments.serial import run_serial
 
     c = copy.deepcopy(cfg)
-    c = c.replace(**{"learner.algorithm": algorithm, "victim.features": features, "run.env_steps": env_steps,
-                     "run.run_dir": str(run_dir), "run.rerun": False, "env.task": "victim_search",
-                     "victim.guide": algorithm == "guided_q", "learner.learning_starts": min(500, env_steps // 4),
-                     "learner.samples_per_insert": 32.0,
-                     # guided Q: follow the planner with p decaying 1 -> 0 over 80% of training (the paper's schedule)
-                     "actor.follow_expert_start": 1.0 if algorithm == "guided_q" else 0.0,
-                     "actor.follow_expert_steps": max(1, int(0.8 * env_steps)), **(extra or {})})
+    c = c.replace(
+        **{
+            "learner.algorithm": algorithm,
+            "victim.features": features,
+            "run.env_steps": env_steps,
+            "run.run_dir": str(run_dir),
+            "run.rerun": False,
+            "env.task": "victim_search",
+            "victim.guide": algorithm == "guided_q",
+            "learner.learning_starts": min(500, env_steps // 4),
+            "learner.samples_per_insert": 32.0,
+            # guided Q: follow the planner with p decaying 1 -> 0 over 80% of training (the paper's schedule)
+            "actor.follow_expert_start": 1.0 if algorithm == "guided_q" else 0.0,
+            "actor.follow_expert_steps": max(1, int(0.8 * env_steps)),
+            **(extra or {}),
+        }
+    )
     torch.manual_seed(cfg.run.seed)
     learner = run_serial(c, learner_steps_per_iteration=8)
     log.info("%s [%s]: %d env steps, %d updates", algorithm, features, learner.env_steps(), learner.c.updates)
@@ -91,7 +101,7 @@ def pretrain_gain_net(cfg, path: Path, episodes: int = 48, steps: int = 600) -> 
     env = VictimSearchEnv(vc)
     rng = np.random.default_rng(cfg.run.seed)
     obs, target = [], []
-    for e in range(episodes):
+    for _e in range(episodes):
         o, _ = env.reset(seed=int(rng.integers(0, 1 << 30)))
         for _ in range(vc.positions):
             obs.append(o)
@@ -140,13 +150,20 @@ def main(argv: Sequence[str]) -> int:
         p.add_argument("--optimal-time-s", type=float, default=120.0, help="time limit of the full-path MILP")
         p.add_argument("--discretizations", default="7,13,25", help="N for the greedy-vs-optimal check")
         p.add_argument("--no-learned", action="store_true", help="skip training the Q and GQ policies")
-        p.add_argument("--trimmed-compare", type=float, default=0.0,
-                       help="also train GQ with victim.guide_prob=P, without and with trimmed-Q TD rows (0 = skip)")
+        p.add_argument(
+            "--trimmed-compare",
+            type=float,
+            default=0.0,
+            help="also train GQ with victim.guide_prob=P, without and with trimmed-Q TD rows (0 = skip)",
+        )
         p.add_argument("--no-q", action="store_true", help="do not train the Q-policy (double DQN)")
         p.add_argument("--only-trimmed-compare", action="store_true", help="train only that pair of policies")
-        p.add_argument("--rgbd", action="store_true",
-                       help="also train Q and GQ on the RGB-D-only state (victim.state_gain=rgbd)")
-        p.add_argument("--freeze-gain-updates", type=int, default=300, help="GQ: updates with the pretrained g(x) frozen")
+        p.add_argument(
+            "--rgbd", action="store_true", help="also train Q and GQ on the RGB-D-only state (victim.state_gain=rgbd)"
+        )
+        p.add_argument(
+            "--freeze-gain-updates", type=int, default=300, help="GQ: updates with the pretrained g(x) frozen"
+        )
 
     args, cfg = parse_config("eval victim-search", argv, extra)
     setup_logging("eval")
@@ -154,8 +171,7 @@ def main(argv: Sequence[str]) -> int:
 
     torch.set_num_threads(1)
     vc = cfg.victim
-    cfg = cfg.replace(**{"env.task": "victim_search", "victim.scene_pool": args.train_scenes,
-                         "actor.num_actors": 1})
+    cfg = cfg.replace(**{"env.task": "victim_search", "victim.scene_pool": args.train_scenes, "actor.num_actors": 1})
     vc = cfg.victim
     models = None
     if vc.gain_mode == "models":
@@ -169,18 +185,20 @@ def main(argv: Sequence[str]) -> int:
     # --- held-out scenes and the baselines ---
     maps = [scene_map_from_config(EVAL_SEED0 + j, vc, models) for j in range(args.scenes)]
     rs: dict[str, list[float]] = {k: [] for k in ("greedy", "optimal_incomplete", "astar", "optimal")}
-    ap: dict[str, list[float]] = {k: [] for k in ("rgbd_only", "greedy", "optimal_incomplete", "astar", "optimal",
-                                                 "complete_thermal")}
+    ap: dict[str, list[float]] = {
+        k: [] for k in ("rgbd_only", "greedy", "optimal_incomplete", "astar", "optimal", "complete_thermal")
+    }
     opt_val, gaps, astar_proved = [], [], 0
     for j, m in enumerate(maps):
         g = m.gain(vc.gain_target, vc.min_gain)
         vo, so = P.run_optimal(m.vis, g, m.reach, args.optimal_time_s, start=start)
         gaps.append(P.plan_milp.last_gap)
         opt_val.append(vo)
-        seqs = {"greedy": P.run_greedy(m.vis, g, m.reach, start=start),
-                "optimal_incomplete": P.run_optimal_incomplete(m.vis, g, m.reach, m.first_seen, vc.horizon,
-                                                               start=start),
-                "optimal": so}
+        seqs = {
+            "greedy": P.run_greedy(m.vis, g, m.reach, start=start),
+            "optimal_incomplete": P.run_optimal_incomplete(m.vis, g, m.reach, m.first_seen, vc.horizon, start=start),
+            "optimal": so,
+        }
         sa, _, proved = P.run_astar(m.vis, g, m.reach, astar_nodes, start=start)
         astar_proved += int(proved)
         seqs["astar"] = sa
@@ -190,24 +208,41 @@ def main(argv: Sequence[str]) -> int:
             ap[name].append(final_ap(m, covered_of(m, seq)))
         ap["rgbd_only"].append(final_ap(m, np.zeros(m.vis.shape[-1], bool)))
         ap["complete_thermal"].append(final_ap(m, m.vis.any(axis=(0, 1))))
-        log.info("scene %d/%d: optimal %.2f (gap %.3f), greedy %.3f, OI %.3f, A* %.3f", j + 1, len(maps), vo,
-                 gaps[-1], rs["greedy"][-1], rs["optimal_incomplete"][-1], rs["astar"][-1])
+        log.info(
+            "scene %d/%d: optimal %.2f (gap %.3f), greedy %.3f, OI %.3f, A* %.3f",
+            j + 1,
+            len(maps),
+            vo,
+            gaps[-1],
+            rs["greedy"][-1],
+            rs["optimal_incomplete"][-1],
+            rs["astar"][-1],
+        )
 
     # --- learned policies ---
     learned: dict[str, dict] = {}
     pretrain_mse: dict[str, float] = {}
     if not args.no_learned:
         with tempfile.TemporaryDirectory(prefix="victim-eval-") as tmp:
-            todo = [("q_policy", "double_dqn", "dH+D+dH_cog", {})] + \
-                   [(f"gq_policy[{f}]", "guided_q", f, {}) for f in args.features.split(",") if f]
+            todo = [("q_policy", "double_dqn", "dH+D+dH_cog", {})] + [
+                (f"gq_policy[{f}]", "guided_q", f, {}) for f in args.features.split(",") if f
+            ]
             if args.rgbd:  # the same two learners when the state's gain plane is RGB-D only (S_theta entropy)
-                todo += [("q_policy_rgbd", "double_dqn", "dH+D+dH_cog", {"victim.state_gain": "rgbd"}),
-                         ("gq_policy_rgbd[dH+D+dH_cog]", "guided_q", "dH+D+dH_cog", {"victim.state_gain": "rgbd"})]
+                todo += [
+                    ("q_policy_rgbd", "double_dqn", "dH+D+dH_cog", {"victim.state_gain": "rgbd"}),
+                    ("gq_policy_rgbd[dH+D+dH_cog]", "guided_q", "dH+D+dH_cog", {"victim.state_gain": "rgbd"}),
+                ]
             if args.trimmed_compare > 0:  # guided vs guided + trimmed when only a fraction of states has a target
                 p = args.trimmed_compare
-                todo += [(f"gq_partial[p={p}]", "guided_q", "dH+D+dH_cog", {"victim.guide_prob": p}),
-                         (f"gq_trimmed[p={p}]", "guided_q", "dH+D+dH_cog",
-                          {"victim.guide_prob": p, "guided.trimmed_mix": True})]
+                todo += [
+                    (f"gq_partial[p={p}]", "guided_q", "dH+D+dH_cog", {"victim.guide_prob": p}),
+                    (
+                        f"gq_trimmed[p={p}]",
+                        "guided_q",
+                        "dH+D+dH_cog",
+                        {"victim.guide_prob": p, "guided.trimmed_mix": True},
+                    ),
+                ]
             if args.only_trimmed_compare:
                 todo = todo[-2:]
             if args.no_q:
@@ -218,8 +253,11 @@ def main(argv: Sequence[str]) -> int:
                 gain_net = Path(tmp) / f"gain_net_{mode}.pt"
                 if mode not in pretrain_mse:  # stage 1, once per state encoding
                     pretrain_mse[mode] = pretrain_gain_net(cfg.replace(**{"victim.state_gain": mode}), gain_net)
-                extra = {"guided.gain_net_path": str(gain_net), "guided.freeze_gain_updates": args.freeze_gain_updates,
-                         **extra}
+                extra = {
+                    "guided.gain_net_path": str(gain_net),
+                    "guided.freeze_gain_updates": args.freeze_gain_updates,
+                    **extra,
+                }
                 net = train_policy(cfg, algo, feats, args.train_steps, Path(tmp) / f"run{len(learned)}", extra)
                 vcf = copy.deepcopy(vc)
                 vcf.features, vcf.guide, vcf.state_gain = feats, False, mode
@@ -231,8 +269,13 @@ def main(argv: Sequence[str]) -> int:
                     r.append(P.sequence_gain(m.vis, g, seq))
                     a.append(final_ap(m, covered_of(m, seq)))
                 r = [x / v if v > 0 else float("nan") for x, v in zip(r, opt_val)]
-                learned[name] = {"rs": r, "ap": a, "train_s": time.monotonic() - t1, "features": feats,
-                                 "state_gain": mode}
+                learned[name] = {
+                    "rs": r,
+                    "ap": a,
+                    "train_s": time.monotonic() - t1,
+                    "features": feats,
+                    "state_gain": mode,
+                }
                 log.info("%s: rs_dH %.3f (%.0f s)", name, np.nanmean(r), learned[name]["train_s"])
 
     # --- discretizations: greedy vs optimal for other N ---
@@ -262,15 +305,30 @@ def main(argv: Sequence[str]) -> int:
         best = max(gq, key=lambda k: out_rs[k]["mean"])
         out_rs["gq_policy"] = dict(out_rs[best], features=gq[best]["features"])
         out_ap["gq_policy"] = out_ap[best]
-    result = {"rs_dH": out_rs, "ap": out_ap, "scenes": len(maps),
-              "settings": {"viewpoints": vc.viewpoints, "positions": vc.positions, "horizon": vc.horizon,
-                           "max_step_deg": vc.max_step_deg, "gain_mode": vc.gain_mode, "gain_target": vc.gain_target,
-                           "min_gain": vc.min_gain, "astar_max_nodes": astar_nodes, "astar_proved": astar_proved,
-                           "optimal_max_gap": float(max(gaps) if gaps else 0.0), "train_steps": args.train_steps,
-                           "train_scenes": args.train_scenes, "gain_pretrain_mse": pretrain_mse,
-                           "state_gain": vc.state_gain,
-                           "freeze_gain_updates": args.freeze_gain_updates, "wall_s": time.monotonic() - t0},
-              "greedy_by_viewpoints": {str(k): v for k, v in disc.items()}}
+    result = {
+        "rs_dH": out_rs,
+        "ap": out_ap,
+        "scenes": len(maps),
+        "settings": {
+            "viewpoints": vc.viewpoints,
+            "positions": vc.positions,
+            "horizon": vc.horizon,
+            "max_step_deg": vc.max_step_deg,
+            "gain_mode": vc.gain_mode,
+            "gain_target": vc.gain_target,
+            "min_gain": vc.min_gain,
+            "astar_max_nodes": astar_nodes,
+            "astar_proved": astar_proved,
+            "optimal_max_gap": float(max(gaps) if gaps else 0.0),
+            "train_steps": args.train_steps,
+            "train_scenes": args.train_scenes,
+            "gain_pretrain_mse": pretrain_mse,
+            "state_gain": vc.state_gain,
+            "freeze_gain_updates": args.freeze_gain_updates,
+            "wall_s": time.monotonic() - t0,
+        },
+        "greedy_by_viewpoints": {str(k): v for k, v in disc.items()},
+    }
     print(table(result))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -281,22 +339,34 @@ def main(argv: Sequence[str]) -> int:
     return 0
 
 
-PAPER = {"greedy": 0.66, "q_policy": 0.72, "gq_policy": "0.81-0.88", "optimal_incomplete": 0.85, "astar": 0.94,
-         "optimal": 1.0}
+PAPER = {
+    "greedy": 0.66,
+    "q_policy": 0.72,
+    "gq_policy": "0.81-0.88",
+    "optimal_incomplete": 0.85,
+    "astar": 0.94,
+    "optimal": 1.0,
+}
 
 
 def table(r: dict) -> str:
-    lines = [f"victim search: {r['scenes']} held-out scenes, N={r['settings']['viewpoints']}, "
-             f"K={r['settings']['positions']}, gain_mode={r['settings']['gain_mode']}",
-             f"{'policy':28s} {'rs_dH':>15s} {'AP':>15s}  paper rs_dH"]
+    lines = [
+        f"victim search: {r['scenes']} held-out scenes, N={r['settings']['viewpoints']}, "
+        f"K={r['settings']['positions']}, gain_mode={r['settings']['gain_mode']}",
+        f"{'policy':28s} {'rs_dH':>15s} {'AP':>15s}  paper rs_dH",
+    ]
     for k, v in r["rs_dH"].items():
         a = r["ap"].get(k, {"mean": math.nan, "std": math.nan})
-        lines.append(f"{k:28s} {v['mean']:7.3f} ± {v['std']:5.3f} {a['mean']:7.3f} ± {a['std']:5.3f}  {PAPER.get(k, '')}")
+        lines.append(
+            f"{k:28s} {v['mean']:7.3f} ± {v['std']:5.3f} {a['mean']:7.3f} ± {a['std']:5.3f}  {PAPER.get(k, '')}"
+        )
     for k in ("rgbd_only", "complete_thermal"):
         a = r["ap"][k]
         lines.append(f"{k:28s} {'':>15s} {a['mean']:7.3f} ± {a['std']:5.3f}")
-    lines.append("greedy rs_dH by N: " + ", ".join(f"N={k}: {v['mean']:.3f} ± {v['std']:.3f}"
-                                                  for k, v in r["greedy_by_viewpoints"].items()))
+    lines.append(
+        "greedy rs_dH by N: "
+        + ", ".join(f"N={k}: {v['mean']:.3f} ± {v['std']:.3f}" for k, v in r["greedy_by_viewpoints"].items())
+    )
     return "\n".join(lines)
 
 

@@ -18,12 +18,15 @@ import numpy as np
 
 
 def _detected(result: np.ndarray, n: int, k: int, obj: int, length: int, tol: int) -> bool:
-    window = np.sort(result[max(0, obj - n + 1):obj + 1])[::-1]
-    return bool(window.shape[0] < k or (result[max(0, obj - tol):min(obj + tol + 1, length)] >= window[k - 1]).sum() > 0)
+    window = np.sort(result[max(0, obj - n + 1) : obj + 1])[::-1]
+    return bool(
+        window.shape[0] < k or (result[max(0, obj - tol) : min(obj + tol + 1, length)] >= window[k - 1]).sum() > 0
+    )
 
 
-def auc_op(gt: np.ndarray, scores: np.ndarray, deltas=(1, 2, 4), *, min_object: int = 1, resolution: int = 100,
-           tol: int = 1) -> tuple[np.ndarray, np.ndarray]:
+def auc_op(
+    gt: np.ndarray, scores: np.ndarray, deltas=(1, 2, 4), *, min_object: int = 1, resolution: int = 100, tol: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
     """(curves (len(deltas), resolution + 1), areas (len(deltas),)) for ground-truth frame indices
     ``gt`` and one score per frame. No ground-truth frame: curves of NaN."""
     source = np.asarray(gt, dtype=int)
@@ -41,7 +44,7 @@ def auc_op(gt: np.ndarray, scores: np.ndarray, deltas=(1, 2, 4), *, min_object: 
             n = idx * length // resolution
             hits = 0
             for obj in source:
-                k = max(min_object, int(frames[max(0, obj - n + 1):obj + 1].sum() * delta))
+                k = max(min_object, int(frames[max(0, obj - n + 1) : obj + 1].sum() * delta))
                 hits += _detected(result, n, k, int(obj), length, tol)
             acc[idx] = hits / source.size
         curves.append(acc)
@@ -78,7 +81,7 @@ def paper_metrics(gt_mask: np.ndarray, scores: np.ndarray, threshold: float) -> 
     tp = float((flag & (g > 0)).sum())
     eq14 = tp / len(s)
     sd, gd = s - s.mean(), g - g.mean()
-    den = math.sqrt(float((sd ** 2).sum()) * float((gd ** 2).sum()))
+    den = math.sqrt(float((sd**2).sum()) * float((gd**2).sum()))
     eq15 = float((sd * gd).sum() / den) if den else 0.0
     eq16 = 2 * eq14 * eq15 / (eq14 + eq15) if eq14 + eq15 else 0.0
     missed = float(((~flag) & (g > 0)).sum())
@@ -102,6 +105,11 @@ def paired_interval(a, b, level: float = 0.95) -> dict[str, float]:
     d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
     d = d[np.isfinite(d)]
     if d.size < 2:
-        return {"mean": float(d.mean()) if d.size else float("nan"), "low": float("nan"), "high": float("nan"), "n": int(d.size)}
+        return {
+            "mean": float(d.mean()) if d.size else float("nan"),
+            "low": float("nan"),
+            "high": float("nan"),
+            "n": int(d.size),
+        }
     half = float(stats.t.ppf(0.5 + level / 2, d.size - 1) * d.std(ddof=1) / math.sqrt(d.size))
     return {"mean": float(d.mean()), "low": float(d.mean()) - half, "high": float(d.mean()) + half, "n": int(d.size)}

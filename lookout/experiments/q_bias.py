@@ -28,9 +28,16 @@ def q_values(policy: nn.Module, obs: torch.Tensor) -> torch.Tensor:
 
 
 @torch.no_grad()
-def estimate_q_bias(policy: nn.Module, env: Any, episodes: int = 10, gamma: float = 0.95,
-                    horizon: int | None = None, ignore_truncation: bool = False, seed: int = 0,
-                    epsilon: float = 0.0) -> dict[str, float]:
+def estimate_q_bias(
+    policy: nn.Module,
+    env: Any,
+    episodes: int = 10,
+    gamma: float = 0.95,
+    horizon: int | None = None,
+    ignore_truncation: bool = False,
+    seed: int = 0,
+    epsilon: float = 0.0,
+) -> dict[str, float]:
     """Mean Qhat(s_0), mean G_0, their difference (with its standard error) over ``episodes``."""
     rng = np.random.default_rng(seed)
     q0s, returns, cut = [], [], 0
@@ -54,6 +61,11 @@ def estimate_q_bias(policy: nn.Module, env: Any, episodes: int = 10, gamma: floa
             q = q_values(policy, torch.as_tensor(np.asarray(obs)).unsqueeze(0))[0]
         returns.append(g)
     diff = np.asarray(q0s) - np.asarray(returns)
-    return {"q_start": float(np.mean(q0s)), "mc_return": float(np.mean(returns)),
-            "bias": float(diff.mean()), "bias_se": float(diff.std(ddof=1) / np.sqrt(episodes)) if episodes > 1 else 0.0,
-            "truncated_fraction": cut / episodes, "episodes": episodes}
+    return {
+        "q_start": float(np.mean(q0s)),
+        "mc_return": float(np.mean(returns)),
+        "bias": float(diff.mean()),
+        "bias_se": float(diff.std(ddof=1) / np.sqrt(episodes)) if episodes > 1 else 0.0,
+        "truncated_fraction": cut / episodes,
+        "episodes": episodes,
+    }

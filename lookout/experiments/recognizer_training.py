@@ -26,20 +26,21 @@ from __future__ import annotations
 
 import itertools
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import torch
 
+from lookout.config import Config
 from lookout.envs import vision_features as vf
 from lookout.envs.vision_nav import BASE_TASK, Recognizer
-from lookout.config import Config
 
 HIDDEN = (10, 5)
 TELEOP_PERIOD_S = 0.1
 
 
 # --- teleoperation data ---
+
 
 def _line_command(mask: np.ndarray, last: float) -> float:
     """The line expert's continuous yaw-rate command (deg/s, clipped to +-15) for a line mask."""
@@ -55,9 +56,15 @@ def _line_command(mask: np.ndarray, last: float) -> float:
     return float(np.clip(-(10.0 * near + 20.0 * far), -top, top))
 
 
-def collect_teleop(cfg: Config, task: str, samples: int, seed: int = 0, noise_deg_s: float = 7.0,
-                   max_steps_per_episode: int | None = None,
-                   mirror: bool | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
+def collect_teleop(
+    cfg: Config,
+    task: str,
+    samples: int,
+    seed: int = 0,
+    noise_deg_s: float = 7.0,
+    max_steps_per_episode: int | None = None,
+    mirror: bool | None = None,
+) -> tuple[np.ndarray, np.ndarray, dict]:
     """(candidates (N, 10, 10) float32, angular velocity labels (N,) in [-1, 1], info) from
     teleoperated episodes on training layouts (seeds seed, seed+1, ...), one sample per 0.1 s.
 
@@ -123,12 +130,20 @@ def collect_teleop(cfg: Config, task: str, samples: int, seed: int = 0, noise_de
     finally:
         env.close()
     X, y = X[:samples], y[:samples]
-    return (np.stack(X).astype(np.float32), np.asarray(y, np.float32),
-            {"episodes": episodes, "samples": len(X), "mirrored": bool(mirror),
-             "samples_per_episode_max": max_steps_per_episode})
+    return (
+        np.stack(X).astype(np.float32),
+        np.asarray(y, np.float32),
+        {
+            "episodes": episodes,
+            "samples": len(X),
+            "mirrored": bool(mirror),
+            "samples_per_episode_max": max_steps_per_episode,
+        },
+    )
 
 
 # --- feature selection ---
+
 
 def subsets(n: int = vf.NUM_CANDIDATES, max_size: int = 4) -> list[tuple[int, ...]]:
     """Every subset of 1..max_size of the 1-based candidates 1..n, smallest first."""
@@ -141,8 +156,9 @@ def _standardize(flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return mean.astype(np.float32), np.where(std < 1e-6, 1.0, std).astype(np.float32)
 
 
-def _train_batched(x: torch.Tensor, y: torch.Tensor, train_mask: torch.Tensor, iters: int, lr: float,
-                   seed: int) -> list[torch.Tensor]:
+def _train_batched(
+    x: torch.Tensor, y: torch.Tensor, train_mask: torch.Tensor, iters: int, lr: float, seed: int
+) -> list[torch.Tensor]:
     """Train S x K MLPs at once. x (S, N, D) inputs per subset (zero-padded), y (N,), train_mask
     (K, N) 0/1 per fold. Returns [W1 (S,K,D,10), b1, W2, b2, W3, b3]."""
     g = torch.Generator().manual_seed(seed)
@@ -181,12 +197,20 @@ def _inputs(cands: np.ndarray, subs: list[tuple[int, ...]], mean: np.ndarray, st
     z = z.reshape(n, vf.NUM_CANDIDATES, vf.BINS)
     out = np.zeros((len(subs), n, width), np.float32)
     for i, s in enumerate(subs):
-        out[i, :, :len(s) * vf.BINS] = z[:, [k - 1 for k in s]].reshape(n, -1)
+        out[i, :, : len(s) * vf.BINS] = z[:, [k - 1 for k in s]].reshape(n, -1)
     return torch.from_numpy(out)
 
 
-def cv_errors(cands: np.ndarray, labels: np.ndarray, subs: list[tuple[int, ...]], folds: int = 5,
-              iters: int = 300, lr: float = 0.02, seed: int = 0, chunk: int = 128) -> np.ndarray:
+def cv_errors(
+    cands: np.ndarray,
+    labels: np.ndarray,
+    subs: list[tuple[int, ...]],
+    folds: int = 5,
+    iters: int = 300,
+    lr: float = 0.02,
+    seed: int = 0,
+    chunk: int = 128,
+) -> np.ndarray:
     """k-fold cross-validated MSE of the recognizer for every subset (same folds for all)."""
     torch.set_num_threads(1)
     n = len(cands)
@@ -198,23 +222,33 @@ def cv_errors(cands: np.ndarray, labels: np.ndarray, subs: list[tuple[int, ...]]
     y = torch.from_numpy(labels.astype(np.float32))
     errors = np.empty(len(subs))
     for lo in range(0, len(subs), chunk):
-        part = subs[lo:lo + chunk]
+        part = subs[lo : lo + chunk]
         x = _inputs(cands, part, mean, std)
         params = _train_batched(x, y, 1.0 - test, iters, lr, seed + lo)
         with torch.no_grad():
-            sq = (forward_batched(x, params) - y) ** 2          # (S, K, N)
-            errors[lo:lo + len(part)] = ((sq * test).sum(dim=(1, 2)) / n).numpy()  # every sample held out once
+            sq = (forward_batched(x, params) - y) ** 2  # (S, K, N)
+            errors[lo : lo + len(part)] = ((sq * test).sum(dim=(1, 2)) / n).numpy()  # every sample held out once
     return errors
 
 
 def ranking(subs: list[tuple[int, ...]], errors: np.ndarray) -> list[dict]:
     order = np.argsort(errors, kind="stable")
-    return [{"subset": list(subs[i]), "names": [vf.candidate_name(k) for k in subs[i]], "cv_mse": float(errors[i])}
-            for i in order]
+    return [
+        {"subset": list(subs[i]), "names": [vf.candidate_name(k) for k in subs[i]], "cv_mse": float(errors[i])}
+        for i in order
+    ]
 
 
-def train_recognizer(cands: np.ndarray, labels: np.ndarray, subset: tuple[int, ...], task: str, iters: int = 600,
-                     lr: float = 0.02, seed: int = 0, restarts: int = 4) -> tuple[Recognizer, float]:
+def train_recognizer(
+    cands: np.ndarray,
+    labels: np.ndarray,
+    subset: tuple[int, ...],
+    task: str,
+    iters: int = 600,
+    lr: float = 0.02,
+    seed: int = 0,
+    restarts: int = 4,
+) -> tuple[Recognizer, float]:
     """The recognizer on all the data (best of ``restarts`` inits by training MSE), and its training MSE."""
     torch.set_num_threads(1)
     n = len(cands)
@@ -235,9 +269,16 @@ def train_recognizer(cands: np.ndarray, labels: np.ndarray, subset: tuple[int, .
     return Recognizer(tuple(subset), mean, std, weights, task), best_mse
 
 
-def select_and_train(cfg: Config, task: str, samples: int, seed: int = 0, folds: int = 5, iters: int = 300,
-                     selection_samples: int = 0,
-                     log: Callable[[str], None] = print) -> tuple[Recognizer, dict]:
+def select_and_train(
+    cfg: Config,
+    task: str,
+    samples: int,
+    seed: int = 0,
+    folds: int = 5,
+    iters: int = 300,
+    selection_samples: int = 0,
+    log: Callable[[str], None] = print,
+) -> tuple[Recognizer, dict]:
     """Teleop data -> 385-subset k-fold search -> recognizer on the best subset; returns it and a report.
 
     ``selection_samples`` > 0 runs the search on the first that many samples only (whole episodes
@@ -255,14 +296,27 @@ def select_and_train(cfg: Config, task: str, samples: int, seed: int = 0, folds:
     t2 = time.monotonic()
     rank = ranking(subs, errors)
     chosen = tuple(rank[0]["subset"])
-    log(f"{task}: {len(subs)} subsets x {folds} folds on {n_sel} samples in {t2 - t1:.0f} s; best {chosen} "
-        f"({', '.join(rank[0]['names'])}) cv mse {rank[0]['cv_mse']:.4f}")
+    log(
+        f"{task}: {len(subs)} subsets x {folds} folds on {n_sel} samples in {t2 - t1:.0f} s; best {chosen} "
+        f"({', '.join(rank[0]['names'])}) cv mse {rank[0]['cv_mse']:.4f}"
+    )
     rec, train_mse = train_recognizer(cands, labels, chosen, task, seed=seed)
-    report = {"samples": info["samples"], "episodes": info["episodes"], "mirrored": info["mirrored"],
-              "samples_per_episode_max": info["samples_per_episode_max"], "selection_samples": n_sel,
-              "selection_label_var": float(labels[:n_sel].var()), "folds": folds, "subsets_searched": len(subs),
-              "label_var": float(labels.var()), "chosen_subset": list(chosen), "chosen_names": rank[0]["names"],
-              "chosen_cv_mse": rank[0]["cv_mse"], "recognizer_train_mse": train_mse, "ranking_top10": rank[:10],
-              "best_single": next(r for r in rank if len(r["subset"]) == 1),
-              "seconds": {"teleop": round(t1 - t0, 1), "selection": round(t2 - t1, 1)}}
+    report = {
+        "samples": info["samples"],
+        "episodes": info["episodes"],
+        "mirrored": info["mirrored"],
+        "samples_per_episode_max": info["samples_per_episode_max"],
+        "selection_samples": n_sel,
+        "selection_label_var": float(labels[:n_sel].var()),
+        "folds": folds,
+        "subsets_searched": len(subs),
+        "label_var": float(labels.var()),
+        "chosen_subset": list(chosen),
+        "chosen_names": rank[0]["names"],
+        "chosen_cv_mse": rank[0]["cv_mse"],
+        "recognizer_train_mse": train_mse,
+        "ranking_top10": rank[:10],
+        "best_single": next(r for r in rank if len(r["subset"]) == 1),
+        "seconds": {"teleop": round(t1 - t0, 1), "selection": round(t2 - t1, 1)},
+    }
     return rec, report

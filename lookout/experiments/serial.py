@@ -5,8 +5,8 @@ the process tests run the real entry points."""
 from __future__ import annotations
 
 from lookout.actors.loop import Actor
-from lookout.learner.loop import Learner
 from lookout.config import Config
+from lookout.learner.loop import Learner
 from lookout.transport import LocalBus
 
 

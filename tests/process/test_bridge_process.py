@@ -13,12 +13,12 @@ import time
 
 import pytest
 
-from helpers import lookout_cmd, wait_until
 from lookout import codec, keys
 from lookout.gate import new_incarnation
-from lookout.messages import (BridgeControl, BridgeStatus, DriveCommand, DriveState, Estop, PanTiltCommand,
-                              PanTiltState)
+from lookout.messages import BridgeControl, BridgeStatus, DriveCommand, DriveState, Estop, PanTiltCommand, PanTiltState
 from lookout.transport import ZenohBus
+
+from helpers import lookout_cmd, wait_until
 
 pytestmark = pytest.mark.timeout(90)
 RID = "rp"
@@ -29,8 +29,9 @@ class CanSim:
 
     def __init__(self, procs):
         # in the test's group: killed with the others at teardown
-        self.p = procs.start("can-sim", lookout_cmd("can-sim", "--slcan-pty"), stdin=subprocess.PIPE,
-                             stdout=subprocess.PIPE).proc
+        self.p = procs.start(
+            "can-sim", lookout_cmd("can-sim", "--slcan-pty"), stdin=subprocess.PIPE, stdout=subprocess.PIPE
+        ).proc
         first = self._line(20)
         assert first.startswith("pty "), first
         self.pty = first.split()[1]
@@ -51,8 +52,12 @@ class CanSim:
 
 def test_bridge_and_emulator_over_slcan_pty_with_zenoh(procs, router, tmp_path):
     sim = CanSim(procs)
-    bridge = procs.start("bridge", lookout_cmd(
-        "bridge", "--robot-id", RID, "--router", router, "--can-interface", "slcan", "--can-channel", sim.pty))
+    bridge = procs.start(
+        "bridge",
+        lookout_cmd(
+            "bridge", "--robot-id", RID, "--router", router, "--can-interface", "slcan", "--can-channel", sim.pty
+        ),
+    )
     client = ZenohBus(router, timeout_s=20)
     latest: dict[str, object] = {}
 
@@ -73,9 +78,12 @@ def test_bridge_and_emulator_over_slcan_pty_with_zenoh(procs, router, tmp_path):
         return latest.get("bridge_status")  # type: ignore[return-value]
 
     def wait_state(state: str, timeout: float = 10) -> BridgeStatus:
-        return wait_until(lambda: (s := status()) is not None and s.state == state and s, timeout,
-                          f"bridge state {state} (last {status()}; bridge log: {procs.log('bridge')[-2000:]})",
-                          interval=0.02)
+        return wait_until(
+            lambda: (s := status()) is not None and s.state == state and s,
+            timeout,
+            f"bridge state {state} (last {status()}; bridge log: {procs.log('bridge')[-2000:]})",
+            interval=0.02,
+        )
 
     def control(request: str) -> None:
         pub_control.put(codec.encode(BridgeControl(request=request, stamp=time.time())))
@@ -84,8 +92,9 @@ def test_bridge_and_emulator_over_slcan_pty_with_zenoh(procs, router, tmp_path):
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             n = next(seq)
-            pub_drive.put(codec.encode(DriveCommand(incarnation=inc, seq=n, stamp=time.time(), linear=linear,
-                                                    angular=0.0)))
+            pub_drive.put(
+                codec.encode(DriveCommand(incarnation=inc, seq=n, stamp=time.time(), linear=linear, angular=0.0))
+            )
             pub_head.put(codec.encode(PanTiltCommand(incarnation=inc, seq=n, stamp=time.time(), pan=pan, tilt=0.1)))
             time.sleep(0.02)
 
@@ -99,11 +108,17 @@ def test_bridge_and_emulator_over_slcan_pty_with_zenoh(procs, router, tmp_path):
 
         # --- round trip: commands -> slcan frames -> emulated axes -> encoder frames -> state ---
         drive_for(1.0, 0.3, pan=0.5)
-        ds = wait_until(lambda: (d := latest.get("drive_state")) and abs(d.linear - 0.3) < 0.02 and d, 30,
-                        f"drive state near 0.3 m/s (last {latest.get('drive_state')})")
+        ds = wait_until(
+            lambda: (d := latest.get("drive_state")) and abs(d.linear - 0.3) < 0.02 and d,
+            30,
+            f"drive state near 0.3 m/s (last {latest.get('drive_state')})",
+        )
         assert ds.x > 0.1
-        pt = wait_until(lambda: (p := latest.get("pan_tilt_state")) and abs(p.pan - 0.5) < 0.02 and p, 30,
-                        f"pan near 0.5 rad (last {latest.get('pan_tilt_state')})")
+        pt = wait_until(
+            lambda: (p := latest.get("pan_tilt_state")) and abs(p.pan - 0.5) < 0.02 and p,
+            30,
+            f"pan near 0.5 rad (last {latest.get('pan_tilt_state')})",
+        )
         assert pt.tilt == pytest.approx(0.1, abs=0.02)
         rep = sim.report()["nodes"]
         assert rep["0"]["state"] == 8 and rep["0"]["vel"] > 0.5 and rep["1"]["vel"] < -0.5  # mirrored right motor
@@ -126,10 +141,20 @@ def test_bridge_and_emulator_over_slcan_pty_with_zenoh(procs, router, tmp_path):
         os.kill(bridge.pid, signal.SIGSTOP)
         try:
             # the axes' own watchdog (axis_watchdog_s) idles them with a watchdog error
-            nodes = wait_until(lambda: (ns := sim.report()["nodes"]) and all(
-                n["state"] == 1 and n["error"] & 0x800 for n in ns.values()) and ns, 30, "the axes' watchdog")
-            wait_until(lambda: abs((ns := sim.report()["nodes"])["0"]["vel"]) < 0.05 and abs(ns["1"]["vel"]) < 0.05,
-                       30, "the wheels to stop: " + str(nodes))
+            nodes = wait_until(
+                lambda: (
+                    (ns := sim.report()["nodes"])
+                    and all(n["state"] == 1 and n["error"] & 0x800 for n in ns.values())
+                    and ns
+                ),
+                30,
+                "the axes' watchdog",
+            )
+            wait_until(
+                lambda: abs((ns := sim.report()["nodes"])["0"]["vel"]) < 0.05 and abs(ns["1"]["vel"]) < 0.05,
+                30,
+                "the wheels to stop: " + str(nodes),
+            )
         finally:
             os.kill(bridge.pid, signal.SIGCONT)
         # back awake, the bridge finds stale heartbeats / the axes' watchdog errors: a latched fault,

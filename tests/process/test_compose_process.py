@@ -15,6 +15,7 @@ import pytest
 
 from lookout.deploy import compose
 from lookout.procs import free_port, wait_for_endpoint
+
 from helpers import wait_until
 
 ENV_STEPS = 800
@@ -51,8 +52,11 @@ def test_compose_topology_as_local_processes(procs, tmp_path):
 
     def start(name: str, service: str, extra_env: dict | None = None, extra_argv: tuple = ()):
         env = {k: _local(v, port, runs) for k, v in compose.environment(svc[service]).items()}
-        return procs.start(name, [*_argv(compose.argv(svc[service]), port, runs), *extra_argv],
-                           env={**env, **SHORT, **(extra_env or {})})
+        return procs.start(
+            name,
+            [*_argv(compose.argv(svc[service]), port, runs), *extra_argv],
+            env={**env, **SHORT, **(extra_env or {})},
+        )
 
     def healthy(service: str) -> bool:
         hc = _argv(svc[service]["healthcheck"]["test"][1:], port, runs)
@@ -62,8 +66,9 @@ def test_compose_topology_as_local_processes(procs, tmp_path):
     # on port 0 and reports the port it got (lookout.procs: no race for a free port) ---
     assert not healthy("router")
     ready = tmp_path / "router.endpoint"
-    router = start("router", "router", {"LOOKOUT_TRANSPORT__ROUTER_ENDPOINT": "tcp/127.0.0.1:0"},
-                   ("--ready-file", str(ready)))
+    router = start(
+        "router", "router", {"LOOKOUT_TRANSPORT__ROUTER_ENDPOINT": "tcp/127.0.0.1:0"}, ("--ready-file", str(ready))
+    )
     port = int(wait_for_endpoint(ready, router, 20).rpartition(":")[2])
     wait_until(lambda: healthy("router"), 20, "router healthcheck: " + procs.log("router")[-2000:])
     # --- learner and the actor replicas (one command; the replica number stands in for the
@@ -112,8 +117,13 @@ def test_docker_compose_up_smoke(tmp_path):
     env = {**os.environ, **env_vars}
     base = ["docker", "compose", "-p", project, "-f", str(compose.COMPOSE)]
     try:
-        up = subprocess.run([*base, "up", "--build", "--exit-code-from", "learner", "router", "learner", "actor"],
-                            env=env, capture_output=True, text=True, timeout=840)
+        up = subprocess.run(
+            [*base, "up", "--build", "--exit-code-from", "learner", "router", "learner", "actor"],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=840,
+        )
         assert up.returncode == 0, up.stdout[-3000:] + up.stderr[-3000:]
     finally:
         subprocess.run([*base, "down", "-v"], env=env, capture_output=True, timeout=120)

@@ -10,11 +10,12 @@ import json
 import numpy as np
 import pytest
 
-from helpers import ANY_ENDPOINT, Group, lookout_cmd, train_endpoint, wait_until
 from lookout import codec, keys
 from lookout.config import load
 from lookout.messages import TransitionBatch
 from lookout.transport import Inbox, ZenohBus
+
+from helpers import ANY_ENDPOINT, Group, lookout_cmd, train_endpoint, wait_until
 
 pytestmark = pytest.mark.timeout(150)
 RUN = "guided"
@@ -26,14 +27,43 @@ def test_guided_run_publishes_finite_relative_targets(tmp_path):
     bus = None
     try:
         # ends at 240 env steps once the learner made 5 updates (however fast the actor is next to it)
-        train = procs.start("train", lookout_cmd(
-            "train", "--run-dir", str(run_dir), "--router", ANY_ENDPOINT, "--run-name", RUN, "--env-steps", "240",
-            "--seed", "0", "--actors", "1", "--set", "learner.min_updates=5",
-            "--set", "actor.envs_per_actor=1", "--set", "actor.publish_batch=16",
-            "--set", "victim.gain_mode=ground_truth", "--set", "victim.scene_pool=4",
-            "--set", "learner.learning_starts=32", "--set", "learner.batch_size=16",
-            "--set", "learner.replay_capacity=1000", "--set", "run.rerun=false"),
-            env={"LOOKOUT_ENV__TASK": None, "LOOKOUT_LEARNER__ALGORITHM": None})  # the real defaults
+        train = procs.start(
+            "train",
+            lookout_cmd(
+                "train",
+                "--run-dir",
+                str(run_dir),
+                "--router",
+                ANY_ENDPOINT,
+                "--run-name",
+                RUN,
+                "--env-steps",
+                "240",
+                "--seed",
+                "0",
+                "--actors",
+                "1",
+                "--set",
+                "learner.min_updates=5",
+                "--set",
+                "actor.envs_per_actor=1",
+                "--set",
+                "actor.publish_batch=16",
+                "--set",
+                "victim.gain_mode=ground_truth",
+                "--set",
+                "victim.scene_pool=4",
+                "--set",
+                "learner.learning_starts=32",
+                "--set",
+                "learner.batch_size=16",
+                "--set",
+                "learner.replay_capacity=1000",
+                "--set",
+                "run.rerun=false",
+            ),
+            env={"LOOKOUT_ENV__TASK": None, "LOOKOUT_LEARNER__ALGORITHM": None},
+        )  # the real defaults
         bus = ZenohBus(train_endpoint(run_dir, train, 30), 20)
         # subscribe to transitions only once the learner has (it reports after subscribing): a
         # subscriber of ours alone would let the actor start publishing before the learner listens

@@ -16,14 +16,15 @@ import numpy as np
 import pytest
 import torch
 
-from lookout.deploy.export import export_bundle, task_layout
-from lookout.deploy.pilot import load_policy
-from helpers import Recorder, lookout_cmd, wait_until
-from lookout.networks import build_policy
 from lookout import codec, keys
 from lookout.config import Config
+from lookout.deploy.export import export_bundle, task_layout
+from lookout.deploy.pilot import load_policy
 from lookout.messages import CameraFrame, DriveCommand, PanTiltCommand, PilotStatus
+from lookout.networks import build_policy
 from lookout.transport import ZenohBus
+
+from helpers import Recorder, lookout_cmd, wait_until
 
 RID = "pilot1"
 MAX = 1 << 20
@@ -76,8 +77,11 @@ def test_pilot_commands_holds_on_stale_frames_and_stops(procs, router, tmp_path)
     bus.subscribe(ks, rec.handler(PilotStatus))
     feed = FrameFeed(bus, rgb)
     feed.start()
-    pilot = procs.start("pilot", lookout_cmd("pilot", "--bundle", str(bundle), "--robot-id", RID, "--router", router),
-                        env={"NOTIFY_SOCKET": notify_path, "WATCHDOG_USEC": "1000000"})
+    pilot = procs.start(
+        "pilot",
+        lookout_cmd("pilot", "--bundle", str(bundle), "--robot-id", RID, "--router", router),
+        env={"NOTIFY_SOCKET": notify_path, "WATCHDOG_USEC": "1000000"},
+    )
     try:
         # --- no frames: holding, nothing commanded ---
         st = wait_until(lambda: rec.get(ks), 40, "pilot status: " + procs.log("pilot")[-2000:])[-1]
@@ -94,8 +98,9 @@ def test_pilot_commands_holds_on_stale_frames_and_stops(procs, router, tmp_path)
         # command_rate_hz (+30 %: a new decision sends at once), however they are scheduled
         t0 = time.time()
         n_want = int(2.0 * cfg.deploy.command_rate_hz)
-        cmds = wait_until(lambda: (c := rec.get(kd, since=t0)) and len(c) >= n_want and c, 20,
-                          f"{n_want} drive commands")
+        cmds = wait_until(
+            lambda: (c := rec.get(kd, since=t0)) and len(c) >= n_want and c, 20, f"{n_want} drive commands"
+        )
         span = cmds[-1].stamp - cmds[0].stamp
         assert len(cmds) - 1 <= 1.3 * cfg.deploy.command_rate_hz * span + 1, (len(cmds), span)
         seqs = [c.seq for c in rec.get(kd)]
@@ -129,7 +134,7 @@ def test_pilot_commands_holds_on_stale_frames_and_stops(procs, router, tmp_path)
         while True:
             try:
                 got.append(notify.recv(256).decode())
-            except socket.timeout:
+            except TimeoutError:
                 break
         assert got and got[0].startswith("READY=1"), got
         assert "WATCHDOG=1" in got and any(g.startswith("STATUS=") for g in got), got

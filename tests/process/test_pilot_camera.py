@@ -10,11 +10,12 @@ import cv2
 import numpy as np
 import pytest
 
-from lookout.deploy.camera import to_rgb
-from helpers import lookout_cmd, wait_until
 from lookout import codec, keys
+from lookout.deploy.camera import to_rgb
 from lookout.messages import CameraFrame
 from lookout.transport import ZenohBus
+
+from helpers import lookout_cmd, wait_until
 
 W, H = 32, 24
 PROBE = b"probe"  # not a message: the handler recognises it before decoding
@@ -25,7 +26,7 @@ def _images(n: int) -> list[np.ndarray]:
     out = []
     for i in range(n):
         img = np.full((48, 64, 3), 30 * i, np.uint8)
-        img[:, 8 * i:8 * i + 8] = (0, 0, 255)  # red in BGR
+        img[:, 8 * i : 8 * i + 8] = (0, 0, 255)  # red in BGR
         out.append(img)
     return out
 
@@ -56,9 +57,24 @@ def _receive(procs, router, rid: str, device: str, n: int) -> list[CameraFrame]:
                 return heard_probe.wait(0.2)
 
             wait_until(probed, 30, "the test's camera subscription at the router")
-        cam = procs.start(f"camera-{rid}", lookout_cmd("camera", "--device", device, "--robot-id", rid, "--router", router,
-                                                       "--fps", "20", "--set", f"deploy.camera_width={W}",
-                                                       "--set", f"deploy.camera_height={H}"))
+        cam = procs.start(
+            f"camera-{rid}",
+            lookout_cmd(
+                "camera",
+                "--device",
+                device,
+                "--robot-id",
+                rid,
+                "--router",
+                router,
+                "--fps",
+                "20",
+                "--set",
+                f"deploy.camera_width={W}",
+                "--set",
+                f"deploy.camera_height={H}",
+            ),
+        )
         assert cam.wait(40) == 0, procs.log(f"camera-{rid}")
         wait_until(lambda: len(got) >= n, 30, f"{n} frames, got {len(got)}: " + procs.log(f"camera-{rid}")[-1500:])
         time.sleep(0.2)

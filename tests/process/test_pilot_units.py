@@ -32,7 +32,7 @@ class NotifySocket(threading.Thread):
         while not self.done.is_set():
             try:
                 self.got.append((time.monotonic(), self.sock.recv(256).decode()))
-            except socket.timeout:
+            except TimeoutError:
                 pass
 
     def count(self, text: str, since: float) -> int:
@@ -43,11 +43,34 @@ class NotifySocket(threading.Thread):
 def test_bridge_unit_watchdog_follows_bridge_status(procs, router):
     notify = NotifySocket()
     notify.start()
-    bridge = lookout_cmd("bridge", "--robot-id", "wd1", "--router", router, "--can-interface", "virtual",
-                         "--can-channel", f"wd-{time.monotonic_ns()}", "--set", "bridge.auto_configure=false")
-    wrapper = procs.start("wrapper", [sys.executable, "-m", "lookout.deploy.status_watchdog", "--robot-id", "wd1",
-                                      "--router", router, "--", *bridge],
-                          env={"NOTIFY_SOCKET": notify.path, "WATCHDOG_USEC": "400000"})
+    bridge = lookout_cmd(
+        "bridge",
+        "--robot-id",
+        "wd1",
+        "--router",
+        router,
+        "--can-interface",
+        "virtual",
+        "--can-channel",
+        f"wd-{time.monotonic_ns()}",
+        "--set",
+        "bridge.auto_configure=false",
+    )
+    wrapper = procs.start(
+        "wrapper",
+        [
+            sys.executable,
+            "-m",
+            "lookout.deploy.status_watchdog",
+            "--robot-id",
+            "wd1",
+            "--router",
+            router,
+            "--",
+            *bridge,
+        ],
+        env={"NOTIFY_SOCKET": notify.path, "WATCHDOG_USEC": "400000"},
+    )
     try:
         wait_until(lambda: notify.count("READY=1", 0), 40, "READY=1: " + procs.log("wrapper")[-2000:])
         t = time.monotonic()  # every 0.2 s (half of WATCHDOG_USEC) while status is fresh: waited for

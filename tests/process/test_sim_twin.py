@@ -9,12 +9,13 @@ import time
 import numpy as np
 import pytest
 
-from helpers import Recorder, lookout_cmd, wait_until
 from lookout import codec, keys
 from lookout.config import RobotConfig
 from lookout.gate import new_incarnation
 from lookout.messages import BridgeStatus, CameraFrame, DriveCommand, DriveState, PanTiltCommand, PanTiltState
 from lookout.transport import ZenohBus
+
+from helpers import Recorder, lookout_cmd, wait_until
 
 RID = "twin1"
 MAX = 1 << 20
@@ -39,13 +40,18 @@ def test_sim_twin_serves_robot_topics_and_watchdog_stops_drive(procs, router):
         cam = {s: keys.robot_camera(RID, s) for s in keys.CAMERA_STREAMS}
 
         # --- every topic comes up, at about its rate ---
-        wait_until(lambda: all(len(rec.timed(k)) >= 3 for k in [sd, sh, ss, *cam.values()]), 45,
-                   "state and camera topics: " + procs.log("sim")[-2000:])
+        wait_until(
+            lambda: all(len(rec.timed(k)) >= 3 for k in [sd, sh, ss, *cam.values()]),
+            45,
+            "state and camera topics: " + procs.log("sim")[-2000:],
+        )
         # 2 s worth of each keeps coming (waited for: how soon depends on the machine), never faster
         # than its rate (+30 %) by the twin's own stamps
         for k, hz in ((sd, rc.state_rate_hz), (cam["rgb"], rc.camera_rate_hz)):
             since = time.time()
-            msgs = wait_until(lambda: (m := rec.get(k, since)) and len(m) >= 2 * hz and m, 20, f"2 s of {k}")
+            msgs = wait_until(
+                lambda k=k, since=since, hz=hz: (m := rec.get(k, since)) and len(m) >= 2 * hz and m, 30, f"2 s of {k}"
+            )
             span = msgs[-1].stamp - msgs[0].stamp
             assert len(msgs) - 1 <= 1.3 * hz * span + 1, (k, len(msgs), span)
         rgb0 = rec.timed(cam["rgb"])[-1][1].rgb
@@ -58,8 +64,9 @@ def test_sim_twin_serves_robot_topics_and_watchdog_stops_drive(procs, router):
 
         # --- a garbage command and a stale one are rejected, the twin carries on ---
         drive_pub.put(b"not a message")
-        drive_pub.put(codec.encode(DriveCommand(incarnation=inc, seq=0, stamp=time.time() - 5.0, linear=0.5,
-                                                angular=0.0)))
+        drive_pub.put(
+            codec.encode(DriveCommand(incarnation=inc, seq=0, stamp=time.time() - 5.0, linear=0.5, angular=0.0))
+        )
 
         # --- drive at 0.3 m/s with a heartbeat of commands, and pan the head ---
         head_pub.put(codec.encode(PanTiltCommand(incarnation=inc, seq=0, stamp=time.time(), pan=0.6, tilt=-0.2)))
@@ -68,8 +75,9 @@ def test_sim_twin_serves_robot_topics_and_watchdog_stops_drive(procs, router):
         # 2 s of commands, longer (up to 10 s more) until the twin is at speed: how soon depends on the machine
         at_speed = lambda: (d := rec.timed(sd)[-1][1]) and abs(d.linear - 0.3) < 0.05 and d.x > 0.2  # noqa: E731
         while time.time() < t_end or (not at_speed() and time.time() < t_end + 10):
-            drive_pub.put(codec.encode(DriveCommand(incarnation=inc, seq=seq, stamp=time.time(), linear=0.3,
-                                                    angular=0.0)))
+            drive_pub.put(
+                codec.encode(DriveCommand(incarnation=inc, seq=seq, stamp=time.time(), linear=0.3, angular=0.0))
+            )
             last_cmd = time.time()
             seq += 1
             time.sleep(0.05)
@@ -84,10 +92,15 @@ def test_sim_twin_serves_robot_topics_and_watchdog_stops_drive(procs, router):
         # --- silence: the drive stops within the watchdog timeout (+ braking, delivery, the 50 Hz
         # state period, on a shared 2-core machine) ---
         margin_s = 0.3
-        stopped = wait_until(lambda: next((m for t, m in rec.timed(sd) if m.stamp > last_cmd and abs(m.linear) < 0.01),
-                                          None), 5, "the drive to stop")
+        stopped = wait_until(
+            lambda: next((m for t, m in rec.timed(sd) if m.stamp > last_cmd and abs(m.linear) < 0.01), None),
+            5,
+            "the drive to stop",
+        )
         took = stopped.stamp - last_cmd
-        print(f"drive stopped {took * 1000:.0f} ms after the last command (watchdog {rc.watchdog_timeout_s * 1000:.0f} ms)")
+        print(
+            f"drive stopped {took * 1000:.0f} ms after the last command (watchdog {rc.watchdog_timeout_s * 1000:.0f} ms)"
+        )
         assert took <= rc.watchdog_timeout_s + margin_s, took
         # and not before the watchdog fired: shortly after the last command it still drove
         early = [m for t, m in rec.timed(sd) if last_cmd < m.stamp < last_cmd + 0.5 * rc.watchdog_timeout_s]

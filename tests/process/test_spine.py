@@ -12,11 +12,12 @@ import struct
 import numpy as np
 import pytest
 
-from helpers import ANY_ENDPOINT, Group, lookout_cmd, train_endpoint, wait_until
 from lookout import codec, keys
 from lookout.messages import ActorStats, LearnerStats, TransitionBatch, WeightsUpdate
 from lookout.procs import start_router
 from lookout.transport import Inbox, Latest, ZenohBus
+
+from helpers import ANY_ENDPOINT, Group, lookout_cmd, train_endpoint, wait_until
 
 pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]  # a 24 000-step run and four more
 
@@ -51,8 +52,22 @@ class Watch:
 
 def train_cmd(run_dir, env_steps, *extra):
     """``lookout train`` whose router listens on port 0 (its endpoint: helpers.train_endpoint)."""
-    return lookout_cmd("train", "--run-dir", str(run_dir), "--router", ANY_ENDPOINT, "--run-name", RUN,
-                       "--env-steps", str(env_steps), "--seed", "0", "--task", "seek", *extra)  # the fast spine task
+    return lookout_cmd(
+        "train",
+        "--run-dir",
+        str(run_dir),
+        "--router",
+        ANY_ENDPOINT,
+        "--run-name",
+        RUN,
+        "--env-steps",
+        str(env_steps),
+        "--seed",
+        "0",
+        "--task",
+        "seek",
+        *extra,
+    )  # the fast spine task
 
 
 def hostile_messages() -> list[bytes]:
@@ -62,12 +77,23 @@ def hostile_messages() -> list[bytes]:
     b = 8
 
     def batch(**over):
-        f = dict(actor_id=99, incarnation=1, seq=0, policy_version=0, sent_at=0.0,
-                 frames=np.zeros((b + 1, 3, 24, 48), np.uint8), frame_ids=np.arange(b + 1),
-                 obs_id=np.arange(b), action=np.zeros(b, np.int64), next_obs_id=np.arange(1, b + 1),
-                 reward=np.zeros(b, np.float32),
-                 done=np.zeros(b, bool), terminated=np.zeros(b, bool), discount=np.ones(b, np.float32),
-                 priority=np.ones(b, np.float32))
+        f = dict(
+            actor_id=99,
+            incarnation=1,
+            seq=0,
+            policy_version=0,
+            sent_at=0.0,
+            frames=np.zeros((b + 1, 3, 24, 48), np.uint8),
+            frame_ids=np.arange(b + 1),
+            obs_id=np.arange(b),
+            action=np.zeros(b, np.int64),
+            next_obs_id=np.arange(1, b + 1),
+            reward=np.zeros(b, np.float32),
+            done=np.zeros(b, bool),
+            terminated=np.zeros(b, bool),
+            discount=np.ones(b, np.float32),
+            priority=np.ones(b, np.float32),
+        )
         f.update(over)
         return codec.encode(TransitionBatch(**f))
 
@@ -78,12 +104,15 @@ def hostile_messages() -> list[bytes]:
     out += [batch(seq=i, reward=np.full(b, np.nan, np.float32)) for i in range(5)]
     out += [batch(seq=i, action=np.full(b, 17, np.int64)) for i in range(5)]
     # well-formed, but naming frames the learner never received
-    out += [batch(seq=i, incarnation=2, frames=np.zeros((0, 3, 24, 48), np.uint8), frame_ids=np.zeros(0, np.int64))
-            for i in range(5)]
+    out += [
+        batch(seq=i, incarnation=2, frames=np.zeros((0, 3, 24, 48), np.uint8), frame_ids=np.zeros(0, np.int64))
+        for i in range(5)
+    ]
     return out
 
 
 # --- one training run shared by conservation, weights, hostile input and learning ---
+
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
@@ -95,9 +124,19 @@ def trained(tmp_path_factory):
         # 2 actors, throttled so the learner gets CPU on a 2-core machine; the run ends at 24 000
         # env steps once the learner made MIN_UPDATES updates, however fast each side runs (the
         # weights, hostile-input and learning checks below need updates, not wall time)
-        train = procs.start("train", train_cmd(run_dir, 24_000, "--actors", "2",
-                                               "--set", "actor.max_steps_per_s=400",
-                                               "--set", f"learner.min_updates={MIN_UPDATES}"))
+        train = procs.start(
+            "train",
+            train_cmd(
+                run_dir,
+                24_000,
+                "--actors",
+                "2",
+                "--set",
+                "actor.max_steps_per_s=400",
+                "--set",
+                f"learner.min_updates={MIN_UPDATES}",
+            ),
+        )
         watch = Watch(train_endpoint(run_dir, train, 30))
         wait_until(lambda: (s := watch.last_learner()) is not None and s.updates > 0, 90, "the first update")
         stray = watch.bus.publisher(keys.transitions(RUN, 99))
@@ -108,8 +147,15 @@ def trained(tmp_path_factory):
         rc = train.wait(timeout=200)
         watch.poll()
         summary = json.loads((run_dir / "summary.json").read_text())
-        yield {"rc": rc, "summary": summary, "watch": watch, "run_dir": run_dir, "hostile": len(hostile),
-               "updates_after_hostile": updates_after_hostile, "log": procs.log("train")}
+        yield {
+            "rc": rc,
+            "summary": summary,
+            "watch": watch,
+            "run_dir": run_dir,
+            "hostile": len(hostile),
+            "updates_after_hostile": updates_after_hostile,
+            "log": procs.log("train"),
+        }
     finally:
         if watch is not None:
             watch.close()
@@ -119,8 +165,17 @@ def trained(tmp_path_factory):
 def test_run_ends_cleanly_with_summary(trained):
     s = trained["summary"]
     assert trained["rc"] == 0, trained["log"][-3000:]
-    for key in ("env_steps", "transitions_published", "transitions_accepted", "transitions_rejected", "updates",
-                "policy_version", "actor_restarts", "wall_seconds", "final_return_mean"):
+    for key in (
+        "env_steps",
+        "transitions_published",
+        "transitions_accepted",
+        "transitions_rejected",
+        "updates",
+        "policy_version",
+        "actor_restarts",
+        "wall_seconds",
+        "final_return_mean",
+    ):
         assert key in s, key
     assert s["env_steps"] >= 24_000 and s["updates"] >= MIN_UPDATES and s["actor_restarts"] == 0
     run_dir = trained["run_dir"]
@@ -175,12 +230,24 @@ def test_it_learns(trained):
 
 # --- crash: kill -9 of one actor mid-run ---
 
+
 def test_actor_crash_is_restarted_with_current_weights(procs, tmp_path):
-    train = procs.start("train", train_cmd(tmp_path / "run", 0, "--actors", "2",
-                                           "--set", "actor.max_steps_per_s=300",
-                                           "--set", "learner.checkpoint_interval_s=1000"))
+    train = procs.start(
+        "train",
+        train_cmd(
+            tmp_path / "run",
+            0,
+            "--actors",
+            "2",
+            "--set",
+            "actor.max_steps_per_s=300",
+            "--set",
+            "learner.checkpoint_interval_s=1000",
+        ),
+    )
     watch = Watch(train_endpoint(tmp_path / "run", train, 30))
     try:
+
         def actor0():
             watch.poll()
             return [st for st in watch.actor_stats if st.actor_id == 0]
@@ -189,14 +256,20 @@ def test_actor_crash_is_restarted_with_current_weights(procs, tmp_path):
         os.kill(first.pid, signal.SIGKILL)
         at_kill = watch.last_learner()
         assert at_kill is not None
-        reborn = wait_until(lambda: [st for st in actor0() if st.incarnation != first.incarnation
-                                     and st.policy_version >= 0], 60, "a restarted actor 0 with weights")
+        reborn = wait_until(
+            lambda: [st for st in actor0() if st.incarnation != first.incarnation and st.policy_version >= 0],
+            60,
+            "a restarted actor 0 with weights",
+        )
         # current weights: at least the version the learner had published when the actor died
         assert reborn[0].policy_version >= at_kill.policy_version
         assert reborn[0].pid != first.pid
         # the learner kept training through it and counts the restart
-        wait_until(lambda: (s := watch.last_learner()) and s.updates > at_kill.updates and s.actor_restarts == 1,
-                   60, "learner progress after the crash")
+        wait_until(
+            lambda: (s := watch.last_learner()) and s.updates > at_kill.updates and s.actor_restarts == 1,
+            60,
+            "learner progress after the crash",
+        )
         assert train.poll() is None
         train.signal_group(signal.SIGINT)  # Ctrl-C
         assert train.wait(timeout=90) == 0
@@ -210,21 +283,41 @@ def test_actor_crash_is_restarted_with_current_weights(procs, tmp_path):
 def test_learner_crash_is_restarted_from_its_checkpoint_and_actors_carry_on(procs, tmp_path):
     import psutil
 
-    train = procs.start("train", train_cmd(tmp_path / "run", 0, "--actors", "2",
-                                           "--set", "actor.max_steps_per_s=300",
-                                           "--set", "learner.checkpoint_interval_s=2"))
+    train = procs.start(
+        "train",
+        train_cmd(
+            tmp_path / "run",
+            0,
+            "--actors",
+            "2",
+            "--set",
+            "actor.max_steps_per_s=300",
+            "--set",
+            "learner.checkpoint_interval_s=2",
+        ),
+    )
     watch = Watch(train_endpoint(tmp_path / "run", train, 30))
     try:
-        wait_until(lambda: (s := watch.last_learner()) is not None and s.updates > 20
-                   and (tmp_path / "run" / "checkpoints" / "LATEST").exists(), 90, "training and a checkpoint")
+        wait_until(
+            lambda: (
+                (s := watch.last_learner()) is not None
+                and s.updates > 20
+                and (tmp_path / "run" / "checkpoints" / "LATEST").exists()
+            ),
+            90,
+            "training and a checkpoint",
+        )
         before = watch.last_learner()
         actors_before = {st.actor_id: st.incarnation for st in watch.actor_stats}
         learner = [p for p in psutil.Process(train.pid).children() if p.cmdline()[3:4] == ["learner"]]
         assert len(learner) == 1
         learner[0].kill()
         # a new learner resumes from the checkpoint and trains on; the actors were never restarted
-        wait_until(lambda: (s := watch.last_learner()) is not None and s.updates > before.updates + 10, 90,
-                   "the restarted learner to train")
+        wait_until(
+            lambda: (s := watch.last_learner()) is not None and s.updates > before.updates + 10,
+            90,
+            "the restarted learner to train",
+        )
         assert "learner exited with -9; restarting" in procs.log("train")
         watch.poll()
         assert {st.actor_id: st.incarnation for st in watch.actor_stats[-4:]}.items() <= actors_before.items()
@@ -239,6 +332,7 @@ def test_learner_crash_is_restarted_from_its_checkpoint_and_actors_carry_on(proc
 
 # --- resume ---
 
+
 def test_learner_resume_restores_replay_counters_priorities_version(procs, tmp_path):
     run_dir = tmp_path / "run"
     first = procs.start("first", train_cmd(run_dir, 3000, "--actors", "1", "--set", "learner.min_updates=50"))
@@ -250,9 +344,19 @@ def test_learner_resume_restores_replay_counters_priorities_version(procs, tmp_p
     watch = Watch(ep2)
     try:
         # learning_starts out of reach: this learner only restores and reports, it does not train on
-        learner = procs.start("learner", lookout_cmd("learner", "--config", str(run_dir / "config.yaml"),
-                                                     "--router", ep2, "--resume",
-                                                     "--set", "learner.learning_starts=100000000"))
+        learner = procs.start(
+            "learner",
+            lookout_cmd(
+                "learner",
+                "--config",
+                str(run_dir / "config.yaml"),
+                "--router",
+                ep2,
+                "--resume",
+                "--set",
+                "learner.learning_starts=100000000",
+            ),
+        )
         st = wait_until(watch.last_learner, 60, "stats from the resumed learner")
         assert st.replay_size == s["replay_size"]
         assert st.updates == s["updates"] and st.policy_version == s["policy_version"]
@@ -271,12 +375,14 @@ def test_learner_resume_restores_replay_counters_priorities_version(procs, tmp_p
 
 # --- a pluggable loss through the same processes ---
 
+
 @pytest.mark.parametrize("algorithm", ["trimmed"])
 def test_other_loss_trains_without_nans_and_publishes_weights(procs, tmp_path, algorithm):
     run_dir = tmp_path / "run"
     # ends at 4000 env steps once it made 100 updates (5 weight broadcasts), however fast each side is
-    train = procs.start("train", train_cmd(run_dir, 4000, "--actors", "1", "--algorithm", algorithm,
-                                           "--set", "learner.min_updates=100"))
+    train = procs.start(
+        "train", train_cmd(run_dir, 4000, "--actors", "1", "--algorithm", algorithm, "--set", "learner.min_updates=100")
+    )
     watch = Watch(train_endpoint(run_dir, train, 30))
     try:
         assert train.wait(timeout=150) == 0, procs.log("train")[-3000:]

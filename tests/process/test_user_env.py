@@ -56,14 +56,43 @@ def test_user_env_trains_through_the_real_processes(tmp_path, procs):
     (tmp_path / "user_corridor.py").write_text(USER_ENV)
     run_dir = tmp_path / "run"
     pythonpath = os.pathsep.join(p for p in (str(tmp_path), os.environ.get("PYTHONPATH", "")) if p)
-    train = procs.start("train", lookout_cmd(
-        "train", "--task", "user_corridor:make_env", "--run-dir", str(run_dir), "--router", ANY_ENDPOINT,
-        "--run-name", "user-env", "--env-steps", "1500", "--seed", "0", "--actors", "1",
-        "--set", "actor.envs_per_actor=2", "--set", "actor.publish_batch=16", "--set", "actor.frame_interval_s=0",
-        "--set", "learner.learning_starts=64", "--set", "learner.batch_size=32",
-        "--set", "learner.min_updates=20",  # the run ends on the learner's progress, not on the actor's speed
-        "--set", "run.rerun=false", "--set", "learner.checkpoint_interval_s=1000"),
-        env={"PYTHONPATH": pythonpath})
+    train = procs.start(
+        "train",
+        lookout_cmd(
+            "train",
+            "--task",
+            "user_corridor:make_env",
+            "--run-dir",
+            str(run_dir),
+            "--router",
+            ANY_ENDPOINT,
+            "--run-name",
+            "user-env",
+            "--env-steps",
+            "1500",
+            "--seed",
+            "0",
+            "--actors",
+            "1",
+            "--set",
+            "actor.envs_per_actor=2",
+            "--set",
+            "actor.publish_batch=16",
+            "--set",
+            "actor.frame_interval_s=0",
+            "--set",
+            "learner.learning_starts=64",
+            "--set",
+            "learner.batch_size=32",
+            "--set",
+            "learner.min_updates=20",  # the run ends on the learner's progress, not on the actor's speed
+            "--set",
+            "run.rerun=false",
+            "--set",
+            "learner.checkpoint_interval_s=1000",
+        ),
+        env={"PYTHONPATH": pythonpath},
+    )
     rc = train.wait(timeout=200)  # a condition (the run's own end: env steps and min_updates), bounded
     log = procs.log("train")
     assert rc == 0, f"lookout train ended with {rc}:\n{log[-4000:]}"
@@ -77,7 +106,8 @@ def test_user_env_trains_through_the_real_processes(tmp_path, procs):
 
 
 def test_bad_user_env_fails_before_the_actors_start(tmp_path, procs):
-    (tmp_path / "user_bad.py").write_text(textwrap.dedent('''
+    (tmp_path / "user_bad.py").write_text(
+        textwrap.dedent("""
         import gymnasium as gym
         import numpy as np
 
@@ -85,13 +115,30 @@ def test_bad_user_env_fails_before_the_actors_start(tmp_path, procs):
         def make_env(cfg):
             env = gym.make("CartPole-v1")  # a float vector observation: not an image
             return env
-    '''))
+    """)
+    )
     pythonpath = os.pathsep.join(p for p in (str(tmp_path), os.environ.get("PYTHONPATH", "")) if p)
-    train = procs.start("train", lookout_cmd(
-        "train", "--task", "user_bad:make_env", "--run-dir", str(tmp_path / "run"), "--router", ANY_ENDPOINT,
-        "--env-steps", "100", "--actors", "1", "--set", "run.rerun=false"), env={"PYTHONPATH": pythonpath})
+    train = procs.start(
+        "train",
+        lookout_cmd(
+            "train",
+            "--task",
+            "user_bad:make_env",
+            "--run-dir",
+            str(tmp_path / "run"),
+            "--router",
+            ANY_ENDPOINT,
+            "--env-steps",
+            "100",
+            "--actors",
+            "1",
+            "--set",
+            "run.rerun=false",
+        ),
+        env={"PYTHONPATH": pythonpath},
+    )
     rc = train.wait(timeout=120)
     assert rc not in (0, None), procs.log("train")[-3000:]
-    prep = (tmp_path / "run" / "logs" / "prepare.log")
+    prep = tmp_path / "run" / "logs" / "prepare.log"
     text = procs.log("train") + (prep.read_text() if prep.exists() else "")
     assert "observation_space must be a Box of dtype uint8 and shape (C, H, W)" in text, text[-3000:]

@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 import torch
 
-from helpers import Group, lookout_cmd, train_endpoint
+from lookout import checkpoint, codec, keys
 from lookout.envs.vision_nav import Recognizer
-from lookout import checkpoint
 from lookout.experiments.eval_vision_nav import train_settings
-from lookout import codec, keys
 from lookout.messages import ActorStats, WeightsUpdate
 from lookout.transport import Inbox, ZenohBus
+
+from helpers import Group, lookout_cmd, train_endpoint
 
 pytestmark = pytest.mark.timeout(150)
 
@@ -28,9 +28,21 @@ MIN_UPDATES = 100
 def tiny_recognizer(path) -> None:
     """A fixed random 10-5 MLP on candidates (1, 5): any recognizer will do for the plumbing."""
     rng = np.random.default_rng(0)
-    w = [rng.normal(0, 1, (20, 10)), np.zeros(10), rng.normal(0, 1, (10, 5)), np.zeros(5), rng.normal(0, 1, (5, 1)), np.zeros(1)]
-    Recognizer((1, 5), np.zeros(20, np.float32), np.full(20, 0.05, np.float32),
-               [a.astype(np.float32) for a in w], "vision_line").save(path)
+    w = [
+        rng.normal(0, 1, (20, 10)),
+        np.zeros(10),
+        rng.normal(0, 1, (10, 5)),
+        np.zeros(5),
+        rng.normal(0, 1, (5, 1)),
+        np.zeros(1),
+    ]
+    Recognizer(
+        (1, 5),
+        np.zeros(20, np.float32),
+        np.full(20, 0.05, np.float32),
+        [a.astype(np.float32) for a in w],
+        "vision_line",
+    ).save(path)
 
 
 def test_tabular_q_weights_reach_the_actors(tmp_path):
@@ -41,17 +53,42 @@ def test_tabular_q_weights_reach_the_actors(tmp_path):
     run_dir = tmp_path / "run"
     bus = None
     try:
-        sets = [x for s in train_settings("vision_line", str(rec), str(tmp_path / "episodes.jsonl"))
-                for x in ("--set", s)]
-        sets += ["--set", "actor.num_actors=2", "--set", "run.stats_interval_s=0.5",
-                 "--set", "learner.checkpoint_interval_s=1", "--set", "learner.keep_checkpoints=1000"]
+        sets = [
+            x for s in train_settings("vision_line", str(rec), str(tmp_path / "episodes.jsonl")) for x in ("--set", s)
+        ]
+        sets += [
+            "--set",
+            "actor.num_actors=2",
+            "--set",
+            "run.stats_interval_s=0.5",
+            "--set",
+            "learner.checkpoint_interval_s=1",
+            "--set",
+            "learner.keep_checkpoints=1000",
+        ]
         # not on speed: the throttle makes the run >= 4 s (checkpoints at 1, 2, 3 s and the final
         # one) and holds the learner to <= 75 updates/s (32-transition batches at 8 samples per
         # insert), so the first checkpoint has fewer than MIN_UPDATES, which the run waits for
         sets += ["--set", "actor.max_steps_per_s=150", "--set", f"learner.min_updates={MIN_UPDATES}"]
-        train = procs.start("train", lookout_cmd("train", "--run-dir", str(run_dir), "--router", "tcp/127.0.0.1:0",
-                                                 "--run-name", RUN, "--env-steps", "1200", "--seed", "0",
-                                                 "--actors", "2", *sets))
+        train = procs.start(
+            "train",
+            lookout_cmd(
+                "train",
+                "--run-dir",
+                str(run_dir),
+                "--router",
+                "tcp/127.0.0.1:0",
+                "--run-name",
+                RUN,
+                "--env-steps",
+                "1200",
+                "--seed",
+                "0",
+                "--actors",
+                "2",
+                *sets,
+            ),
+        )
         bus = ZenohBus(train_endpoint(run_dir, train, 30), 20)
         weights_in, stats_in = Inbox(), Inbox()
         bus.subscribe(keys.weights(RUN), weights_in)
@@ -67,8 +104,9 @@ def test_tabular_q_weights_reach_the_actors(tmp_path):
 
     # the learner published Q-tables: one (7 states x 5 actions) tensor, and it moved
     assert len(updates) > 5  # published every update (learner.publish_interval=1), >= MIN_UPDATES of them
-    assert all(set(u.tensors) == {"q"} and u.tensors["q"].shape == (7, 5) and u.algorithm == "tabular_q"
-               for u in updates)
+    assert all(
+        set(u.tensors) == {"q"} and u.tensors["q"].shape == (7, 5) and u.algorithm == "tabular_q" for u in updates
+    )
     assert np.abs(updates[-1].tensors["q"]).sum() > 0
     # every actor applied them (strict load_state_dict into its TabularQ; no rejection)
     versions = collections.defaultdict(list)

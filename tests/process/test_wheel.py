@@ -39,8 +39,12 @@ def wheel(tmp_path_factory) -> Path:
     # build from a copy: setuptools writes build/ and *.egg-info beside the sources
     src = out / "src"
     shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".git", "build", "runs", "*.egg-info", "__pycache__"))
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
-                    "-w", str(out), str(src)], check=True, timeout=300, cwd=out)
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(out), str(src)],
+        check=True,
+        timeout=300,
+        cwd=out,
+    )
     (whl,) = out.glob("lookout-*.whl")
     return whl
 
@@ -59,15 +63,27 @@ def test_every_module_imports_from_the_installed_wheel(wheel: Path, tmp_path: Pa
     env_dir = tmp_path / "venv"
     venv.EnvBuilder(system_site_packages=True, with_pip=False).create(env_dir)
     py = env_dir / "bin" / "python"
-    subprocess.run([sys.executable, "-m", "pip", "--python", str(py), "install", "--no-deps", "-q", str(wheel)],
-                   check=True, timeout=300, cwd=tmp_path)
+    subprocess.run(
+        [sys.executable, "-m", "pip", "--python", str(py), "install", "--no-deps", "-q", str(wheel)],
+        check=True,
+        timeout=300,
+        cwd=tmp_path,
+    )
     res = subprocess.run([str(py), "-c", IMPORT_ALL], cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-4000:]
     listed = set(res.stdout.split())
-    for module in ("lookout.actors.loop", "lookout.learner.loop", "lookout.envs.registry", "lookout.bridge.core",
-                   "lookout.deploy.pilot", "lookout.experiments.bench_throughput", "lookout.cli"):
+    for module in (
+        "lookout.actors.loop",
+        "lookout.learner.loop",
+        "lookout.envs.registry",
+        "lookout.bridge.core",
+        "lookout.deploy.pilot",
+        "lookout.experiments.bench_throughput",
+        "lookout.cli",
+    ):
         assert module in listed
     # the console script of the wheel runs from the venv
-    res = subprocess.run([str(env_dir / "bin" / "lookout"), "bench", "--help"], cwd=tmp_path,
-                         capture_output=True, text=True, timeout=120)
+    res = subprocess.run(
+        [str(env_dir / "bin" / "lookout"), "bench", "--help"], cwd=tmp_path, capture_output=True, text=True, timeout=120
+    )
     assert res.returncode == 0 and "throughput" in res.stdout, res.stdout + res.stderr

@@ -9,11 +9,11 @@ import time
 import can
 import pytest
 
+from lookout import codec, kinematics
 from lookout.bridge import protocol as P
 from lookout.bridge.core import Bridge, State
 from lookout.bridge.emulator import Emulator
 from lookout.bridge.testing import FakeClock, RecordingBus, Rig, active_bridge, healthy_frames
-from lookout import codec, kinematics
 from lookout.config import Config
 from lookout.messages import DriveCommand, PanTiltCommand
 
@@ -39,13 +39,15 @@ def _cmd(cls, incarnation: int = INC, stamp: float | None = None, **kw) -> bytes
 
 # --- the DBC ---
 
+
 def test_dbc_frames_follow_can_simple_layout():
     p = P.CanSimple()
     m = p.encode(1, "Set_Input_Vel", Input_Vel=-2.5, Input_Torque_FF=0.25)
     assert m.arbitration_id == 0x02D and not m.is_extended_id  # 1 << 5 | 0x00D
     assert bytes(m.data) == bytes.fromhex("000020c00000803e")  # little-endian IEEE floats
-    hb = p.decode(can.Message(arbitration_id=3 << 5 | 0x001, is_extended_id=False,
-                              data=bytes.fromhex("0100008008000000")))
+    hb = p.decode(
+        can.Message(arbitration_id=3 << 5 | 0x001, is_extended_id=False, data=bytes.fromhex("0100008008000000"))
+    )
     assert (hb.node, hb.name, hb.signals["Axis_Error"], hb.signals["Axis_State"]) == (3, "Heartbeat", 0x80000001, 8)
     assert p.encode(2, "Clear_Errors").arbitration_id == 2 << 5 | 0x018
     # strict: out of the DBC range or non-finite is an error, never a wrapped value
@@ -60,6 +62,7 @@ def test_dbc_frames_follow_can_simple_layout():
 
 
 # --- round trip over the virtual bus ---
+
 
 def test_round_trip_drive_and_pan_tilt_commands_to_frames_and_state(rig):
     rig.activate()
@@ -108,9 +111,11 @@ def test_encoder_frames_become_wheel_velocities_and_odometry():
 
 # --- limits ---
 
+
 def test_speed_acceleration_range_and_slew_limits():
     br, bus, clock = active_bridge()
     r, period = br.r, br.b.control_period_s
+
     def run(n: int, command) -> None:
         for k in range(n):
             command(k)
@@ -139,6 +144,7 @@ def test_speed_acceleration_range_and_slew_limits():
 
 
 # --- stale commands and lifecycle gating ---
+
 
 def test_stale_out_of_order_and_inactive_commands_send_nothing():
     br, bus, clock = active_bridge()
@@ -171,6 +177,7 @@ def test_stale_out_of_order_and_inactive_commands_send_nothing():
 
 # --- watchdogs ---
 
+
 def test_watchdog_zero_velocity_frame_within_timeout_plus_one_period(rig):
     rig.activate()
     for _ in range(30):
@@ -179,8 +186,11 @@ def test_watchdog_zero_velocity_frame_within_timeout_plus_one_period(rig):
         t_last = time.time()  # LocalBus delivers synchronously: the bridge has it queued now
         time.sleep(0.01)
     timeout, period = rig.cfg.robot.watchdog_timeout_s, rig.cfg.bridge.control_period_s
-    zeros = rig.wait(lambda: [t for t, s in rig.sent("left", "Set_Input_Vel", t_last) if s["Input_Vel"] == 0.0],
-                     timeout=timeout + 5, what="a zero-velocity frame after the last command")
+    zeros = rig.wait(
+        lambda: [t for t, s in rig.sent("left", "Set_Input_Vel", t_last) if s["Input_Vel"] == 0.0],
+        timeout=timeout + 5,
+        what="a zero-velocity frame after the last command",
+    )
     stop = zeros[0] - t_last
     assert timeout - 0.005 <= stop <= timeout + period + 0.02, stop  # 20 ms scheduling allowance (shared cores)
     assert rig.wait(lambda: rig.status().watchdog_stops == 1, what="watchdog stop counted")
@@ -218,6 +228,7 @@ def test_emulated_axis_stops_by_its_own_watchdog():
 
 # --- e-stop ---
 
+
 def test_estop_latches_ignores_commands_until_rearmed(rig):
     rig.activate()
     for _ in range(20):
@@ -228,8 +239,12 @@ def test_estop_latches_ignores_commands_until_rearmed(rig):
     st = rig.wait_state("ESTOP")
     assert "operator" in st.fault
     for axis in ("left", "right", "pan", "tilt"):
-        rig.wait(lambda: any(s["Axis_Requested_State"] == P.AXIS_STATE_IDLE
-                             for _, s in rig.sent(axis, "Set_Axis_State", t_stop)), what=f"{axis} idle frame")
+        rig.wait(
+            lambda axis=axis: any(
+                s["Axis_Requested_State"] == P.AXIS_STATE_IDLE for _, s in rig.sent(axis, "Set_Axis_State", t_stop)
+            ),
+            what=f"{axis} idle frame",
+        )  # noqa: B023
     rig.wait(lambda: all(a.state == P.AXIS_STATE_IDLE for a in rig.emu.axes.values()), what="axes idle")
     # the command stream cannot clear it
     before = rig.status().commands_rejected
@@ -259,6 +274,7 @@ def test_undecodable_estop_message_still_stops():
 
 # --- activation refused while an axis is silent or in error ---
 
+
 def test_activation_refused_while_axis_silent_or_in_error(rig):
     rig.wait_state("INACTIVE")
     rig.emu.inject("silence", rig.nodes["pan"])
@@ -280,6 +296,7 @@ def test_activation_refused_while_axis_silent_or_in_error(rig):
 
 # --- faults injected through the emulator ---
 
+
 def test_fault_silent_axis_while_active_stops_motion(rig):
     rig.activate()
     rig.drive(0.3)
@@ -288,8 +305,12 @@ def test_fault_silent_axis_while_active_stops_motion(rig):
     st = rig.wait_state("FAULT", timeout=2)
     assert "heartbeat lost" in st.fault and "right (node 1)" in st.fault
     hb_limit = rig.cfg.bridge.missed_heartbeats * rig.cfg.bridge.heartbeat_period_s
-    idle = rig.wait(lambda: [ts for ts, s in rig.sent("left", "Set_Axis_State", t)
-                             if s["Axis_Requested_State"] == P.AXIS_STATE_IDLE], what="idle frames")
+    idle = rig.wait(
+        lambda: [
+            ts for ts, s in rig.sent("left", "Set_Axis_State", t) if s["Axis_Requested_State"] == P.AXIS_STATE_IDLE
+        ],
+        what="idle frames",
+    )
     assert idle[0] - t <= hb_limit + rig.cfg.bridge.heartbeat_period_s + 0.05
     rig.drive(0.3)
     time.sleep(0.05)
@@ -370,8 +391,15 @@ def test_lifecycle_starts_unconfigured_without_auto_configure():
     assert br.state is State.INACTIVE
 
 
-@pytest.mark.parametrize("override", [{"bridge.node_pan": 0}, {"bridge.node_tilt": 64},
-                                      {"bridge.wheel_directions": (1, 2)}, {"bridge.control_period_s": 0.0}])
+@pytest.mark.parametrize(
+    "override",
+    [
+        {"bridge.node_pan": 0},
+        {"bridge.node_tilt": 64},
+        {"bridge.wheel_directions": (1, 2)},
+        {"bridge.control_period_s": 0.0},
+    ],
+)
 def test_unsafe_bridge_config_is_refused(override):
     from lookout.config import ConfigError
 

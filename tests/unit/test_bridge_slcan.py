@@ -8,11 +8,11 @@ import time
 import can
 import pytest
 
+from lookout import codec
 from lookout.bridge.core import State
 from lookout.bridge.protocol import CanSimple
 from lookout.bridge.slcan_device import PtySlcanDevice
 from lookout.bridge.testing import active_bridge
-from lookout import codec
 from lookout.messages import DriveCommand
 
 pytestmark = pytest.mark.timeout(20)
@@ -39,8 +39,16 @@ def test_frames_cross_the_pty_both_ways():
         host.send(out, timeout=0.01)
         got = _recv(device)
         assert got is not None and got.arbitration_id == out.arbitration_id and bytes(got.data) == bytes(out.data)
-        back = p.encode(3, "Heartbeat", Axis_Error=0, Axis_State=8, Motor_Error_Flag=0, Encoder_Error_Flag=0,
-                        Controller_Error_Flag=0, Trajectory_Done_Flag=1)
+        back = p.encode(
+            3,
+            "Heartbeat",
+            Axis_Error=0,
+            Axis_State=8,
+            Motor_Error_Flag=0,
+            Encoder_Error_Flag=0,
+            Controller_Error_Flag=0,
+            Trajectory_Done_Flag=1,
+        )
         device.send(back)
         got = _recv(host)
         assert got is not None and p.decode(got).signals["Axis_State"] == 8 and p.decode(got).node == 3

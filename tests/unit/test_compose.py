@@ -9,10 +9,10 @@ import shutil
 
 import pytest
 
-from lookout.deploy import compose
-from lookout.deploy.install import RUNTIME_PACKAGES
 from lookout import config as config_mod
 from lookout.cli import COMMANDS
+from lookout.deploy import compose
+from lookout.deploy.install import RUNTIME_PACKAGES
 
 SERVICES = {"router", "learner", "actor", "viewer"}
 

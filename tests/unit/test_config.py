@@ -12,22 +12,28 @@ def test_defaults_validate_and_roundtrip(tmp_path):
 
 
 def test_overrides_env_and_flags():
-    cfg = config.load(None, ["actor.num_actors=3", "learner.lr=0.01", "run.rerun=false", "net.channels=[8, 8]"],
-                      environ={"LOOKOUT_LEARNER__BATCH_SIZE": "32", "LOOKOUT_RUN__NAME": "x1", "OTHER": "1"})
+    cfg = config.load(
+        None,
+        ["actor.num_actors=3", "learner.lr=0.01", "run.rerun=false", "net.channels=[8, 8]"],
+        environ={"LOOKOUT_LEARNER__BATCH_SIZE": "32", "LOOKOUT_RUN__NAME": "x1", "OTHER": "1"},
+    )
     assert cfg.actor.num_actors == 3 and cfg.learner.lr == 0.01 and cfg.run.rerun is False
     assert cfg.learner.batch_size == 32 and cfg.run.name == "x1" and cfg.net.channels == (8, 8)
 
 
-@pytest.mark.parametrize("override, message", [
-    ("actor.nope=1", "unknown config key"),
-    ("nosection.x=1", "unknown config key"),
-    ("actor.num_actors=two", "expected an integer"),
-    ("learner.lr=fast", "expected a number"),
-    ("run.rerun=maybe", "expected a boolean"),
-    ("learner.gamma=1.5", "gamma"),
-    ("transport.router_endpoint=localhost", "explicit endpoint"),
-    ("justtext", "section.field=value"),
-])
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("actor.nope=1", "unknown config key"),
+        ("nosection.x=1", "unknown config key"),
+        ("actor.num_actors=two", "expected an integer"),
+        ("learner.lr=fast", "expected a number"),
+        ("run.rerun=maybe", "expected a boolean"),
+        ("learner.gamma=1.5", "gamma"),
+        ("transport.router_endpoint=localhost", "explicit endpoint"),
+        ("justtext", "section.field=value"),
+    ],
+)
 def test_bad_values_are_clear_errors(override, message):
     with pytest.raises(config.ConfigError, match=message):
         config.load(None, [override])
@@ -47,14 +53,22 @@ def test_default_task_is_victim_search_with_guided_q_following_the_planner():
     assert cfg.actor.follow_expert_steps == int(0.8 * cfg.run.env_steps / cfg.actor.num_actors)
 
 
-@pytest.mark.parametrize("task, algorithm", [("seek", "double_dqn"), ("line_tracking", "double_dqn"),
-                                             ("vision_line", "tabular_q"), ("victim_search", "guided_q")])
+@pytest.mark.parametrize(
+    "task, algorithm",
+    [
+        ("seek", "double_dqn"),
+        ("line_tracking", "double_dqn"),
+        ("vision_line", "tabular_q"),
+        ("victim_search", "guided_q"),
+    ],
+)
 def test_auto_algorithm_follows_the_task_and_explicit_choices_win(task, algorithm):
     cfg = config.load(None, [f"env.task={task}"], environ={})
     assert cfg.learner.algorithm == algorithm
     assert cfg.actor.follow_expert_start == (1.0 if algorithm == "guided_q" else 0.0)
-    cfg = config.load(None, [f"env.task={task}", "learner.algorithm=trimmed", "actor.follow_expert_start=0.5"],
-                      environ={})
+    cfg = config.load(
+        None, [f"env.task={task}", "learner.algorithm=trimmed", "actor.follow_expert_start=0.5"], environ={}
+    )
     assert cfg.learner.algorithm == "trimmed" and cfg.actor.follow_expert_start == 0.5
     # a resolved config saved and loaded again stays what it was
     again = config.load(None, [], environ={"LOOKOUT_ENV__TASK": task, "LOOKOUT_LEARNER__ALGORITHM": "auto"})

@@ -23,7 +23,7 @@ def test_sections_selected_by_task_and_algorithm():
 
 
 def test_renamed_keys_are_errors_in_flags_and_env_and_migrate_in_files(tmp_path):
-    for old, new in C.RENAMED.items():
+    for new in C.RENAMED.values():
         section, name = new.split(".")
         assert name in {f.name for f in dataclasses.fields(getattr(C.Config(), section))}, new
     with pytest.raises(C.ConfigError, match="'env.vision_recognizer' is now 'vision.recognizer'"):
@@ -31,9 +31,18 @@ def test_renamed_keys_are_errors_in_flags_and_env_and_migrate_in_files(tmp_path)
     with pytest.raises(C.ConfigError, match="is now 'tabular.lr'"):
         C.load(None, [], environ={"LOOKOUT_LEARNER__TABULAR_LR": "0.1"})
     # a config.yaml written before the split (every field of the old sections is there)
-    old = {"env": {"task": "line_tracking", "episode_steps": 24, "nav_episode_steps": 0, "layout": "eval",
-                   "vision_width": 64, "pan_step_deg": 5.0},
-           "learner": {"trimmed_candidates": 3, "tabular_lr_final": 0.01}, "victim": {"trimmed_mix": True}}
+    old = {
+        "env": {
+            "task": "line_tracking",
+            "episode_steps": 24,
+            "nav_episode_steps": 0,
+            "layout": "eval",
+            "vision_width": 64,
+            "pan_step_deg": 5.0,
+        },
+        "learner": {"trimmed_candidates": 3, "tabular_lr_final": 0.01},
+        "victim": {"trimmed_mix": True},
+    }
     path = tmp_path / "config.yaml"
     path.write_text(__import__("yaml").safe_dump(old))
     cfg = C.load(path, environ={})
@@ -45,9 +54,17 @@ def test_renamed_keys_are_errors_in_flags_and_env_and_migrate_in_files(tmp_path)
 
 
 def test_new_sections_through_env_vars_and_set():
-    cfg = C.load(None, ["vision.line_states=9", "trimmed.use_target=false"],
-                 environ={"LOOKOUT_NAV__LAYOUT": "eval", "LOOKOUT_SEEK__DISTRACTORS": "4"})
-    assert (cfg.vision.line_states, cfg.trimmed.use_target, cfg.nav.layout, cfg.seek.distractors) == (9, False, "eval", 4)
+    cfg = C.load(
+        None,
+        ["vision.line_states=9", "trimmed.use_target=false"],
+        environ={"LOOKOUT_NAV__LAYOUT": "eval", "LOOKOUT_SEEK__DISTRACTORS": "4"},
+    )
+    assert (cfg.vision.line_states, cfg.trimmed.use_target, cfg.nav.layout, cfg.seek.distractors) == (
+        9,
+        False,
+        "eval",
+        4,
+    )
     assert C.from_dict(cfg.to_dict()) == cfg
 
 
@@ -63,13 +80,25 @@ def test_doc_lists_every_section_and_field():
 def test_shared_flags_robot_id_command_shortcuts_and_string_values(monkeypatch):
     for k in [k for k in __import__("os").environ if k.startswith("LOOKOUT_")]:
         monkeypatch.delenv(k)
-    args, cfg = parse_config("x", ["--robot-id", "007", "--seed", "5", "--set", "env.task=seek",
-                                   "--can-channel", "vcan3", "--resume"],
-                             lambda p: add_shortcut(p, "--can-channel", "bridge.can_channel"))
-    assert (cfg.robot.robot_id, cfg.run.seed, cfg.env.task, cfg.bridge.can_channel, cfg.run.resume) == \
-        ("007", 5, "seek", "vcan3", True)
-    assert overrides_from_args(args) == ["env.task=seek", "run.seed=5", "robot.robot_id=007",
-                                         "bridge.can_channel=vcan3", "run.resume=true"]
+    args, cfg = parse_config(
+        "x",
+        ["--robot-id", "007", "--seed", "5", "--set", "env.task=seek", "--can-channel", "vcan3", "--resume"],
+        lambda p: add_shortcut(p, "--can-channel", "bridge.can_channel"),
+    )
+    assert (cfg.robot.robot_id, cfg.run.seed, cfg.env.task, cfg.bridge.can_channel, cfg.run.resume) == (
+        "007",
+        5,
+        "seek",
+        "vcan3",
+        True,
+    )
+    assert overrides_from_args(args) == [
+        "env.task=seek",
+        "run.seed=5",
+        "robot.robot_id=007",
+        "bridge.can_channel=vcan3",
+        "run.resume=true",
+    ]
     p = argparse.ArgumentParser()
     add_config_args(p)
     fwd = forward_argv(p.parse_args(["--config", "c.yaml", "--task", "seek", "--set", "run.rerun=false"]))

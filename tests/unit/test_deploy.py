@@ -14,14 +14,14 @@ from pathlib import Path
 import pytest
 import torch
 
+from lookout import config as config_mod
+from lookout import replica
+from lookout.config import Config
 from lookout.deploy import bundle as B
 from lookout.deploy import install
 from lookout.deploy.export import export_bundle, task_layout
 from lookout.deploy.systemd import Watchdog, sd_notify
 from lookout.networks import build_policy
-from lookout import config as config_mod
-from lookout import replica
-from lookout.config import Config
 
 torch.set_num_threads(1)
 
@@ -49,8 +49,20 @@ def _units(root: Path) -> dict[str, configparser.ConfigParser]:
 
 def test_target_dir_install(tmp_path, bundle, capsys):
     root = tmp_path / "robot"
-    rc = install.main(["--bundle", str(bundle), "--target-dir", str(root), "--robot-id", "rover7", "--user", "ops",
-                       "--set", "bridge.can_channel=can1"])
+    rc = install.main(
+        [
+            "--bundle",
+            str(bundle),
+            "--target-dir",
+            str(root),
+            "--robot-id",
+            "rover7",
+            "--user",
+            "ops",
+            "--set",
+            "bridge.can_channel=can1",
+        ]
+    )
     assert rc == 0
     printed = capsys.readouterr().out
     # --- files where the robot expects them ---
@@ -71,11 +83,13 @@ def test_target_dir_install(tmp_path, bundle, capsys):
     for name, u in units.items():
         s = u["Service"]
         assert s["Restart"] == "on-failure" and s["User"] == "ops", name
-        assert s["Environment"] == "PYTHONUNBUFFERED=1" or "PYTHONPATH" in (root / "etc/systemd/system" / name).read_text()
+        assert (
+            s["Environment"] == "PYTHONUNBUFFERED=1" or "PYTHONPATH" in (root / "etc/systemd/system" / name).read_text()
+        )
         argv = s["ExecStart"].split()
         if name == "lookout-bridge.service":  # under the status watchdog (the bridge does not notify)
             assert argv[:3] == ["/opt/lookout/venv/bin/python", "-m", "lookout.deploy.status_watchdog"]
-            argv = argv[argv.index("--") + 1:]
+            argv = argv[argv.index("--") + 1 :]
         assert argv[:3] == ["/opt/lookout/venv/bin/python", "-m", "lookout.cli"] and "--config" in argv
         assert argv[3] == name.split("-")[1].split(".")[0]  # lookout-<role>.service runs lookout <role>
     assert units["lookout-router.service"]["Service"]["Type"] == "simple"
@@ -108,8 +122,12 @@ def test_no_secret_goes_to_the_robot(tmp_path, bundle, monkeypatch, capsys):
     secret = "s3cr3t-deploy-value"
     monkeypatch.setenv("ROBOT_DB_PASSWORD", secret)
     root = tmp_path / "robot"
-    assert install.main(["--bundle", str(bundle), "--target-dir", str(root),
-                         "--set", f"bridge.can_channel=can0?token={secret}"]) == 0
+    assert (
+        install.main(
+            ["--bundle", str(bundle), "--target-dir", str(root), "--set", f"bridge.can_channel=can0?token={secret}"]
+        )
+        == 0
+    )
     for f in root.rglob("*"):
         if f.is_file():
             assert secret.encode() not in f.read_bytes(), f
@@ -151,9 +169,15 @@ def test_units_pass_systemd_analyze_verify(tmp_path, bundle):
     units = sorted(str(p) for p in (root / "etc/systemd/system").glob("*.service"))
     r = subprocess.run(["systemd-analyze", "verify", "--man=no", *units], capture_output=True, text=True, timeout=60)
     # the robot's python and users do not exist here; everything else must parse
-    problems = [line for line in (r.stdout + r.stderr).splitlines()
-                if line.strip() and "venv/bin/python" not in line and "User" not in line
-                and "Failed to prepare" not in line and "not found" not in line.lower()]
+    problems = [
+        line
+        for line in (r.stdout + r.stderr).splitlines()
+        if line.strip()
+        and "venv/bin/python" not in line
+        and "User" not in line
+        and "Failed to prepare" not in line
+        and "not found" not in line.lower()
+    ]
     assert not problems, problems
 
 
@@ -177,8 +201,11 @@ def _fake_tools(bin_dir: Path, log: Path, fail_on: str = "") -> None:
     bin_dir.mkdir()
     for tool in ("ssh", "rsync"):
         script = bin_dir / tool
-        script.write_text(f"#!/bin/sh\necho {tool} \"$@\" >> {log}\n"
-                          + (f"case \"$*\" in *{fail_on}*) exit 7;; esac\n" if fail_on else "") + "exit 0\n")
+        script.write_text(
+            f'#!/bin/sh\necho {tool} "$@" >> {log}\n'
+            + (f'case "$*" in *{fail_on}*) exit 7;; esac\n' if fail_on else "")
+            + "exit 0\n"
+        )
         script.chmod(0o755)
 
 

@@ -10,14 +10,14 @@ import pytest
 import torch
 import yaml
 
+from lookout import checkpoint
+from lookout.config import Config
 from lookout.deploy import bundle as B
 from lookout.deploy.export import example_frames, export_bundle, export_run, task_layout
 from lookout.deploy.pilot import ActionMap, hold_reason, load_policy
 from lookout.envs import spaces as S
-from lookout import checkpoint
-from lookout.networks import build_policy
-from lookout.config import Config
 from lookout.messages import CameraFrame
+from lookout.networks import build_policy
 
 torch.set_num_threads(1)
 
@@ -44,16 +44,22 @@ def _frames_from_env(cfg: Config):
         sim = env.unwrapped.sim
         f = sim.render()
         thermal, _ = sim.render_thermal(np.random.default_rng(0), 0.2)
-        return (np.ascontiguousarray(f.rgb), f.depth[:, :, None].astype(np.float32),
-                thermal[:, :, None].astype(np.float32))
+        return (
+            np.ascontiguousarray(f.rgb),
+            f.depth[:, :, None].astype(np.float32),
+            thermal[:, :, None].astype(np.float32),
+        )
     finally:
         env.close()
 
 
-@pytest.mark.parametrize("task,algorithm,channels", [
-    ("line_tracking", "double_dqn", ""),                         # gray
-    ("obstacle_avoidance", "trimmed", "gray,rgb,depth,thermal"),  # every channel, twin Q
-])
+@pytest.mark.parametrize(
+    "task,algorithm,channels",
+    [
+        ("line_tracking", "double_dqn", ""),  # gray
+        ("obstacle_avoidance", "trimmed", "gray,rgb,depth,thermal"),  # every channel, twin Q
+    ],
+)
 def test_exported_policy_equals_eager_network(tmp_path, task, algorithm, channels):
     cfg = _cfg(task, algorithm, channels)
     policy = _policy(cfg)
@@ -92,8 +98,13 @@ def test_exported_policy_equals_eager_network(tmp_path, task, algorithm, channel
 
 def _fake_checkpoint(run_dir, cfg: Config, policy: torch.nn.Module, version: int) -> None:
     layout, action = task_layout(cfg)
-    state = {"policy": policy.state_dict(), "config": cfg.to_dict(), "obs_shape": list(layout.shape),
-             "num_actions": action["num_actions"], "counters": {"policy_version": version, "updates": version}}
+    state = {
+        "policy": policy.state_dict(),
+        "config": cfg.to_dict(),
+        "obs_shape": list(layout.shape),
+        "num_actions": action["num_actions"],
+        "counters": {"policy_version": version, "updates": version},
+    }
     checkpoint.save(run_dir, "ckpt-000000042", state, lambda p: p.mkdir())
 
 
@@ -137,8 +148,15 @@ def test_no_secret_lands_in_a_bundle(tmp_path, monkeypatch):
 
 
 def test_scrub_config_names_and_values():
-    data = {"a": {"password": "x", "db_token": "y", "plain": "tcp/127.0.0.1:7447", "n": 3,
-                  "pem": "-----BEGIN RSA PRIVATE KEY-----"}}
+    data = {
+        "a": {
+            "password": "x",
+            "db_token": "y",
+            "plain": "tcp/127.0.0.1:7447",
+            "n": 3,
+            "pem": "-----BEGIN RSA PRIVATE KEY-----",
+        }
+    }
     clean, redacted = B.scrub_config(data)
     assert sorted(redacted) == ["a.db_token", "a.password", "a.pem"]
     assert clean["a"]["plain"] == "tcp/127.0.0.1:7447" and clean["a"]["n"] == 3 and clean["a"]["password"] == ""

@@ -35,8 +35,13 @@ def drive(inc: int, seq: int, stamp: float) -> bytes:
 
 def raw(**scalars) -> bytes:
     """A drive command with the codec's framing but hand-written scalars."""
-    header = json.dumps({"kind": "drive_command", "arrays": {}, "scalars": {
-        "incarnation": 1, "seq": 0, "stamp": T0, "linear": 0.0, "angular": 0.0, **scalars}}).encode()
+    header = json.dumps(
+        {
+            "kind": "drive_command",
+            "arrays": {},
+            "scalars": {"incarnation": 1, "seq": 0, "stamp": T0, "linear": 0.0, "angular": 0.0, **scalars},
+        }
+    ).encode()
     return struct.pack("<3sHI", b"LKO", SCHEMA_VERSION, len(header)) + header
 
 
@@ -48,21 +53,37 @@ def decisions(g: CommandGate, *msgs: bytes) -> list[str]:
 
 
 def test_order_is_incarnation_then_seq(gate):
-    assert decisions(gate, drive(5, 0, T0), drive(5, 1, T0), drive(5, 1, T0), drive(5, 0, T0),
-                     drive(6, 0, T0), drive(5, 9, T0), drive(6, 1, T0)) == [
-        "ok", "ok", "stale:seq", "stale:seq",  # duplicate, reordered
-        "ok",                                   # a restarted sender: newer incarnation, seq from 0
-        "stale:seq",                            # the old incarnation is out, whatever its seq
-        "ok"]
+    assert decisions(
+        gate,
+        drive(5, 0, T0),
+        drive(5, 1, T0),
+        drive(5, 1, T0),
+        drive(5, 0, T0),
+        drive(6, 0, T0),
+        drive(5, 9, T0),
+        drive(6, 1, T0),
+    ) == [
+        "ok",
+        "ok",
+        "stale:seq",
+        "stale:seq",  # duplicate, reordered
+        "ok",  # a restarted sender: newer incarnation, seq from 0
+        "stale:seq",  # the old incarnation is out, whatever its seq
+        "ok",
+    ]
     c = gate.counts
     assert (c.accepted, c.rejected, c.stale, c.malformed) == (4, 3, 3, 0)
 
 
 def test_stamp_window_and_future_tolerance(gate):
     age = BridgeConfig().max_command_age_s
-    assert decisions(gate, drive(1, 0, T0 - age - 0.01), drive(1, 1, T0 - age + 0.01),
-                     drive(1, 2, T0 + FUTURE_TOLERANCE_S + 0.01), drive(1, 3, T0 + FUTURE_TOLERANCE_S - 0.01)) == [
-        "stale:stamp", "ok", "future:stamp", "ok"]
+    assert decisions(
+        gate,
+        drive(1, 0, T0 - age - 0.01),
+        drive(1, 1, T0 - age + 0.01),
+        drive(1, 2, T0 + FUTURE_TOLERANCE_S + 0.01),
+        drive(1, 3, T0 + FUTURE_TOLERANCE_S - 0.01),
+    ) == ["stale:stamp", "ok", "future:stamp", "ok"]
     assert gate.counts.reasons == {"stale:stamp": 1, "future:stamp": 1} and gate.counts.stale == 2
 
 
@@ -78,10 +99,17 @@ def test_order_is_forgotten_once_the_last_command_is_too_old_to_replay(gate):
 def test_malformed_oversize_and_out_of_range_are_rejected_unread(gate):
     oversize = raw(pad="x" * BridgeConfig().max_message_bytes)
     head = codec.encode(PanTiltCommand(incarnation=1, seq=0, stamp=T0, pan=0.0, tilt=0.0))
-    assert decisions(gate, b"garbage", oversize, raw(seq=-1), raw(incarnation=2**63), raw(seq=1.5), head,
-                     raw(seq=int("9" * 3900))) == [
-        "malformed:magic", "malformed:size", "malformed:range", "malformed:range", "malformed:field",
-        "malformed:kind", "malformed:range"]
+    assert decisions(
+        gate, b"garbage", oversize, raw(seq=-1), raw(incarnation=2**63), raw(seq=1.5), head, raw(seq=int("9" * 3900))
+    ) == [
+        "malformed:magic",
+        "malformed:size",
+        "malformed:range",
+        "malformed:range",
+        "malformed:field",
+        "malformed:kind",
+        "malformed:range",
+    ]
     assert gate.counts.malformed == 7 and gate.last is None
     assert decisions(gate, raw()) == ["ok"]  # the same framing, in range: accepted
 

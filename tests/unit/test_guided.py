@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
 
+from lookout.config import load
 from lookout.learner.losses import make_algorithm
 from lookout.learner.losses.guided import guided_loss, pretrain_gain
 from lookout.networks import GainQNetwork
-from lookout.config import load
 
 pytestmark = pytest.mark.timeout(60)
 torch.set_num_threads(1)
@@ -30,17 +29,20 @@ def test_guided_loss_by_hand():
 
 def batch(b=8, guide=True, seed=0):
     g = torch.Generator().manual_seed(seed)
-    td = TensorDict({
-        "observation": torch.randint(0, 256, (b, *OBS), generator=g, dtype=torch.uint8),
-        "action": torch.randint(0, 5, (b,), generator=g),
-        ("next", "observation"): torch.randint(0, 256, (b, *OBS), generator=g, dtype=torch.uint8),
-        ("next", "reward"): torch.rand(b, generator=g),
-        ("next", "done"): torch.zeros(b, dtype=torch.bool),
-        ("next", "terminated"): torch.zeros(b, dtype=torch.bool),
-        "discount": torch.full((b,), 0.9),
-        "guide": torch.rand(b, 5, generator=g),
-        "has_guide": torch.tensor([guide, False] * (b // 2)),
-    }, batch_size=[b])
+    td = TensorDict(
+        {
+            "observation": torch.randint(0, 256, (b, *OBS), generator=g, dtype=torch.uint8),
+            "action": torch.randint(0, 5, (b,), generator=g),
+            ("next", "observation"): torch.randint(0, 256, (b, *OBS), generator=g, dtype=torch.uint8),
+            ("next", "reward"): torch.rand(b, generator=g),
+            ("next", "done"): torch.zeros(b, dtype=torch.bool),
+            ("next", "terminated"): torch.zeros(b, dtype=torch.bool),
+            "discount": torch.full((b,), 0.9),
+            "guide": torch.rand(b, 5, generator=g),
+            "has_guide": torch.tensor([guide, False] * (b // 2)),
+        },
+        batch_size=[b],
+    )
     return td
 
 

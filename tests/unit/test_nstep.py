@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from lookout.actors.nstep import NStep, apex_epsilons
 from lookout import keys
+from lookout.actors.nstep import NStep, apex_epsilons
 
 
 def obs(i):
@@ -28,7 +28,7 @@ def test_episode_end_flushes_shorter_horizons_and_masks_termination():
     ns.push(obs(0), 0, 1.0, obs(1), False, False)
     out = ns.push(obs(1), 1, 1.0, obs(2), True, False)
     assert [round(t.reward, 6) for t in out] == [round(1 + g, 6), 1.0]
-    assert [round(t.discount, 6) for t in out] == [round(g ** 2, 6), round(g, 6)]
+    assert [round(t.discount, 6) for t in out] == [round(g**2, 6), round(g, 6)]
     assert all(t.terminated and t.done for t in out)
     # truncation: done but not terminated (the learner bootstraps)
     ns.push(obs(5), 2, 0.0, obs(6), False, False)
@@ -39,7 +39,7 @@ def test_episode_end_flushes_shorter_horizons_and_masks_termination():
 
 def test_apex_epsilons():
     e = apex_epsilons(8, 0.4, 7.0)
-    assert e[0] == pytest.approx(0.4) and e[-1] == pytest.approx(0.4 ** 8)
+    assert e[0] == pytest.approx(0.4) and e[-1] == pytest.approx(0.4**8)
     assert np.all(np.diff(e) < 0)
     assert apex_epsilons(1, 0.4, 7.0)[0] == pytest.approx(0.4)
 

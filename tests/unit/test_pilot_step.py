@@ -13,8 +13,12 @@ from lookout.config import DeployConfig
 from lookout.deploy.pilot import STATUS_PERIOD_S, Pilot
 from lookout.messages import CameraFrame, DriveCommand, PanTiltCommand, PilotStatus
 
-MANIFEST = {"control_rate_hz": 2.0, "policy_version": 3, "observation": {"streams": ["rgb"]},
-            "action": {"mode": "absolute", "table": [[0.3, 0.0], [0.0, 1.0]], "head": {"pan": 0.1, "tilt": -0.5}}}
+MANIFEST = {
+    "control_rate_hz": 2.0,
+    "policy_version": 3,
+    "observation": {"streams": ["rgb"]},
+    "action": {"mode": "absolute", "table": [[0.3, 0.0], [0.0, 1.0]], "head": {"pan": 0.1, "tilt": -0.5}},
+}
 RGB = np.zeros((4, 6, 3), np.uint8)
 DT = 0.01  # the fake loop's period
 
@@ -54,12 +58,21 @@ class Rig:
             return torch.tensor([[0.0, 1.0]])  # action 1: turn left
 
         self.dc = dc or DeployConfig()
-        self.pilot = Pilot(MANIFEST, model, self.dc, self.drive, self.head, self.status,
-                           wall_clock=self.clock.wall, notify=self.notes.append)
+        self.pilot = Pilot(
+            MANIFEST,
+            model,
+            self.dc,
+            self.drive,
+            self.head,
+            self.status,
+            wall_clock=self.clock.wall,
+            notify=self.notes.append,
+        )
 
     def frame(self, age_s: float = 0.0) -> None:
-        self.pilot.on_frame("rgb", codec.encode(CameraFrame(stream="rgb", seq=0, stamp=self.clock.wall() - age_s,
-                                                             rgb=RGB)))
+        self.pilot.on_frame(
+            "rgb", codec.encode(CameraFrame(stream="rgb", seq=0, stamp=self.clock.wall() - age_s, rgb=RGB))
+        )
 
     def run(self, seconds: float, frames_every_s: float | None = None) -> None:
         """Step the loop every DT for ``seconds``, feeding a fresh frame every ``frames_every_s``."""

@@ -31,20 +31,22 @@ def test_milp_and_enumeration_match_brute_force(seed):
         ev, e_seq, per_first = P.plan_enumerate(vis, gain, covered, k, prev, reach, H)
         assert mv == pytest.approx(bf, abs=1e-6) and ev == pytest.approx(bf, abs=1e-9)
         for seq in (m_seq, e_seq):
-            assert P.plan_value(vis[k:k + H], gain, covered, seq) == pytest.approx(bf, abs=1e-6)
+            assert P.plan_value(vis[k : k + H], gain, covered, seq) == pytest.approx(bf, abs=1e-6)
             assert P.respects_motion(seq, reach) and (prev is None or reach[prev, seq[0]])
         assert per_first.max() == pytest.approx(bf)
         for u in range(vis.shape[1]):  # q'(u) = best plan starting with u
             if prev is not None and not reach[prev, u]:
                 assert per_first[u] == -np.inf
             else:
-                best_u = max(P.plan_value(vis[k:k + H], gain, covered, s)
-                             for s in _seqs(vis.shape[1], H, reach) if s[0] == u)
+                best_u = max(
+                    P.plan_value(vis[k : k + H], gain, covered, s) for s in _seqs(vis.shape[1], H, reach) if s[0] == u
+                )
                 assert per_first[u] == pytest.approx(best_u)
 
 
 def _seqs(N, H, reach):
     import itertools
+
     return [s for s in itertools.product(range(N), repeat=H) if all(reach[a, b] for a, b in zip(s, s[1:]))]
 
 
@@ -71,14 +73,23 @@ def test_every_baseline_respects_the_motion_constraint_and_optimal_bounds_them(s
     assert proved and P.sequence_gain(vis, gain, astar) == pytest.approx(opt, abs=1e-6)
     limited, n, _ = P.run_astar(vis, gain, reach, max_nodes=3)
     assert n <= 3 and len(limited) == 5
-    for seq in (opt_seq, P.run_greedy(vis, gain, reach), P.run_optimal_incomplete(vis, gain, reach, first_seen, 3),
-                astar, limited):
+    for seq in (
+        opt_seq,
+        P.run_greedy(vis, gain, reach),
+        P.run_optimal_incomplete(vis, gain, reach, first_seen, 3),
+        astar,
+        limited,
+    ):
         assert len(seq) == 5 and P.respects_motion(seq, reach)
         assert P.sequence_gain(vis, gain, seq) <= opt + 1e-6
     # from a given head viewpoint (the env starts at the middle one)
-    for seq in (P.run_optimal(vis, gain, reach, start=0)[1], P.run_greedy(vis, gain, reach, start=0),
-                P.run_optimal_incomplete(vis, gain, reach, first_seen, 3, start=0),
-                P.run_astar(vis, gain, reach, 100_000, start=0)[0]):
+    for seq in (
+        P.run_optimal(vis, gain, reach, start=0)[1],
+        P.run_greedy(vis, gain, reach, start=0),
+        P.run_optimal_incomplete(vis, gain, reach, first_seen, 3, start=0),
+        P.run_astar(vis, gain, reach, 100_000, start=0)[0],
+    ):
         assert reach[0, seq[0]] and P.respects_motion(seq, reach)
     assert P.sequence_gain(vis, gain, P.run_astar(vis, gain, reach, 100_000, start=0)[0]) == pytest.approx(
-        P.run_optimal(vis, gain, reach, start=0)[0])
+        P.run_optimal(vis, gain, reach, start=0)[0]
+    )

@@ -13,7 +13,7 @@ import pytest
 from lookout.config import Config
 from lookout.envs.registry import TASKS, EnvContractError, env_spec, make_env
 
-TOY = textwrap.dedent('''
+TOY = textwrap.dedent("""
     import gymnasium as gym
     import numpy as np
 
@@ -50,7 +50,7 @@ TOY = textwrap.dedent('''
         return 42
 
     not_callable = 7
-''')
+""")
 
 
 def _cfg(task: str, **over) -> Config:
@@ -80,13 +80,16 @@ def test_module_callable_task(toy):
     assert isinstance(r, float) and trunc is True and term is False
 
 
-@pytest.mark.parametrize("name, message", [
-    ("vector", "observation_space must be a Box of dtype uint8 and shape (C, H, W)"),
-    ("channels_last", None),  # (5, 7, 3) is a valid (C, H, W) shape for the contract: the user's choice
-    ("not_an_env", "must return a Gymnasium-style env"),
-    ("not_callable", "has no callable 'not_callable'"),
-    ("missing", "has no callable 'missing'"),
-])
+@pytest.mark.parametrize(
+    "name, message",
+    [
+        ("vector", "observation_space must be a Box of dtype uint8 and shape (C, H, W)"),
+        ("channels_last", None),  # (5, 7, 3) is a valid (C, H, W) shape for the contract: the user's choice
+        ("not_an_env", "must return a Gymnasium-style env"),
+        ("not_callable", "has no callable 'not_callable'"),
+        ("missing", "has no callable 'missing'"),
+    ],
+)
 def test_bad_user_factories_are_clear_errors(toy, name, message):
     if message is None:
         assert env_spec(_cfg(f"{toy}:{name}")) == ((5, 7, 3), 3)

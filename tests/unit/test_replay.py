@@ -4,15 +4,21 @@ import numpy as np
 import pytest
 import torch
 
-from lookout.learner.replay import FRAME_SLACK, Replay
 from lookout import config
 from lookout.codec import DecodeError
+from lookout.learner.replay import FRAME_SLACK, Replay
 from lookout.messages import TransitionBatch
 
 
 def cfg(capacity=64, batch=8, factor=1.1):
-    return config.load(None, [f"learner.replay_capacity={capacity}", f"learner.batch_size={batch}",
-                              f"learner.frame_capacity_factor={factor}"]).learner
+    return config.load(
+        None,
+        [
+            f"learner.replay_capacity={capacity}",
+            f"learner.batch_size={batch}",
+            f"learner.frame_capacity_factor={factor}",
+        ],
+    ).learner
 
 
 def frame(i):
@@ -24,17 +30,27 @@ def batch(first_frame, obs_ids, next_ids, actor=0, inc=1, seq=0, new=None):
         new = [i for i in sorted(set(obs_ids) | set(next_ids)) if i >= first_frame]
     b = len(obs_ids)
     return TransitionBatch(
-        actor_id=actor, incarnation=inc, seq=seq, policy_version=0, sent_at=0.0,
+        actor_id=actor,
+        incarnation=inc,
+        seq=seq,
+        policy_version=0,
+        sent_at=0.0,
         frames=np.stack([frame(i) for i in new]) if new else np.zeros((0, 1, 2, 3), np.uint8),
-        frame_ids=np.array(new, np.int64), obs_id=np.array(obs_ids, np.int64), action=np.zeros(b, np.int64),
-        next_obs_id=np.array(next_ids, np.int64), reward=np.arange(b, dtype=np.float32),
-        done=np.zeros(b, bool), terminated=np.zeros(b, bool), discount=np.ones(b, np.float32),
-        priority=np.ones(b, np.float32))
+        frame_ids=np.array(new, np.int64),
+        obs_id=np.array(obs_ids, np.int64),
+        action=np.zeros(b, np.int64),
+        next_obs_id=np.array(next_ids, np.int64),
+        reward=np.arange(b, dtype=np.float32),
+        done=np.zeros(b, bool),
+        terminated=np.zeros(b, bool),
+        discount=np.ones(b, np.float32),
+        priority=np.ones(b, np.float32),
+    )
 
 
 def test_frames_are_stored_once_and_gathered_exactly():
     r = Replay(cfg())
-    r.insert(batch(0, [0, 1, 2, 3], [1, 2, 3, 4]))      # frames 0..4
+    r.insert(batch(0, [0, 1, 2, 3], [1, 2, 3, 4]))  # frames 0..4
     r.insert(batch(5, [4, 5, 6, 7], [5, 6, 7, 8], seq=1))  # frame 4 comes from the first batch
     assert len(r) == 8 and r.frames_written == 9
     s = r.sample()

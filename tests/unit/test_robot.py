@@ -8,8 +8,8 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from lookout.envs.robot import AMBIENT_C, CameraSpec, RobotSim
 from lookout.config import RobotConfig
+from lookout.envs.robot import AMBIENT_C, CameraSpec, RobotSim
 
 RC = RobotConfig()
 
@@ -23,9 +23,12 @@ def sim():
 
 
 def test_urdf_joint_limits_are_the_configs(sim):
-    info = {p.getJointInfo(sim.robot, j, physicsClientId=sim.client)[1].decode():
-            p.getJointInfo(sim.robot, j, physicsClientId=sim.client)
-            for j in range(p.getNumJoints(sim.robot, physicsClientId=sim.client))}
+    info = {
+        p.getJointInfo(sim.robot, j, physicsClientId=sim.client)[1].decode(): p.getJointInfo(
+            sim.robot, j, physicsClientId=sim.client
+        )
+        for j in range(p.getNumJoints(sim.robot, physicsClientId=sim.client))
+    }
     pan, tilt = info["pan_joint"], info["tilt_joint"]
     assert (pan[8], pan[9], pan[11]) == pytest.approx((RC.pan_min_rad, RC.pan_max_rad, RC.pan_slew_rps))
     assert (tilt[8], tilt[9], tilt[11]) == pytest.approx((RC.tilt_min_rad, RC.tilt_max_rad, RC.tilt_slew_rps))

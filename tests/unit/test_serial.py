@@ -6,18 +6,28 @@ import json
 import pytest
 import torch
 
-from lookout import checkpoint
-from lookout.learner.loop import Learner
+from lookout import checkpoint, config
 from lookout.experiments.serial import run_serial
-from lookout import config
+from lookout.learner.loop import Learner
 from lookout.transport import LocalBus
 
 
 def small_cfg(tmp_path, **over):
-    sets = {"env.task": "seek", "run.run_dir": str(tmp_path / "run"), "run.env_steps": 600, "actor.num_actors": 2,
-            "actor.envs_per_actor": 2, "actor.publish_batch": 8, "learner.learning_starts": 32,
-            "learner.batch_size": 16, "learner.publish_interval": 5, "learner.checkpoint_interval_s": 1000,
-            "run.stats_interval_s": 0.05, "actor.frame_interval_s": 0.05, "learner.samples_per_insert": 2.0}
+    sets = {
+        "env.task": "seek",
+        "run.run_dir": str(tmp_path / "run"),
+        "run.env_steps": 600,
+        "actor.num_actors": 2,
+        "actor.envs_per_actor": 2,
+        "actor.publish_batch": 8,
+        "learner.learning_starts": 32,
+        "learner.batch_size": 16,
+        "learner.publish_interval": 5,
+        "learner.checkpoint_interval_s": 1000,
+        "run.stats_interval_s": 0.05,
+        "actor.frame_interval_s": 0.05,
+        "learner.samples_per_insert": 2.0,
+    }
     sets.update(over)
     return config.load(None, [f"{k}={v}" for k, v in sets.items()])
 
@@ -35,7 +45,9 @@ def test_serial_run_conserves_trains_and_records(tmp_path):
     assert learner.c.samples <= cfg.learner.samples_per_insert * learner.c.transitions_accepted
     # metrics rows with the documented fields
     rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
-    assert rows and {"charts/env_steps", "losses/loss", "transport/transitions_accepted", "replay/size"} <= set(rows[-1])
+    assert rows and {"charts/env_steps", "losses/loss", "transport/transitions_accepted", "replay/size"} <= set(
+        rows[-1]
+    )
     # the rerun recording reads back with scalars and camera frames
     from rerun.chunk import RrdReader
 
@@ -62,8 +74,9 @@ def test_checkpoint_resume_restores_replay_counters_priorities(tmp_path):
     for a, b in zip(resumed.algo.policy.state_dict().values(), first.algo.policy.state_dict().values()):
         assert torch.equal(a, b)
     # sequence tracking survives: a replayed old batch is stale, not a new insert
-    assert {(r.actor_id, r.next_seq) for r in resumed.actors.values()} == \
-           {(r.actor_id, r.next_seq) for r in first.actors.values()}
+    assert {(r.actor_id, r.next_seq) for r in resumed.actors.values()} == {
+        (r.actor_id, r.next_seq) for r in first.actors.values()
+    }
     resumed.metrics.close()
     resumed.recording.close()
 
@@ -88,13 +101,15 @@ def test_actor_priorities_equal_the_n_step_td_error_of_its_network(tmp_path):
     |R + gamma^k (1 - terminated) max Q(s') - Q(s, a)| recomputed from the published batch."""
     import numpy as np
 
-    from lookout.actors.loop import Actor
     from lookout import codec, keys
+    from lookout.actors.loop import Actor
     from lookout.messages import TransitionBatch
 
     cfg = small_cfg(tmp_path, **{"actor.num_actors": 1})
     bus, got = LocalBus(), []
-    bus.subscribe(keys.transitions(cfg.run.name, 0), lambda k, d: got.append(codec.decode(d, TransitionBatch, max_bytes=1 << 24)))
+    bus.subscribe(
+        keys.transitions(cfg.run.name, 0), lambda k, d: got.append(codec.decode(d, TransitionBatch, max_bytes=1 << 24))
+    )
     actor = Actor(cfg, 0, bus)
     for _ in range(60):  # 24-step episodes: includes truncations
         actor.step()

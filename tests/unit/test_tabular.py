@@ -10,8 +10,14 @@ import torch
 
 from lookout.experiments import bench_bias as bias_bench
 from lookout.experiments.bench_bias import NoisyGrid, run_method
+from lookout.experiments.tabular_estimators import (
+    TabularLearner,
+    clipped_double_q_value,
+    double_q_value,
+    q_value,
+    trimmed_value,
+)
 from lookout.learner.losses.trimmed import trimmed_target
-from lookout.experiments.tabular_estimators import (TabularLearner, clipped_double_q_value, double_q_value, q_value, trimmed_value)
 
 QP = np.array([[1.0, 5.0, 3.0, 0.0], [2.0, 0.0, 4.0, 1.0]])
 QU = np.array([[4.0, 2.0, 3.0, 1.0], [0.0, 3.0, 1.0, 5.0]])
@@ -34,8 +40,9 @@ def test_all_candidates_is_clipped_double_q_and_matches_the_deep_target():
         np.testing.assert_array_equal(trimmed_value(qp, qu, a), clipped_double_q_value(qp, qu))
         qp, qu = rng.normal(size=(500, a)), rng.normal(size=(500, a))
         for c in range(1, a + 1):  # numpy and torch implementations agree (no ties in normals)
-            deep = trimmed_target(torch.zeros(500), torch.ones(500), torch.ones(500),
-                                  torch.from_numpy(qp), torch.from_numpy(qu), c)
+            deep = trimmed_target(
+                torch.zeros(500), torch.ones(500), torch.ones(500), torch.from_numpy(qp), torch.from_numpy(qu), c
+            )
             np.testing.assert_allclose(trimmed_value(qp, qu, c), deep.numpy())
 
 

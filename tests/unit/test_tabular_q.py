@@ -8,10 +8,10 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from lookout.config import load
 from lookout.learner.losses import make_algorithm
 from lookout.learner.losses.tabular_q import q_update
 from lookout.networks import TabularQ, build_policy
-from lookout.config import load
 
 
 def test_update_equals_hand_computation():
@@ -44,8 +44,7 @@ def test_table_rows_mixed_radix():
 
 def cfg_for(channels: int):
     task = "vision_line" if channels == 1 else "vision_obstacle"
-    return load(None, ["learner.algorithm=tabular_q", f"env.task={task}", "tabular.lr=0.5",
-                       "learner.gamma=0.9"])
+    return load(None, ["learner.algorithm=tabular_q", f"env.task={task}", "tabular.lr=0.5", "learner.gamma=0.9"])
 
 
 def test_build_policy_from_config_and_bad_shape():
@@ -60,10 +59,19 @@ def test_algorithm_update_through_the_interface():
     algo = make_algorithm(cfg, (1, 1, 1), 5)
     obs = torch.tensor([3, 4], dtype=torch.uint8).view(2, 1, 1, 1)
     nxt = torch.tensor([4, 4], dtype=torch.uint8).view(2, 1, 1, 1)
-    batch = TensorDict({"observation": obs, "action": torch.tensor([2, 1]),
-                        ("next", "observation"): nxt, ("next", "reward"): torch.tensor([1.0, -10.0]),
-                        ("next", "done"): torch.tensor([False, True]), ("next", "terminated"): torch.tensor([False, True]),
-                        "discount": torch.tensor([0.9, 0.9]), "_weight": torch.tensor([0.3, 2.0])}, batch_size=[2])
+    batch = TensorDict(
+        {
+            "observation": obs,
+            "action": torch.tensor([2, 1]),
+            ("next", "observation"): nxt,
+            ("next", "reward"): torch.tensor([1.0, -10.0]),
+            ("next", "done"): torch.tensor([False, True]),
+            ("next", "terminated"): torch.tensor([False, True]),
+            "discount": torch.tensor([0.9, 0.9]),
+            "_weight": torch.tensor([0.3, 2.0]),
+        },
+        batch_size=[2],
+    )
     metrics, prio = algo.update(batch)
     q = algo.policy.q.detach().numpy()
     # Q(3,2) = 0.5 * (1 + 0.9 * 0) = 0.5; then terminal Q(4,1) = 0.5 * (-10) = -5 (importance weights unused)
@@ -88,14 +96,25 @@ def test_learning_rate_schedule_and_bad_values():
     np.testing.assert_allclose(alphas, [0.5, 0.4, 0.3, 0.2, 0.1, 0.1])  # linear over 4 updates, then flat
     # the decayed alpha is the one the update applies: Q(3,2) = 0.1 * 1
     obs = torch.tensor([3], dtype=torch.uint8).view(1, 1, 1, 1)
-    batch = TensorDict({"observation": obs, "action": torch.tensor([2]), ("next", "observation"): obs,
-                        ("next", "reward"): torch.tensor([1.0]), ("next", "done"): torch.tensor([True]),
-                        ("next", "terminated"): torch.tensor([True]), "discount": torch.tensor([0.9]),
-                        "_weight": torch.tensor([1.0])}, batch_size=[1])
+    batch = TensorDict(
+        {
+            "observation": obs,
+            "action": torch.tensor([2]),
+            ("next", "observation"): obs,
+            ("next", "reward"): torch.tensor([1.0]),
+            ("next", "done"): torch.tensor([True]),
+            ("next", "terminated"): torch.tensor([True]),
+            "discount": torch.tensor([0.9]),
+            "_weight": torch.tensor([1.0]),
+        },
+        batch_size=[1],
+    )
     algo.update(batch)
     assert algo.policy.q.detach().numpy()[3, 2] == pytest.approx(0.1)
     assert make_algorithm(cfg_for(1), (1, 1, 1), 5).alpha == 0.5  # 0 decay updates: constant
-    for bad, match in (({"tabular.lr_final": 0.0}, "tabular.lr_final"),
-                       ({"tabular.lr_decay_updates": -1}, "tabular.lr_decay_updates")):
+    for bad, match in (
+        ({"tabular.lr_final": 0.0}, "tabular.lr_final"),
+        ({"tabular.lr_decay_updates": -1}, "tabular.lr_decay_updates"),
+    ):
         with pytest.raises(ValueError, match=match):
             make_algorithm(cfg_for(1).replace(**bad), (1, 1, 1), 5)

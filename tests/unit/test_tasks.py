@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from lookout.config import Config, ConfigError, VisionConfig, load
 from lookout.envs import spaces as S
 from lookout.envs.expert import run_corridor_episode, run_episode
 from lookout.envs.layouts import corridor_layout, line_layout
 from lookout.envs.registry import TASKS, env_spec, make_env
-from lookout.config import Config, ConfigError, VisionConfig, load
 
 ROBOT_TASKS = ("line_tracking", "obstacle_avoidance")
 
@@ -71,21 +71,29 @@ def test_same_seed_same_episode(env):
     task = env.unwrapped.task
     actions = list(np.random.default_rng(0).integers(env.action_space.n, size=12))
     first = _rollout(env, 5, actions)
-    _rollout(env, 9, actions)                  # another episode in between
-    again = _rollout(env, 5, actions)          # the same env, same seed
+    _rollout(env, 9, actions)  # another episode in between
+    again = _rollout(env, 5, actions)  # the same env, same seed
     other = _env(task)
     try:
-        fresh = _rollout(other, 5, actions)    # a fresh env, same seed
+        fresh = _rollout(other, 5, actions)  # a fresh env, same seed
     finally:
         other.close()
     assert _same(first, again) and _same(first, fresh)
     assert not _same(first, _rollout(env, 6, actions))
 
 
-@pytest.mark.parametrize("bad, why", [
-    (99, "out of range"), (-1, "out of range"), (np.array([1, 2]), "shape"),
-    (float("nan"), "not finite"), (1.5, "dtype"), (np.float32(2.0), "dtype"), ("left", "dtype"),
-])
+@pytest.mark.parametrize(
+    "bad, why",
+    [
+        (99, "out of range"),
+        (-1, "out of range"),
+        (np.array([1, 2]), "shape"),
+        (float("nan"), "not finite"),
+        (1.5, "dtype"),
+        (np.float32(2.0), "dtype"),
+        ("left", "dtype"),
+    ],
+)
 def test_bad_actions_raise_clear_errors(env, bad, why):
     env.reset(seed=0)
     with pytest.raises(ValueError, match=why):
@@ -108,7 +116,11 @@ def test_line_tracking_reward_and_termination():
             if term or trunc:
                 break
         assert term and info["lost"] and not info["success"]
-        assert rewards.count(S.LINE_REWARD_LEAVE) == 1 and set(rewards) <= {0.0, S.LINE_REWARD_STAY, S.LINE_REWARD_LEAVE}
+        assert rewards.count(S.LINE_REWARD_LEAVE) == 1 and set(rewards) <= {
+            0.0,
+            S.LINE_REWARD_STAY,
+            S.LINE_REWARD_LEAVE,
+        }
     finally:
         env.close()
 

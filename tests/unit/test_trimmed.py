@@ -9,12 +9,12 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from lookout.config import Config
+from lookout.experiments.q_bias import estimate_q_bias, q_values
 from lookout.learner.losses import make_algorithm
 from lookout.learner.losses.double_dqn import dqn_target
 from lookout.learner.losses.trimmed import ClippedDoubleQ, TrimmedQ, clipped_double_q_target, trimmed_target
 from lookout.networks import TwinQ, build_policy
-from lookout.experiments.q_bias import estimate_q_bias, q_values
-from lookout.config import Config
 
 # two next states, four actions
 QP = torch.tensor([[1.0, 5.0, 3.0, 0.0], [2.0, 0.0, 4.0, 1.0]])
@@ -53,11 +53,13 @@ def test_trimmed_with_all_candidates_is_clipped_double_q_exactly():
         qu = torch.randint(-3, 4, (256, num_actions), generator=g).float()
         r, disc = torch.randn(256, generator=g), torch.rand(256, generator=g)
         alive = (torch.rand(256, generator=g) > 0.2).float()
-        assert torch.equal(trimmed_target(r, disc, alive, qp, qu, num_actions),
-                           clipped_double_q_target(r, disc, alive, qp, qu))
+        assert torch.equal(
+            trimmed_target(r, disc, alive, qp, qu, num_actions), clipped_double_q_target(r, disc, alive, qp, qu)
+        )
         qp, qu = torch.randn(256, num_actions, generator=g), torch.randn(256, num_actions, generator=g)
-        assert torch.equal(trimmed_target(r, disc, alive, qp, qu, num_actions),
-                           clipped_double_q_target(r, disc, alive, qp, qu))
+        assert torch.equal(
+            trimmed_target(r, disc, alive, qp, qu, num_actions), clipped_double_q_target(r, disc, alive, qp, qu)
+        )
 
 
 def test_bias_ordering_of_the_estimators_on_one_state():
@@ -109,16 +111,21 @@ def _cfg(algorithm: str, **fields) -> Config:
 
 def _batch(b: int = 8, seed: int = 0) -> TensorDict:
     g = torch.Generator().manual_seed(seed)
-    return TensorDict({
-        "observation": torch.randint(0, 256, (b, *OBS), dtype=torch.uint8, generator=g),
-        "action": torch.randint(0, A, (b,), generator=g),
-        "next": {"observation": torch.randint(0, 256, (b, *OBS), dtype=torch.uint8, generator=g),
-                 "reward": torch.randn(b, 1, generator=g),
-                 "done": torch.zeros(b, 1, dtype=torch.bool),
-                 "terminated": (torch.arange(b) % 3 == 0).view(b, 1)},
-        "discount": torch.full((b,), 0.95**3),
-        "_weight": torch.rand(b, generator=g) + 0.5,
-    }, batch_size=[b])
+    return TensorDict(
+        {
+            "observation": torch.randint(0, 256, (b, *OBS), dtype=torch.uint8, generator=g),
+            "action": torch.randint(0, A, (b,), generator=g),
+            "next": {
+                "observation": torch.randint(0, 256, (b, *OBS), dtype=torch.uint8, generator=g),
+                "reward": torch.randn(b, 1, generator=g),
+                "done": torch.zeros(b, 1, dtype=torch.bool),
+                "terminated": (torch.arange(b) % 3 == 0).view(b, 1),
+            },
+            "discount": torch.full((b,), 0.95**3),
+            "_weight": torch.rand(b, generator=g) + 0.5,
+        },
+        batch_size=[b],
+    )
 
 
 @pytest.mark.parametrize("use_target", [True, False])
@@ -132,15 +139,18 @@ def test_trimmed_update_trains_only_the_chosen_net_and_returns_its_td(use_target
     metrics, prio = algo.update(batch)
     p = int(metrics["updated_net"])
     nets_before, nets_after = (before.q1, before.q2), (algo.policy.q1, algo.policy.q2)
-    changed = [any(not torch.equal(x, y) for x, y in zip(nb.parameters(), na.parameters()))
-               for nb, na in zip(nets_before, nets_after)]
+    changed = [
+        any(not torch.equal(x, y) for x, y in zip(nb.parameters(), na.parameters()))
+        for nb, na in zip(nets_before, nets_after)
+    ]
     assert changed == [p == 0, p == 1]
     # the priority is the updated net's |TD error| against the trimmed target, before its step
     with torch.no_grad():
         obs, nxt = batch["observation"], batch["next", "observation"]
         alive = 1.0 - batch["next", "terminated"].float().view(-1)
-        y = trimmed_target(batch["next", "reward"].view(-1), batch["discount"], alive,
-                           nets_before[p](nxt), nets_before[1 - p](nxt), 2)
+        y = trimmed_target(
+            batch["next", "reward"].view(-1), batch["discount"], alive, nets_before[p](nxt), nets_before[1 - p](nxt), 2
+        )
         q = nets_before[p](obs).gather(1, batch["action"].view(-1, 1)).squeeze(1)
     assert prio.shape == (8,)
     torch.testing.assert_close(prio, (y - q).abs())
@@ -176,6 +186,7 @@ def test_trimmed_rejects_more_candidates_than_actions():
 
 
 # --- Q(start) vs Monte-Carlo return ---
+
 
 class _Chain:
     """Reward 1 per step; action 1 terminates at step 3, action 0 truncates at step 5."""

@@ -4,6 +4,7 @@ validated on load."""
 from __future__ import annotations
 
 import numpy as np
+
 from lookout.envs import tunnels as T
 
 

@@ -7,15 +7,16 @@ import math
 import numpy as np
 import pytest
 
+from lookout.config import load
 from lookout.envs.victim import gain as G
 from lookout.envs.victim.scene import PERSON, Scene, reachable, viewpoint_angles
 from lookout.envs.victim.voxels import Grid, raycast_first_hits
-from lookout.config import load
 
 pytestmark = pytest.mark.timeout(60)
 
 
 # --- gain and KL on hand-made probabilities ---
+
 
 def test_cross_entropy_gain_and_kl_by_hand():
     # a person voxel: RGB-D says 0.5, thermal says 0.9 -> dH = ln 2 - ln(1/0.9)
@@ -23,7 +24,9 @@ def test_cross_entropy_gain_and_kl_by_hand():
     # a doll voxel (label 0): 0.5 -> 0.1 gains ln 2 - ln(1/0.9) too
     assert G.gain_dh(np.array([0.0]), np.array([0.5]), np.array([0.1]))[0] == pytest.approx(math.log(2) + math.log(0.9))
     # thermal fooled by a heated decoy: 0.2 -> 0.6 on label 0 is a loss
-    assert G.gain_dh(np.array([0.0]), np.array([0.2]), np.array([0.6]))[0] == pytest.approx(math.log(0.4) - math.log(0.8))
+    assert G.gain_dh(np.array([0.0]), np.array([0.2]), np.array([0.6]))[0] == pytest.approx(
+        math.log(0.4) - math.log(0.8)
+    )
     # KL(Bern(0.9) || Bern(0.5)) = 0.9 ln 1.8 + 0.1 ln 0.2
     assert G.gain_kl(np.array([0.9]), np.array([0.5]))[0] == pytest.approx(0.9 * math.log(1.8) + 0.1 * math.log(0.2))
     assert G.gain_kl(np.array([0.3]), np.array([0.3]))[0] == pytest.approx(0.0, abs=1e-12)
@@ -38,6 +41,7 @@ def test_average_precision_by_hand():
 
 
 # --- geometry ---
+
 
 def test_motion_constraint_and_viewpoints():
     a = viewpoint_angles(13, 180.0)
@@ -62,6 +66,7 @@ def test_raycast_stops_at_the_first_occupied_voxel():
 
 # --- scenes and maps ---
 
+
 def test_scene_generation_is_deterministic_per_seed():
     a, b, c = Scene(5, 4), Scene(5, 4), Scene(6, 4)
     try:
@@ -79,8 +84,9 @@ def test_scene_generation_is_deterministic_per_seed():
 def env():
     from lookout.envs.registry import make_env
 
-    cfg = load(None, ["env.task=victim_search", "victim.gain_mode=ground_truth", "victim.positions=6",
-                      "victim.horizon=3"])
+    cfg = load(
+        None, ["env.task=victim_search", "victim.gain_mode=ground_truth", "victim.positions=6", "victim.horizon=3"]
+    )
     e = make_env(cfg)
     yield e
     e.close()
@@ -120,8 +126,9 @@ def test_guide_prob_leaves_some_states_without_a_target():
     from lookout.envs.victim.env import VictimSearchEnv
     from lookout.envs.victim.world import scene_map_from_config
 
-    cfg = load(None, ["victim.gain_mode=ground_truth", "victim.positions=6", "victim.horizon=3",
-                      "victim.guide_prob=0.5"])
+    cfg = load(
+        None, ["victim.gain_mode=ground_truth", "victim.positions=6", "victim.horizon=3", "victim.guide_prob=0.5"]
+    )
     env = VictimSearchEnv(cfg.victim)
     env.reset(seed=0, options={"scene_seed": 3})
     m = scene_map_from_config(3, cfg.victim)
@@ -145,21 +152,37 @@ def test_state_planes_on_a_hand_made_map():
 
     K, N = 3, 3
     vis = np.zeros((K, N, 3), bool)
-    vis[0, 0, 0] = True                   # voxel 0: only position 0 sees it
-    vis[0, 1, 1] = vis[1, 1, 1] = True    # voxel 1: positions 0 and 1
-    vis[1, 2, 2] = True                   # voxel 2: only position 1, mapped only from position 1 on
+    vis[0, 0, 0] = True  # voxel 0: only position 0 sees it
+    vis[0, 1, 1] = vis[1, 1, 1] = True  # voxel 1: positions 0 and 1
+    vis[1, 2, 2] = True  # voxel 2: only position 1, mapped only from position 1 on
     angles = viewpoint_angles(N, 180.0)
-    m = SimpleNamespace(K=K, N=N, vis=vis, reach=reachable(angles, 90.0), dist=angular_distance(angles),
-                        first_seen=np.array([0, 0, 1]), p_theta=np.full(3, 0.5),
-                        gain=lambda target, floor: np.array([3.0, 6.0, 9.0]))
-    cfg = load(None, ["env.task=victim_search", "victim.positions=3", "victim.viewpoints=3", "victim.horizon=2",
-                      "victim.guide=false", "victim.features=dH+D+dH_cog"])
+    m = SimpleNamespace(
+        K=K,
+        N=N,
+        vis=vis,
+        reach=reachable(angles, 90.0),
+        dist=angular_distance(angles),
+        first_seen=np.array([0, 0, 1]),
+        p_theta=np.full(3, 0.5),
+        gain=lambda target, floor: np.array([3.0, 6.0, 9.0]),
+    )
+    cfg = load(
+        None,
+        [
+            "env.task=victim_search",
+            "victim.positions=3",
+            "victim.viewpoints=3",
+            "victim.horizon=2",
+            "victim.guide=false",
+            "victim.features=dH+D+dH_cog",
+        ],
+    )
     env = VictimSearchEnv(cfg.victim)
     obs, _ = env.load_map(m)
     scale = 255.0 / ENT_SCALE
     assert obs[0, 0].tolist() == [round(3 * scale), round(6 * scale), 0]
-    assert obs[0, 1].tolist() == [0, round(6 * scale), 0]           # voxel 2 is not mapped yet at k = 0
-    obs, r, *_ = env.step(1)                                        # cover voxel 1 from position 0
+    assert obs[0, 1].tolist() == [0, round(6 * scale), 0]  # voxel 2 is not mapped yet at k = 0
+    obs, r, *_ = env.step(1)  # cover voxel 1 from position 0
     assert r == pytest.approx(cfg.victim.reward_scale * 6.0)
-    assert obs[0, 0].tolist() == [0, 0, round(9 * scale)]            # position 1 now: voxel 2 is mapped
+    assert obs[0, 0].tolist() == [0, 0, round(9 * scale)]  # position 1 now: voxel 2 is mapped
     assert obs[4, 0].tolist() == [round(255 * d / math.pi) for d in m.dist[1]]  # D from viewpoint 1

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from lookout.deploy.view_memory import MOTIONS, MemoryFileError, ViewMemory, load
 
 SHAPE = (64, 80)
@@ -61,7 +62,7 @@ def test_reallocation_exactly_when_too_few_locations_in_radius(min_locations):
     # partly covered: drop all but one location around `other`, then write there again
     if min_locations > 1:
         keep = np.ones(len(mem), bool)
-        keep[-(min_locations - 1):] = False
+        keep[-(min_locations - 1) :] = False
         mem.addresses, mem.contents, mem.meta = mem.addresses[keep], mem.contents[keep], mem.meta[keep]
         assert mem.write(other, 1, 3, 0, "r") == min_locations - 1
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import networkx as nx
 import numpy as np
 import pytest
+
 from lookout.deploy.view_memory import ViewMemory
 from lookout.deploy.view_routes import (
     Connection,

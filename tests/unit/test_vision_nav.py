@@ -43,8 +43,13 @@ def test_subsets_are_exactly_the_385():
     assert set(subs) == expected
     # the search scores every one of them (a tiny problem, two Adam steps: only the bookkeeping)
     rng = np.random.default_rng(2)
-    err = R.cv_errors(rng.uniform(0, 1, (20, 10, 10)).astype(np.float32), rng.uniform(-1, 1, 20).astype(np.float32),
-                      subs, folds=5, iters=2)
+    err = R.cv_errors(
+        rng.uniform(0, 1, (20, 10, 10)).astype(np.float32),
+        rng.uniform(-1, 1, 20).astype(np.float32),
+        subs,
+        folds=5,
+        iters=2,
+    )
     assert err.shape == (385,) and np.isfinite(err).all()
     rank = R.ranking(subs, err)
     assert len(rank) == 385 and {tuple(r["subset"]) for r in rank} == expected
@@ -75,8 +80,10 @@ def test_recognizer_numpy_forward_and_roundtrip(tmp_path):
     assert np.mean((out - y) ** 2) == pytest.approx(mse, rel=1e-3, abs=1e-6)
     # the numpy forward is the batched training forward
     x = torch.from_numpy(((cands[:, [1, 6]].reshape(50, -1) - rec.mean) / rec.std).astype(np.float32))[None]
-    params = [torch.from_numpy(w if i % 2 == 0 else w[None]).view(1, 1, *(w.shape if i % 2 == 0 else (1, -1)))
-              for i, w in enumerate(rec.weights)]
+    params = [
+        torch.from_numpy(w if i % 2 == 0 else w[None]).view(1, 1, *(w.shape if i % 2 == 0 else (1, -1)))
+        for i, w in enumerate(rec.weights)
+    ]
     np.testing.assert_allclose(R.forward_batched(x, params)[0, 0].numpy(), out, atol=1e-5)
     rec.save(tmp_path / "r.npz", meta={"a": 1})
     back = Recognizer.load(tmp_path / "r.npz")
@@ -91,11 +98,22 @@ def line_config(tmp_path, episode_steps: int):
     from lookout.config import load
 
     rng = np.random.default_rng(0)
-    Recognizer((1,), np.zeros(10, np.float32), np.full(10, 0.05, np.float32),
-               [rng.normal(0, 1, s).astype(np.float32) for s in ((10, 10), (10,), (10, 5), (5,), (5, 1), (1,))],
-               "vision_line").save(tmp_path / "r.npz")
-    return load(None, ["env.task=vision_line", f"vision.recognizer={tmp_path / 'r.npz'}",
-                       f"vision.episode_log={tmp_path / 'ep.jsonl'}", f"env.episode_steps={episode_steps}"])
+    Recognizer(
+        (1,),
+        np.zeros(10, np.float32),
+        np.full(10, 0.05, np.float32),
+        [rng.normal(0, 1, s).astype(np.float32) for s in ((10, 10), (10,), (10, 5), (5,), (5, 1), (1,))],
+        "vision_line",
+    ).save(tmp_path / "r.npz")
+    return load(
+        None,
+        [
+            "env.task=vision_line",
+            f"vision.recognizer={tmp_path / 'r.npz'}",
+            f"vision.episode_log={tmp_path / 'ep.jsonl'}",
+            f"env.episode_steps={episode_steps}",
+        ],
+    )
 
 
 def test_vision_line_env_observes_a_state(tmp_path):
@@ -152,9 +170,9 @@ def test_obstacle_teleop_data_is_mirrored_per_episode():
 def test_vision_obstacle_camera_and_speed_floor():
     import math
 
+    from lookout.config import Config
     from lookout.envs.spaces import OBSTACLE_ACTIONS
     from lookout.envs.vision_nav import make_base_env
-    from lookout.config import Config
 
     cfg = Config().replace(**{"env.task": "vision_obstacle"})
     env = make_base_env("vision_obstacle", cfg)
