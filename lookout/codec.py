@@ -69,7 +69,7 @@ def encode(msg: Message) -> bytes:
                 value = int(value)
             if not isinstance(value, spec.type) or (spec.type is int and isinstance(value, bool)):
                 raise TypeError(f"{type(msg).__name__}.{name} must be {spec.type.__name__}, got {type(value).__name__}")
-            if spec.type is float and not math.isfinite(value):
+            if spec.type is float and not math.isfinite(value):  # type: ignore[arg-type]  # a float, checked above
                 raise ValueError(f"{type(msg).__name__}.{name} is not finite")
             if not _in_range(value, spec):
                 raise ValueError(f"{type(msg).__name__}.{name}={value!r} is outside [{spec.low}, {spec.high}]")
@@ -92,7 +92,8 @@ def encode(msg: Message) -> bytes:
             chunks.append(b"\0" * pad)
             offset += pad
         header_arrays[name] = [arr.dtype.str, list(arr.shape), offset, arr.nbytes]
-        chunks.append(memoryview(arr).cast("B") if arr.nbytes else b"")
+        # numpy arrays are buffers (numpy's stubs do not say so)
+        chunks.append(memoryview(arr).cast("B") if arr.nbytes else b"")  # type: ignore[arg-type]
         offset += arr.nbytes
     header = json.dumps(
         {"kind": msg.KIND, "scalars": scalars, "arrays": header_arrays}, separators=(",", ":"), allow_nan=False

@@ -412,12 +412,16 @@ class InterestConfig:
     gamma_w: float = doc(5.0, "write sharpness: weights softmax(gamma_w tan(pi/2 c))")
     usage: bool = doc(True, "usage damping of the write weights")
     translation: bool = doc(True, "translation-invariant read (circular correlation by FFT); off: cosine read")
-    online_write: bool = doc(True, "write each frame after reading it (losing interest); off: the memory only changes by fleet maps")
+    online_write: bool = doc(
+        True, "write each frame after reading it (losing interest); off: the memory only changes by fleet maps"
+    )
     threshold: float = doc(0.25, "a frame is flagged interesting when its smoothed level is >= this")
     smoothing: float = doc(0.6, "weight of the newest level in the smoothed level (exponential moving average)")
     fleet_writes: int = doc(3, "times a fleet 'uninteresting' feature map is written into the memory")
     max_map_bytes: int = doc(1 << 20, "fleet feature-map messages larger than this are rejected unread")
-    ae_frames: int = doc(3000, "lookout prepare: frames rendered from the seek / line_tracking / obstacle_avoidance scenes")
+    ae_frames: int = doc(
+        3000, "lookout prepare: frames rendered from the seek / line_tracking / obstacle_avoidance scenes"
+    )
     ae_steps: int = doc(1500, "lookout prepare: autoencoder training steps (batch 32)")
     tunnels_cache: str = doc("", "rendered tunnel sequences ('' = ~/.cache/lookout/tunnels)")
     top_k: int = doc(8, "lookout interest: thumbnails of the k most interesting frames kept in the rerun recording")
@@ -770,7 +774,7 @@ def describe() -> str:
     ]
     for sec in dataclasses.fields(Config):
         lines.append(f"{sec.name}:  # {sec.metadata.get('doc', '')}")
-        for f in dataclasses.fields(sec.default_factory()):  # type: ignore[misc]
-            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        for f in dataclasses.fields(sec.default_factory()):  # type: ignore[misc,operator]  # sections have factories
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc,operator]
             lines.append(f"  {f.name}: {default!r}  # {f.metadata.get('doc', '')}")
     return "\n".join(lines)

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
@@ -94,9 +94,12 @@ class Message:
 REGISTRY: dict[str, type[Message]] = {}
 
 
-def message(cls: type) -> type:
+M = TypeVar("M", bound=type[Message])
+
+
+def message(cls: M) -> M:
     """Class decorator: a keyword-only dataclass registered under its KIND."""
-    cls = dataclass(cls, kw_only=True)
+    cls = dataclass(cls, kw_only=True)  # type: ignore[assignment]  # the same class, made a dataclass
     if cls.KIND in REGISTRY:
         raise TypeError(f"message kind {cls.KIND!r} declared twice")
     REGISTRY[cls.KIND] = cls
@@ -363,3 +366,36 @@ class PilotStatus(Message):
     commands_sent: int = scalar(int, "drive commands published so far")
     action: int = scalar(int, "last chosen action (-1 = none yet)")
     frames_rejected: int = scalar(int, "camera messages that failed to decode")
+
+
+# --- interestingness (lookout interest) ---
+
+
+@message
+class InterestScore(Message):
+    """How interesting one camera frame is to the robot's visual memory (lookout/interest.py)."""
+
+    KIND = "interest_score"
+    stamp: float = scalar(float, "time of scoring")
+    frame_stamp: float = scalar(float, "capture time of the scored rgb frame")
+    frame_seq: int = scalar(int, "seq of the scored rgb CameraFrame", low=0, high=INT63)
+    level: float = scalar(float, "1 - cos(code, memory read) averaged over the map: 0 = familiar", low=0.0, high=2.0)
+    smoothed: float = scalar(float, "exponential moving average of level (interest.smoothing)", low=0.0, high=2.0)
+    flagged: bool = scalar(bool, "smoothed >= interest.threshold")
+    fleet_maps: int = scalar(int, "fleet feature maps written into the memory so far", low=0, high=INT63)
+    fleet_rejected: int = scalar(
+        int, "fleet messages rejected (oversize, undecodable, wrong shape, out of range)", low=0, high=INT63
+    )
+    last_rejection: str = scalar(str, "reason of the last rejected fleet message, '' when none", default="")
+
+
+@message
+class UninterestingMap(Message):
+    """An encoder feature map that a robot or an operator has seen enough of; every robot of the fleet
+    writes it into its memory and stops flagging what resembles it. Receivers pin C, H, W to their
+    encoder's and bound the size (interest.max_map_bytes)."""
+
+    KIND = "uninteresting_map"
+    stamp: float = scalar(float, "time sent")
+    sender: str = scalar(str, "robot id or operator name")
+    code: np.ndarray = array("float32", ("C", "H", "W"), "encoder feature map (ReLU codes: >= 0)", low=0.0, high=1e4)

@@ -54,6 +54,9 @@ class TabularQ(nn.Module):
     indices (vision tasks); the row is their mixed-radix index over ``state_dims``. The table (one
     parameter, ``q``: (prod(state_dims), A)) is what a WeightsUpdate carries."""
 
+    radix: torch.Tensor  # buffers, registered in __init__
+    high: torch.Tensor
+
     def __init__(self, state_dims: tuple[int, ...], num_actions: int):
         super().__init__()
         self.state_dims = tuple(int(d) for d in state_dims)

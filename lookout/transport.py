@@ -91,7 +91,7 @@ class _ZPublisher:
         self._pub.put(data)
 
     def has_subscribers(self) -> bool:
-        return bool(self._pub.matching_status.matching)
+        return bool(self._pub.matching_status.matching)  # type: ignore[attr-defined]  # zenoh's stub says bool
 
 
 class ZenohBus(_Closing):
@@ -209,7 +209,7 @@ class Inbox:
         return len(self._q)
 
     def drain(self, limit: int | None = None) -> list[tuple[str, bytes]]:
-        out = []
+        out: list[tuple[str, bytes]] = []
         while self._q and (limit is None or len(out) < limit):
             out.append(self._q.popleft())
         return out
