@@ -46,8 +46,10 @@ IMAGE_SHAPE = (64, 80)  # the paper's 5120-byte image (section 4), rows x column
 MAX_LOCATIONS = 20_000
 MAX_FILE_BYTES = 512 * 2**20
 MAX_META_BYTES = 4 * 2**20
-#: motion characters (section 4: "a single character"): yaw-rate levels, right to left
-MOTIONS = "RrFlL"
+#: motion characters (section 4: "a single character"): yaw-rate levels from the sharpest right
+#: turn (0) through straight ahead (4) to the sharpest left (8); nine levels, so that the mean
+#: motion over a filtered stretch of a gentle curve is not rounded to straight
+MOTIONS = "012345678"
 
 
 class MemoryFileError(ValueError):
@@ -207,6 +209,25 @@ class ViewMemory:
         self.writes += 1
         return missing
 
+    def relabel(self, seq: int, index: int, motion: str) -> int:
+        """Set the motion of the locations holding ``(seq, index)``; returns how many."""
+        rows = (self.meta[:, 0] == seq) & (self.meta[:, 1] == index)
+        self.meta[rows, 3] = MOTIONS.index(motion)
+        return int(rows.sum())
+
+    def append(self, image: np.ndarray, seq: int, index: int, timestamp: int, motion: str) -> None:
+        """Store the datum in a location of its own at exactly its address, activating nothing:
+        a plain exemplar store (the exact nearest-neighbour baseline), not an SDM write."""
+        if motion not in MOTIONS or len(motion) != 1:
+            raise ValueError(f"motion must be one of {MOTIONS!r}, got {motion!r}")
+        if len(self) >= self.max_locations:
+            raise MemoryError(f"the memory is full ({len(self)} of {self.max_locations} hard locations)")
+        x = self._flat(image)
+        self.addresses = np.concatenate([self.addresses, x[None]])
+        self.contents = np.concatenate([self.contents, x[None].astype(np.float32)])
+        self.meta = np.concatenate([self.meta, np.array([[seq, index, timestamp, MOTIONS.index(motion)]], np.int64)])
+        self.writes += 1
+
     def learn(
         self,
         image: np.ndarray,
@@ -216,12 +237,20 @@ class ViewMemory:
         motion: str,
         filtering: bool = True,
         force: bool = False,
+        exemplars: bool = False,
     ) -> bool:
         """Section 5.1: store the view unless a location lies within the radius (``filtering``);
-        ``force`` stores it anyway (a route's last view, the goal). True when stored."""
+        ``force`` stores it anyway (a route's first and last views), in a location of its own
+        (:meth:`append`); ``exemplars`` stores every view that way instead of an SDM write.
+        True when stored."""
         if filtering and not force and len(self) and float(self.distances(image).min()) <= self.radius:
             return False
-        self.write(image, seq, index, timestamp, motion)
+        if exemplars or force:
+            # a forced view gets a location of its own: an SDM write would overwrite the
+            # neighbours in its radius (alpha = 1), losing the views they hold
+            self.append(image, seq, index, timestamp, motion)
+        else:
+            self.write(image, seq, index, timestamp, motion)
         return True
 
     # --- files ---

@@ -13,6 +13,10 @@
   divergence **B** (an edge from the last view matched there to this route's next view) and
   learning resumes with those frames.
 
+The motion stored with a view is the mean (the motion characters are yaw-rate levels) of the motions taught from
+it up to the next stored view: with filtering, one view stands for a stretch of frames, and the
+motion of its own frame alone would not describe that stretch.
+
 A route's first and last views are always stored (its start and goal nodes), even when a view of
 another route is within the radius: the paper does not say how it names a route's start and end,
 and a goal must be a node of its own route.
@@ -33,7 +37,7 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
-from lookout.deploy.view_memory import Recall, ViewMemory
+from lookout.deploy.view_memory import MOTIONS, Recall, ViewMemory
 
 #: weight of a connection edge, in taught seconds: switching routes costs about one frame
 SWITCH_WEIGHT_S = 0.1
@@ -92,6 +96,7 @@ class RouteTeacher:
     window_ahead: int = 8
     filtering: bool = True
     detect: bool = True
+    exemplars: bool = False  # store frames as exemplars (ViewMemory.append): the nearest-neighbour baseline
     connections: list[Connection] = field(default_factory=list)
     frames: int = 0
     next_index: int = 0
@@ -100,6 +105,8 @@ class RouteTeacher:
     _hits: list[tuple[int, Recall]] = field(default_factory=list)
     _misses: list[_Pending] = field(default_factory=list)
     _last: _Pending | None = None
+    _open: int | None = None  # index of the last stored view while its stretch is being taught
+    _open_motions: list[str] = field(default_factory=list)
 
     @property
     def learning(self) -> bool:
@@ -127,6 +134,7 @@ class RouteTeacher:
             self.connections.append(Connection("A", src, (first.seq, first.index), first_frame))
             self.paused_on, self.last_match = first.seq, max(r.index for _, r in self._hits if r.seq == first.seq)
             self._hits, self._misses = [], []
+            self._close()
             # an index gap: the views on either side of the shared stretch are not neighbours
             self.next_index += 1
             return "A"
@@ -153,18 +161,38 @@ class RouteTeacher:
             self._store(p, force=k == 0)  # the first view after B is the connection's node
         return "B"
 
+    def _close(self) -> None:
+        """The motion of the last stored view becomes the mean motion of the frames from it up to
+        the next stored one (the motion made after the view, over the stretch it stands for)."""
+        if self._open is not None and self._open_motions:
+            ordinal = round(float(np.mean([MOTIONS.index(m) for m in self._open_motions])))
+            self.memory.relabel(self.seq, self._open, MOTIONS[ordinal])
+        self._open, self._open_motions = None, []
+
     def _store(self, item: _Pending, force: bool = False) -> None:
         item.stored = self.memory.learn(
-            item.image, self.seq, self.next_index, item.timestamp, item.motion, filtering=self.filtering, force=force
+            item.image,
+            self.seq,
+            self.next_index,
+            item.timestamp,
+            item.motion,
+            filtering=self.filtering,
+            force=force,
+            exemplars=self.exemplars,
         )
         if item.stored:
+            self._close()
+            self._open, self._open_motions = self.next_index, [item.motion]
             self.next_index += 1
+        elif self._open is not None:
+            self._open_motions.append(item.motion)
 
     def finish(self) -> None:
         """The route ended: store its last view (the goal node) unless it ended shadowing another
         route, whose views then stand for it."""
         if self._last is not None and self.paused_on is None and not self._last.stored:
             self._store(self._last, force=True)
+        self._close()
 
 
 # --- the topological map ---

@@ -76,6 +76,13 @@ def _vision(task: str) -> EnvFactory:
     return factory
 
 
+def _routes(cfg: Config) -> gym.Env:
+    """Route pairs for view-sequence navigation (envs/routes.py); its settings are cfg.routes and cfg.sdm."""
+    from lookout.envs.routes import RoutesEnv
+
+    return RoutesEnv(cfg)
+
+
 TASKS: dict[str, EnvFactory] = {
     "seek": _seek,
     "line_tracking": _line_tracking,
@@ -83,9 +90,10 @@ TASKS: dict[str, EnvFactory] = {
     "victim_search": _victim_search,
     "vision_line": _vision("vision_line"),
     "vision_obstacle": _vision("vision_obstacle"),
+    "routes": _routes,
 }
-#: the tasks on the simulated robot (nav section): the sim twin serves one of them
-ROBOT_TASKS = tuple(t for t, sections in TASK_SECTIONS.items() if "nav" in sections)
+#: the tasks on the simulated robot (nav or routes section): the sim twin serves one of them
+ROBOT_TASKS = tuple(t for t, sections in TASK_SECTIONS.items() if "nav" in sections or "routes" in sections)
 
 
 # --- the env contract ---

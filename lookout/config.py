@@ -389,10 +389,9 @@ class SdmConfig:
     window_back: int = doc(2, "read window: stored views behind the last match")
     window_ahead: int = doc(8, "read window: stored views ahead of the last match")
     max_shift_px: int = doc(8, "lateral correction: horizontal shifts searched, +- pixels")
-    drift_gain: float = doc(1.0, "lateral correction: yaw rate per radian of image shift, 1/s")
+    drift_gain: float = doc(2.0, "lateral correction: yaw rate per radian of image shift, 1/s")
     speed_mps: float = doc(0.3, "forward speed while teaching and repeating")
-    turn_rps: float = doc(0.3, "yaw rate of the motions l / r")
-    sharp_turn_rps: float = doc(0.7, "yaw rate of the motions L / R")
+    turn_step_rps: float = doc(0.15, "yaw rate between neighbouring motions: motion k of 0..8 turns at (k - 4) times this (4 = straight, 0 = sharpest right)")
     max_frame_age_s: float = doc(0.5, "repeat: a camera frame older than this is stale -> hold (stop commanding)")
     command_rate_hz: float = doc(
         10.0, "repeat: the current command is re-sent this often (must beat robot.watchdog_timeout_s)"

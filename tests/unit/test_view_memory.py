@@ -37,26 +37,26 @@ def test_one_shot_recall_is_exact():
 def test_filtering_stores_only_views_out_of_radius():
     mem = ViewMemory(radius=10.0)
     base = views(1)[0]
-    assert mem.learn(base, 1, 0, 0, "F")
-    assert not mem.learn(nudge(base, 5), 1, 1, 0, "F")  # within the radius: dropped
+    assert mem.learn(base, 1, 0, 0, "4")
+    assert not mem.learn(nudge(base, 5), 1, 1, 0, "4")  # within the radius: dropped
     assert len(mem) == 1 and mem.writes == 1
-    assert mem.learn(views(1, seed=3)[0], 1, 1, 0, "l")  # a different view: stored
-    assert mem.learn(nudge(base, 5), 1, 2, 0, "F", force=True)  # forced (a route's goal view)
+    assert mem.learn(views(1, seed=3)[0], 1, 1, 0, "5")  # a different view: stored
+    assert mem.learn(nudge(base, 5), 1, 2, 0, "4", force=True)  # forced (a route's goal view)
     assert mem.writes == 3
-    assert mem.learn(nudge(base, 5), 1, 3, 0, "F", filtering=False)
+    assert mem.learn(nudge(base, 5), 1, 3, 0, "4", filtering=False)
 
 
 @pytest.mark.parametrize("min_locations", [1, 2, 3])
 def test_reallocation_exactly_when_too_few_locations_in_radius(min_locations):
     mem = ViewMemory(radius=10.0, spread=2, min_locations=min_locations)
     base, other = views(2)
-    assert mem.write(base, 1, 0, 0, "F") == min_locations  # empty memory: all new
+    assert mem.write(base, 1, 0, 0, "4") == min_locations  # empty memory: all new
     assert len(mem) == min_locations
     # the same place again: min_locations are already in radius, nothing is allocated
-    assert mem.write(nudge(base, 3), 1, 1, 0, "F") == 0
+    assert mem.write(nudge(base, 3), 1, 1, 0, "4") == 0
     assert len(mem) == min_locations
     # a far view: none in radius, min_locations new ones, each within the radius of the datum
-    assert mem.write(other, 1, 2, 0, "r") == min_locations
+    assert mem.write(other, 1, 2, 0, "3") == min_locations
     assert len(mem) == 2 * min_locations
     assert np.all(mem.distances(other)[-min_locations:] <= mem.spread)
     # partly covered: drop all but one location around `other`, then write there again
@@ -64,14 +64,14 @@ def test_reallocation_exactly_when_too_few_locations_in_radius(min_locations):
         keep = np.ones(len(mem), bool)
         keep[-(min_locations - 1) :] = False
         mem.addresses, mem.contents, mem.meta = mem.addresses[keep], mem.contents[keep], mem.meta[keep]
-        assert mem.write(other, 1, 3, 0, "r") == min_locations - 1
+        assert mem.write(other, 1, 3, 0, "3") == min_locations - 1
 
 
 def test_alpha_blends_contents():
     mem = ViewMemory(radius=20.0, alpha=0.5, spread=0)
     base = np.full(SHAPE, 100, np.uint8)
-    mem.write(base, 1, 0, 0, "F")
-    mem.write(np.full(SHAPE, 110, np.uint8), 1, 1, 0, "F")
+    mem.write(base, 1, 0, 0, "4")
+    mem.write(np.full(SHAPE, 110, np.uint8), 1, 1, 0, "4")
     # a new location starts at 0: 0 -> 50 (first write) -> 50 + 0.5 * (110 - 50) = 80
     assert int(mem.read(base).image[0, 0]) == 80
 
@@ -79,8 +79,8 @@ def test_alpha_blends_contents():
 def test_fixed_sequence_read_never_returns_another_sequence():
     mem = ViewMemory(radius=10.0)
     a, b = views(2, seed=7)
-    mem.write(a, seq=1, index=0, timestamp=0, motion="F")
-    mem.write(b, seq=2, index=0, timestamp=0, motion="L")
+    mem.write(a, seq=1, index=0, timestamp=0, motion="4")
+    mem.write(b, seq=2, index=0, timestamp=0, motion="6")
     rng = np.random.default_rng(1)
     for _ in range(50):
         q = a if rng.random() < 0.5 else nudge(a, int(rng.integers(-4, 5)))
@@ -89,14 +89,14 @@ def test_fixed_sequence_read_never_returns_another_sequence():
         assert mem.read(q).seq == 1  # unrestricted, the nearest one
     assert mem.read(a, seq=3) is None
     assert mem.read(a, exclude_seq=1).seq == 2
-    mem.write(nudge(b, 40), seq=2, index=9, timestamp=0, motion="R")
+    mem.write(nudge(b, 40), seq=2, index=9, timestamp=0, motion="2")
     assert mem.read(nudge(b, 40), seq=2, window=(0, 3)).index == 0  # the index window truncates too
 
 
 def test_save_load_round_trip_and_validation(tmp_path):
     mem = ViewMemory(radius=12.0, min_locations=2)
     for i, v in enumerate(views(4)):
-        mem.write(v, seq=1 + i % 2, index=i, timestamp=i, motion="F")
+        mem.write(v, seq=1 + i % 2, index=i, timestamp=i, motion="4")
     path = tmp_path / "m.npz"
     mem.save(path, {"routes": {"L1": 1, "L2": 2}})
     back, extra = load(path)

@@ -27,7 +27,7 @@ def views(n: int, seed: int) -> list[np.ndarray]:
 
 def teach(mem: ViewMemory, seq: int, frames: list[np.ndarray]) -> tuple[RouteTeacher, list[str]]:
     t = RouteTeacher(mem, seq)
-    events = [t.observe(f, timestamp=100 * k, motion="F") for k, f in enumerate(frames)]
+    events = [t.observe(f, timestamp=100 * k, motion="4") for k, f in enumerate(frames)]
     t.finish()
     return t, events
 
@@ -70,12 +70,12 @@ def test_detect_off_teaches_alone():
     mem, v = route1()
     t = RouteTeacher(mem, 2, detect=False)
     for f in v:
-        assert t.observe(f, 0, "F") == ""
+        assert t.observe(f, 0, "4") == ""
     t.finish()
     assert t.connections == [] and list(mem.indices(2)) == [0, 1]  # filtered: only start and goal
     t3 = RouteTeacher(mem, 3, detect=False, filtering=False)
     for f in v:
-        t3.observe(f, 0, "F")
+        t3.observe(f, 0, "4")
     assert len(mem.indices(3)) == len(v)
 
 

@@ -1,0 +1,175 @@
+"""View-sequence navigation (Mendes, Coimbra and Crisostomo, sections 2 and 5.3): the navigator, and
+the ``lookout sdm teach`` / ``lookout sdm repeat`` processes on the robot topics.
+
+:class:`Navigator` follows planned legs ``(seq, i_from, i_to)`` (lookout.deploy.view_routes.plan):
+for each live view it reads the memory with the leg's sequence fixed and an index window around
+its last match (``restrict=False``: the whole memory, the no-disambiguation baseline), executes the
+motion stored with the view it recalls, and corrects lateral drift from the horizontal shift that
+best aligns the live view with the recalled one (:func:`best_shift`, :func:`drift_correction`).
+States: FOLLOWING; SWITCHING (the step it moves to the next leg); LOST after ``sdm.lost_reads``
+consecutive reads out of the radius (it stops: never drives blind); ARRIVED once the goal view is
+matched and the distance to it stops falling.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from lookout.config import SdmConfig
+from lookout.deploy.view_memory import MOTIONS, Recall, ViewMemory
+from lookout.deploy.view_routes import Leg
+from lookout.envs.routes import motion_rates as env_rates
+
+#: after first matching the goal view, ARRIVED at the latest this many reads later
+ARRIVE_MAX_READS = 12
+
+
+def motion_rates(sdm: SdmConfig) -> dict[str, float]:
+    """Yaw rate of each motion character, as the routes env's actions."""
+    return dict(zip(MOTIONS, env_rates(sdm), strict=True))
+
+
+def patch_normalised(image: np.ndarray, patch: int = 9) -> np.ndarray:
+    """Each pixel minus its patch mean over the patch standard deviation: the shift search then
+    matches structure, not brightness."""
+    x = image.astype(np.float32)
+    mean = cv2.blur(x, (patch, patch))
+    var = cv2.blur(x * x, (patch, patch)) - mean * mean
+    return (x - mean) / np.sqrt(np.maximum(var, 1.0))
+
+
+def best_shift(live: np.ndarray, stored: np.ndarray, max_shift: int = 8) -> int:
+    """The horizontal shift s (pixels, +- max_shift) with live(x) ~ stored(x - s), by the sum of
+    absolute differences on patch-normalised images: s > 0 means the scene appears further right
+    than when taught."""
+    a, b = patch_normalised(live), patch_normalised(stored)
+    w, m = a.shape[1], max_shift
+    best, best_sad = 0, math.inf
+    for s in range(-m, m + 1):
+        sad = float(np.abs(a[:, m : w - m] - b[:, m - s : w - m - s]).mean())
+        if sad < best_sad - 1e-9 or (abs(sad - best_sad) <= 1e-9 and abs(s) < abs(best)):
+            best, best_sad = s, sad
+    return best
+
+
+def drift_correction(shift_px: int, width: int, fov_deg: float, gain: float) -> float:
+    """Yaw rate (rad/s, positive = left) that turns the scene back by ``shift_px``: a scene seen
+    further right means the robot points further left than when taught, so it turns right."""
+    return -gain * shift_px * math.radians(fov_deg) / width
+
+
+@dataclass(frozen=True)
+class Decision:
+    state: str  # FOLLOWING | SWITCHING | LOST | ARRIVED
+    linear: float
+    angular: float
+    seq: int = -1
+    index: int = -1
+    distance: float = math.nan
+    shift: int = 0
+    reason: str = ""
+
+
+class Navigator:
+    """Follows ``legs`` through ``memory`` (module docstring), one live view per :meth:`step`."""
+
+    def __init__(
+        self,
+        memory: ViewMemory,
+        legs: list[Leg],
+        sdm: SdmConfig,
+        *,
+        restrict: bool = True,
+        fov_deg: float = 40.0,
+        aim_next: bool = False,
+    ):
+        if not legs:
+            raise ValueError("no legs to follow")
+        self.mem, self.legs, self.sdm, self.restrict, self.fov = memory, list(legs), sdm, restrict, fov_deg
+        self.rates = motion_rates(sdm)
+        self.aim_next = aim_next
+        self.max_rate = max(abs(v) for v in self.rates.values())
+        self.leg = 0
+        self.cur = self.legs[0][1]
+        self.misses = 0
+        self.goal_reads = 0
+        self.goal_best = math.inf
+        self.goal_worse = 0
+        self.done: Decision | None = None
+        self.reads = 0
+
+    @property
+    def plan_text(self) -> str:
+        return " ".join(f"{s}:{a}-{b}" for s, a, b in self.legs)
+
+    def _read(self, view: np.ndarray) -> Recall | None:
+        seq, lo, hi = self.legs[self.leg]
+        if not self.restrict:
+            return self.mem.read(view)
+        window = (max(lo, self.cur - self.sdm.window_back), min(hi, self.cur + self.sdm.window_ahead))
+        return self.mem.read(view, seq=seq, window=window)
+
+    def step(self, view: np.ndarray) -> Decision:
+        if self.done is not None:
+            return self.done
+        r = self._read(view)
+        self.reads += 1
+        seq, lo, hi = self.legs[self.leg]
+        if r is None or not r.in_radius:
+            self.misses += 1
+            if r is None or self.misses >= self.sdm.lost_reads:
+                d = math.nan if r is None else r.distance
+                self.done = Decision(
+                    "LOST",
+                    0.0,
+                    0.0,
+                    seq,
+                    self.cur,
+                    d,
+                    reason=f"{self.misses} reads out of the radius {self.mem.radius:.1f}",
+                )
+                return self.done
+        else:
+            self.misses = 0
+        if r.seq == seq:  # restricted reads always are; unrestricted ones may recall another route
+            self.cur = max(self.cur, r.index)
+        state = "FOLLOWING"
+        last = self.leg == len(self.legs) - 1
+        if self.cur >= hi and not last:
+            # at the end of a leg: move to the next one once its first views read within the radius
+            # (how the connection was found while teaching), until then keep to this one
+            nseq, nlo, nhi = self.legs[self.leg + 1]
+            r2 = (
+                self.mem.read(view, seq=nseq, window=(nlo, min(nhi, nlo + self.sdm.window_ahead)))
+                if self.restrict
+                else r
+            )
+            if r2 is not None and r2.in_radius and (r2.seq == nseq or not self.restrict):
+                self.leg += 1
+                self.cur = r2.index if r2.seq == nseq else nlo
+                seq, lo, hi = self.legs[self.leg]
+                r, state, self.misses = r2, "SWITCHING", 0
+        target = r.image
+        if self.aim_next and self.restrict and r.seq == seq and r.index < hi:
+            nxt = self.mem.read(r.image, seq=seq, window=(r.index + 1, r.index + 1))
+            if nxt is not None:
+                target = nxt.image
+        shift = best_shift(view, target, self.sdm.max_shift_px)
+        angular = self.rates[r.motion] + drift_correction(shift, view.shape[1], self.fov, self.sdm.drift_gain)
+        angular = float(np.clip(angular, -self.max_rate, self.max_rate))
+        if self.cur >= hi and last and r.seq == seq:
+            self.goal_reads += 1
+            if r.index == hi and r.distance < self.goal_best:
+                self.goal_best, self.goal_worse = r.distance, 0
+            else:
+                self.goal_worse += 1
+            if self.goal_worse >= 2 or self.goal_reads >= ARRIVE_MAX_READS:
+                self.done = Decision(
+                    "ARRIVED", 0.0, 0.0, r.seq, r.index, r.distance, reason="goal view passed its nearest"
+                )
+                return self.done
+        return Decision(state, self.sdm.speed_mps, angular, r.seq, r.index, r.distance, shift)

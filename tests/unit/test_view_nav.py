@@ -1,0 +1,51 @@
+"""The navigator's pieces (deploy/view_nav.py): the sign of the drift correction, LOST after the
+configured reads out of the radius, switching legs where the next leg reads in radius."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lookout.config import SdmConfig
+from lookout.deploy.view_memory import ViewMemory
+from lookout.deploy.view_nav import Navigator, best_shift, drift_correction
+
+SHAPE = (64, 80)
+
+
+def scene(seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return np.kron(rng.integers(0, 256, (8, 20)), np.ones((8, 4))).astype(np.uint8)
+
+
+def test_drift_correction_sign():
+    stored = scene()
+    # the scene 3 px further right (the robot turned left of the taught heading): turn right
+    live = np.roll(stored, 3, axis=1)
+    s = best_shift(live, stored, 8)
+    assert s == 3
+    assert drift_correction(s, 80, 40.0, 1.0) < 0
+    s = best_shift(np.roll(stored, -4, axis=1), stored, 8)
+    assert s == -4 and drift_correction(s, 80, 40.0, 1.0) > 0
+    assert best_shift(stored, stored, 8) == 0 and drift_correction(0, 80, 40.0, 1.0) == 0.0
+
+
+def test_lost_after_reads_out_of_radius_and_switching():
+    sdm = SdmConfig(lost_reads=3)
+    mem = ViewMemory(radius=10.0)
+    a = [scene(k) for k in range(3)]
+    b = [scene(10 + k) for k in range(3)]
+    for i, v in enumerate(a):
+        mem.append(v, 1, i, 100 * i, "4")
+    for i, v in enumerate(b):
+        mem.append(v, 2, i, 100 * i, "5")
+    nav = Navigator(mem, [(1, 0, 2), (2, 0, 2)], sdm)
+    assert nav.step(a[0]).state == "FOLLOWING"
+    assert nav.step(a[2]).state == "FOLLOWING" and nav.cur == 2
+    d = nav.step(b[0])  # at the end of leg 1 the next leg's first view reads in radius
+    assert d.state == "SWITCHING" and d.seq == 2 and d.linear > 0
+    far = scene(99)
+    assert nav.step(far).state == "FOLLOWING"  # 1 and 2 reads out of the radius: still going
+    assert nav.step(far).state == "FOLLOWING"
+    d = nav.step(far)
+    assert d.state == "LOST" and d.linear == 0.0 and d.angular == 0.0  # never drives blind
+    assert nav.step(b[1]).state == "LOST"  # stays stopped
