@@ -462,3 +462,58 @@ def load_or_render(spec: TunnelSpec, cache_dir: str | Path | None = None) -> Seq
         seq = render(spec)
         _save(seq, path)
         return seq
+
+
+# --- the long-term stage's training frames: Lookout's other scenes (the anchor's COCO stand-in) ---
+
+SCENE_TASKS = ("seek", "line_tracking", "obstacle_avoidance")
+
+
+def scene_frames(n: int, seed: int = 0) -> np.ndarray:
+    """``n`` uint8 (96, 96, 3) RGB frames from the seek, line_tracking and obstacle_avoidance scenes
+    under random actions (never the tunnels: the encoder is generic, as the anchor's ImageNet/COCO one)."""
+    from lookout.config import Config
+    from lookout.envs.registry import make_env
+
+    out = np.zeros((n, SIZE, SIZE, 3), np.uint8)
+    rng = np.random.default_rng(seed)
+    per = -(-n // len(SCENE_TASKS))
+    k = 0
+    for t, task in enumerate(SCENE_TASKS):
+        cfg = Config().replace(**{"env.task": task, "env.width": SIZE, "env.height": SIZE, "nav.obs_channels": "rgb"})
+        env = make_env(cfg)
+        try:
+            episode = 0
+            obs, _ = env.reset(seed=seed * 1000 + t * 100 + episode)
+            for i in range(per):
+                if k >= n:
+                    break
+                out[k] = np.asarray(obs).transpose(1, 2, 0)
+                k += 1
+                obs, _, term, trunc, _ = env.step(int(rng.integers(env.action_space.n)))
+                if term or trunc or i % 40 == 39:
+                    episode += 1
+                    obs, _ = env.reset(seed=seed * 1000 + t * 100 + episode)
+        finally:
+            env.close()
+    return out[:k]
+
+
+def load_or_train_encoder(path: str | Path = "", *, frames: int = 3000, steps: int = 1500, seed: int = 0):
+    """The cached autoencoder at ``path`` (default :func:`default_encoder_path`), trained on
+    :func:`scene_frames` and saved when absent or invalid. Returns (model, path, report or None)."""
+    from lookout.interest import default_encoder_path, load_autoencoder, save_autoencoder, train_autoencoder
+
+    path = Path(path) if path else default_encoder_path()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # one trainer at a time: a second process waits for the first and loads its file
+    with open(path.with_name(path.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if path.exists():
+            try:
+                return load_autoencoder(path), path, None
+            except ValueError:
+                path.unlink()
+        model, report = train_autoencoder(scene_frames(frames, seed), steps=steps, seed=seed)
+        save_autoencoder(model, path)
+        return model, path, report

@@ -49,6 +49,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "lookout.deploy.camera:main",
         "publish frames from a V4L2 camera, a video file or an image folder on robot/<id>/camera/rgb",
     ),
+    "interest": (
+        "lookout.deploy.interest:main",
+        "score each camera frame's interestingness with a visual memory that loses interest (--robot-id R [--fleet F])",
+    ),
     "deploy": (
         "lookout.deploy.install:main",
         "ship bundle, code and config to a robot over ssh/rsync and install systemd units",

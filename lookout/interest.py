@@ -33,6 +33,8 @@ from torch.nn import functional as F
 #: ~ 6e5: the best-matching cube still takes all of the softmax)
 _SIM_EPS = 1e-6
 _NORM_EPS = 1e-8
+_WRITE_MIN = 1e-8  # write weights below this leave a cube unchanged to float32 precision
+_SPECTRUM_REFRESH = 256  # writes between fresh FFTs of the whole memory
 
 
 def _tan_weights(sim: torch.Tensor, gamma: float) -> torch.Tensor:
@@ -42,14 +44,16 @@ def _tan_weights(sim: torch.Tensor, gamma: float) -> torch.Tensor:
     return torch.softmax(gamma * torch.tan(0.5 * math.pi * s), dim=-1)
 
 
-def circular_similarity(key: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
+def circular_similarity(key: torch.Tensor, memory: torch.Tensor, memory_f: torch.Tensor | None = None) -> torch.Tensor:
     """Normalised circular cross-correlation of ``key`` (C, H, W) with each cube of ``memory``
     (N, C, H, W) over every 2-D shift, by FFT: ``out[i, s] = sum_x key[x] M_i[x + s] / (|key| |M_i|)``,
-    clamped to [-1, 1]. A cube that is ``key`` rolled by s (``torch.roll(key, s)``) scores 1 at s."""
+    clamped to [-1, 1]. A cube that is ``key`` rolled by s (``torch.roll(key, s)``) scores 1 at s.
+    ``memory_f``: the memory's rfftn over (H, W), when the caller keeps it."""
     h, w = key.shape[-2:]
     k = torch.fft.rfftn(key, dim=(-2, -1))
-    m = torch.fft.rfftn(memory, dim=(-2, -1))
-    g = torch.fft.irfftn(torch.conj(k).unsqueeze(0) * m, s=(h, w), dim=(-2, -1)).sum(dim=1)
+    m = torch.fft.rfftn(memory, dim=(-2, -1)) if memory_f is None else memory_f
+    # the channel sum is taken in the frequency domain (the transform is linear): one inverse FFT per cube
+    g = torch.fft.irfftn((torch.conj(k).unsqueeze(0) * m).sum(dim=1), s=(h, w), dim=(-2, -1))
     norm = key.norm() * memory.flatten(1).norm(dim=1)
     return (g / norm.clamp_min(_NORM_EPS).view(-1, 1, 1)).clamp(-1.0, 1.0)
 
@@ -94,6 +98,22 @@ class VisualMemory:
         # small random cubes (the anchor's kaiming-uniform start): an empty memory finds nothing familiar
         self.memory = (torch.rand(n, c, h, w, generator=gen) * 2 - 1) * math.sqrt(6.0 / (c * h * w))
         self.usage = torch.zeros(n)
+        self._writes = 0
+
+    @property
+    def memory(self) -> torch.Tensor:
+        """The cubes (N, C, H, W). Assign a new tensor to change them (their spectrum is kept beside)."""
+        return self._memory
+
+    @memory.setter
+    def memory(self, value: torch.Tensor) -> None:
+        self._memory = value
+        self._memory_f: torch.Tensor | None = None
+
+    def _spectrum(self) -> torch.Tensor:
+        if self._memory_f is None:
+            self._memory_f = torch.fft.rfftn(self._memory, dim=(-2, -1))
+        return self._memory_f
 
     def clone(self) -> VisualMemory:
         return copy.deepcopy(self)
@@ -101,7 +121,7 @@ class VisualMemory:
     def address(self, key: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(read weights (N,), best similarity per cube (N,), its shift (N, 2) as (dy, dx))."""
         if self.translation:
-            g = circular_similarity(key, self.memory)
+            g = circular_similarity(key, self.memory, self._spectrum())
             best, idx = g.flatten(1).max(dim=1)
             shifts = torch.stack((idx // self.w, idx % self.w), dim=1)
         else:
@@ -114,12 +134,14 @@ class VisualMemory:
         w, _, shifts = self.address(key)
         if not self.translation:
             return torch.einsum("n,nchw->chw", w, self.memory)
-        out = torch.zeros_like(key)
-        # only the cubes that carry weight are rolled: the softmax of tan puts ~all of it on a few
-        for i in torch.nonzero(w > 1e-6).flatten().tolist():
-            dy, dx = int(shifts[i, 0]), int(shifts[i, 1])
-            out += w[i] * torch.roll(self.memory[i], shifts=(-dy, -dx), dims=(-2, -1))
-        return out
+        # roll(M_i, -s_i) is M_i's spectrum times exp(2 pi i k.s_i / size): the blend of the moved
+        # cubes is one weighted sum of spectra and one inverse FFT
+        ky = torch.arange(self.h).view(1, -1, 1) / self.h
+        kx = torch.arange(self.w // 2 + 1).view(1, 1, -1) / self.w
+        sy, sx = shifts[:, 0].view(-1, 1, 1), shifts[:, 1].view(-1, 1, 1)
+        phase = torch.polar(w.view(-1, 1, 1).expand(-1, self.h, self.w // 2 + 1), 2 * math.pi * (ky * sy + kx * sx))
+        read_f = torch.einsum("nhk,nchk->chk", phase, self._spectrum())
+        return torch.fft.irfftn(read_f, s=(self.h, self.w), dim=(-2, -1))
 
     def write_weights(self, key: torch.Tensor) -> torch.Tensor:
         """The write weights of ``key`` after usage damping (without changing the memory)."""
@@ -137,8 +159,17 @@ class VisualMemory:
         w = self.write_weights(key)
         if self.use_usage:
             self.usage = w + (1.0 - w) * self.usage
-        wv = w.view(-1, 1, 1, 1)
-        self.memory = (1.0 - wv) * self.memory + wv * key.unsqueeze(0)
+        # cubes whose weight is below float resolution would not change: only the others are blended
+        rows = torch.nonzero(w > _WRITE_MIN).flatten()
+        wv = w[rows].view(-1, 1, 1, 1)
+        # in place: the memory owns its tensors (clone() copies them)
+        self._memory[rows] = (1.0 - wv) * self._memory[rows] + wv * key.unsqueeze(0)
+        self._writes += 1
+        if self._writes % _SPECTRUM_REFRESH == 0:
+            self._memory_f = None  # recomputed from the cubes: float error of the blends does not pile up
+        elif self._memory_f is not None:  # the same blend of the spectra (linear), instead of N forward FFTs
+            kf = torch.fft.rfftn(key, dim=(-2, -1)).unsqueeze(0)
+            self._memory_f[rows] = (1.0 - wv) * self._memory_f[rows] + wv * kf
         return w
 
     def interest(self, key: torch.Tensor) -> float:
@@ -181,6 +212,11 @@ def to_tensor(frames: np.ndarray) -> torch.Tensor:
     if a.dtype != np.uint8 or a.ndim != 4 or a.shape[-1] != 3:
         raise ValueError(f"frames must be uint8 (B, H, W, 3), got {a.dtype} {a.shape}")
     return torch.from_numpy(np.ascontiguousarray(a)).permute(0, 3, 1, 2).float() / 255.0
+
+
+def default_encoder_path() -> Path:
+    """Where ``lookout prepare --task tunnels`` caches the autoencoder."""
+    return Path(os.path.expanduser("~/.cache/lookout/interest_ae.pt"))
 
 
 FRAME_SIZE = 96  # frames are encoded at 96 x 96 (the tunnels renderer's size; the robot process resizes)

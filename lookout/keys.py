@@ -104,3 +104,16 @@ def robot_pilot_status(robot_id: str) -> str:
 def robot_bridge_control(robot_id: str) -> str:
     """BridgeControl requests (configure, activate, deactivate, rearm), operator -> bridge."""
     return f"robot/{_check(robot_id, 'robot id')}/bridge/control"
+
+
+def robot_interest(robot_id: str) -> str:
+    """InterestScore of each camera frame (level, smoothed, flagged), lookout interest -> anyone."""
+    return f"robot/{_check(robot_id, 'robot id')}/interest"
+
+
+# --- fleet (fleet/<name>/...) ---
+
+
+def fleet_uninteresting(fleet: str) -> str:
+    """UninterestingMap: a feature map seen enough, robot or operator -> every robot's interest memory."""
+    return f"fleet/{_check(fleet, 'fleet')}/uninteresting"

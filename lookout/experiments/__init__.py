@@ -38,6 +38,10 @@ BENCHES: dict[str, tuple[str, str]] = {
 
 #: lookout eval <name> -> (entry point, help)
 EVALS: dict[str, tuple[str, str]] = {
+    "interestingness": (
+        "lookout.experiments.eval_interestingness:main",
+        "Wang et al. visual memory (Ali et al.'s memorability half): AUC-OP, P/R/F1, mem % of 8 methods on rendered tunnels",
+    ),
     "policy": (
         "lookout.experiments.eval_policy:main",
         "greedy return of a checkpoint vs a uniformly random policy on held-out seeds",

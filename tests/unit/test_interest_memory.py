@@ -27,7 +27,9 @@ def _mem(**kw) -> VisualMemory:
 def test_translated_copy_reads_back_with_similarity_one_and_its_shift():
     m = _mem(usage=False)
     cube = torch.randn(4, 6, 7, generator=torch.Generator().manual_seed(3))
-    m.memory[5] = cube
+    cubes = m.memory.clone()
+    cubes[5] = cube
+    m.memory = cubes
     key = torch.roll(cube, shifts=(2, -3), dims=(-2, -1))
     w, best, shifts = m.address(key)
     assert math.isclose(float(best[5]), 1.0, abs_tol=1e-5)
