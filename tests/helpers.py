@@ -36,15 +36,16 @@ def train_endpoint(run_dir: Path, train: Child, timeout: float = 60.0) -> str:
     return wait_for_endpoint(Path(run_dir) / ROUTER_ENDPOINT_FILE, train, timeout)
 
 
-def wait_until(pred: Callable[[], object], timeout: float, what: str, interval: float = 0.1):
-    """Poll ``pred`` until truthy; fail with ``what`` after ``timeout`` seconds."""
+def wait_until(pred: Callable[[], object], timeout: float, what: str | Callable[[], str], interval: float = 0.1):
+    """Poll ``pred`` until truthy; fail with ``what`` after ``timeout`` seconds. ``what`` may be a
+    callable, evaluated only at the failure, so a process log in it is read when it says most."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         value = pred()
         if value:
             return value
         time.sleep(interval)
-    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what() if callable(what) else what}")
 
 
 def read_jsonl(path: Path) -> list[dict]:

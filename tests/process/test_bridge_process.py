@@ -81,7 +81,7 @@ def test_bridge_and_emulator_over_slcan_pty_with_zenoh(procs, router, tmp_path):
         return wait_until(
             lambda: (s := status()) is not None and s.state == state and s,
             timeout,
-            f"bridge state {state} (last {status()}; bridge log: {procs.log('bridge')[-2000:]})",
+            lambda: f"bridge state {state} (last {status()}; bridge log: {procs.log('bridge')[-2000:]})",
             interval=0.02,
         )
 

@@ -70,14 +70,14 @@ def test_compose_topology_as_local_processes(procs, tmp_path):
         "router", "router", {"LOOKOUT_TRANSPORT__ROUTER_ENDPOINT": "tcp/127.0.0.1:0"}, ("--ready-file", str(ready))
     )
     port = int(wait_for_endpoint(ready, router, 20).rpartition(":")[2])
-    wait_until(lambda: healthy("router"), 20, "router healthcheck: " + procs.log("router")[-2000:])
+    wait_until(lambda: healthy("router"), 20, lambda: "router healthcheck: " + procs.log("router")[-2000:])
     # --- learner and the actor replicas (one command; the replica number stands in for the
     # container name that --id auto reads inside Docker) ---
     learner = start("learner", "learner")
     replicas = int(svc["actor"]["deploy"]["replicas"])
     actors = [start(f"actor-{n}", "actor", {"LOOKOUT_ACTOR_ID": str(n - 1)}) for n in range(1, replicas + 1)]
     run_dir = tmp_path / "runs" / "cluster"
-    wait_until(lambda: (run_dir / "metrics.jsonl").exists(), 60, "metrics: " + procs.log("learner")[-2000:])
+    wait_until(lambda: (run_dir / "metrics.jsonl").exists(), 60, lambda: "metrics: " + procs.log("learner")[-2000:])
     assert healthy("learner")
 
     # --- the learner ends the run at env_steps and MIN_UPDATES: exit 0, summary; actors stop on

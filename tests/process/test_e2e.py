@@ -124,13 +124,13 @@ def test_train_export_install_pilot_drives_the_sim_twin(procs, tmp_path):
     try:
         bus.subscribe(keys.robot_state_drive(RID), on_state)
         bus.subscribe(keys.robot_pilot_status(RID), on_status)
-        wait_until(lambda: len(states) > 5, 45, "the sim twin's drive state: " + procs.log("sim")[-2000:])
+        wait_until(lambda: len(states) > 5, 45, lambda: "the sim twin's drive state: " + procs.log("sim")[-2000:])
         argv, env, cwd = unit_command(root, "lookout-pilot.service")
         pilot = procs.start("pilot", [*argv, "--router", ep], env=env, cwd=cwd)
         wait_until(
             lambda: status and status[-1].state == "COMMANDING",
             40,
-            "the pilot to command: " + procs.log("pilot")[-2000:],
+            lambda: "the pilot to command: " + procs.log("pilot")[-2000:],
         )
         # it runs the installed code, not this checkout
         assert f"code {root / 'opt/lookout/src/lookout/deploy'})" in procs.log("pilot"), procs.log("pilot")[:1000]

@@ -84,7 +84,7 @@ def test_pilot_commands_holds_on_stale_frames_and_stops(procs, router, tmp_path)
     )
     try:
         # --- no frames: holding, nothing commanded ---
-        st = wait_until(lambda: rec.get(ks), 40, "pilot status: " + procs.log("pilot")[-2000:])[-1]
+        st = wait_until(lambda: rec.get(ks), 40, lambda: "pilot status: " + procs.log("pilot")[-2000:])[-1]
         assert st.state == "HOLDING" and st.reason == "no rgb frame yet", st
         # --- frames that are old when they arrive: still holding, with the reason ---
         feed.age_s, feed.paused = 2.0, False
@@ -93,7 +93,7 @@ def test_pilot_commands_holds_on_stale_frames_and_stops(procs, router, tmp_path)
 
         # --- fresh frames: commands at about deploy.command_rate_hz, the policy's action ---
         feed.age_s = 0.0
-        wait_until(lambda: rec.get(kd), 30, "drive commands: " + procs.log("pilot")[-2000:])
+        wait_until(lambda: rec.get(kd), 30, lambda: "drive commands: " + procs.log("pilot")[-2000:])
         # commands keep coming (waited for: how soon depends on the machine) and never faster than
         # command_rate_hz (+30 %: a new decision sends at once), however they are scheduled
         t0 = time.time()
@@ -127,7 +127,7 @@ def test_pilot_commands_holds_on_stale_frames_and_stops(procs, router, tmp_path)
         # --- frames again: commanding again ---
         n = len(rec.get(kd))
         feed.paused = False
-        wait_until(lambda: len(rec.get(kd)) > n + 3, 30, "commands to resume: " + procs.log("pilot")[-3000:])
+        wait_until(lambda: len(rec.get(kd)) > n + 3, 30, lambda: "commands to resume: " + procs.log("pilot")[-3000:])
 
         # --- systemd: READY=1 then WATCHDOG=1 ---
         got = []

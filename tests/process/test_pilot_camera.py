@@ -76,7 +76,9 @@ def _receive(procs, router, rid: str, device: str, n: int) -> list[CameraFrame]:
             ),
         )
         assert cam.wait(40) == 0, procs.log(f"camera-{rid}")
-        wait_until(lambda: len(got) >= n, 30, f"{n} frames, got {len(got)}: " + procs.log(f"camera-{rid}")[-1500:])
+        wait_until(
+            lambda: len(got) >= n, 30, lambda: f"{n} frames, got {len(got)}: " + procs.log(f"camera-{rid}")[-1500:]
+        )
         time.sleep(0.2)
         with lock:
             return list(got)

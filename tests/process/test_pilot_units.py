@@ -72,7 +72,7 @@ def test_bridge_unit_watchdog_follows_bridge_status(procs, router):
         env={"NOTIFY_SOCKET": notify.path, "WATCHDOG_USEC": "400000"},
     )
     try:
-        wait_until(lambda: notify.count("READY=1", 0), 40, "READY=1: " + procs.log("wrapper")[-2000:])
+        wait_until(lambda: notify.count("READY=1", 0), 40, lambda: "READY=1: " + procs.log("wrapper")[-2000:])
         t = time.monotonic()  # every 0.2 s (half of WATCHDOG_USEC) while status is fresh: waited for
         wait_until(lambda: notify.count("WATCHDOG=1", t) >= 3, 30, "3 x WATCHDOG=1 while the bridge runs")
         child = psutil.Process(wrapper.pid).children()[0]

@@ -42,7 +42,7 @@ def _start_bridge(procs, router: str) -> None:
     line = wait_until(
         lambda: next((ln for ln in procs.log("can-sim").splitlines() if ln.startswith("pty ")), None),
         30,
-        "can-sim's pty: " + procs.log("can-sim")[-1000:],
+        lambda: "can-sim's pty: " + procs.log("can-sim")[-1000:],
     )
     procs.start(
         "bridge",

@@ -43,7 +43,7 @@ def test_sim_twin_serves_robot_topics_and_watchdog_stops_drive(procs, router):
         wait_until(
             lambda: all(len(rec.timed(k)) >= 3 for k in [sd, sh, ss, *cam.values()]),
             45,
-            "state and camera topics: " + procs.log("sim")[-2000:],
+            lambda: "state and camera topics: " + procs.log("sim")[-2000:],
         )
         # 2 s worth of each keeps coming (waited for: how soon depends on the machine), never faster
         # than its rate (+30 %) by the twin's own stamps
