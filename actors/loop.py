@@ -80,6 +80,7 @@ class Actor:
         self.weights_in = Latest()
         bus.subscribe(keys.weights(run), self.weights_in)
         self.control_in = Inbox()
+        self.control_rejected = 0
         bus.subscribe(keys.control(run), self.control_in)
         bus.request(keys.weights_latest(run), self.weights_in)  # current weights for a (re)started actor
 
@@ -100,9 +101,12 @@ class Actor:
             msg = codec.decode(item[1], WeightsUpdate, max_bytes=self.cfg.transport.max_weights_bytes)
             if msg.version <= self.policy_version:
                 return
+            jump = self.cfg.security.max_version_jump
+            if self.policy_version >= 0 and msg.version - self.policy_version > jump:
+                raise codec.DecodeError("version_jump", f"version {msg.version} > {self.policy_version} + {jump}")
             self.policy.load_state_dict({k: torch.from_numpy(v.copy()) for k, v in msg.tensors.items()}, strict=True)
             self.policy_version = msg.version
-        except (codec.DecodeError, RuntimeError, KeyError) as e:
+        except Exception as e:  # undecodable, out of bounds, or not this policy's tensors: dropped, counted
             self.weights_rejected += 1
             log.warning("actor %d rejected a weights update: %s", self.id, e)
 
@@ -252,7 +256,8 @@ class Actor:
         for _, data in self.control_in.drain():
             try:
                 msg = codec.decode(data, Control, max_bytes=self.cfg.transport.max_stats_bytes)
-            except codec.DecodeError as e:
+            except Exception as e:  # the backstop: no control message can crash the actor
+                self.control_rejected += 1
                 log.warning("actor %d ignored a bad control message: %s", self.id, e)
                 continue
             if msg.command == "stop":

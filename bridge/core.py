@@ -9,6 +9,7 @@ Lifecycle (ros2_control style)::
     UNCONFIGURED --configure + heartbeats from every axis--> INACTIVE --activate--> ACTIVE
     ACTIVE --deactivate--> INACTIVE
     any --estop message--> ESTOP --rearm--> INACTIVE            (latched; commands never clear it)
+    start, latch file present --> ESTOP                          (the latch survives a restart)
     INACTIVE/ACTIVE --heartbeat lost, axis error, send failure, bus error--> FAULT --activate--> ACTIVE
 
 Motion commands pass the command gate (``lookout.gate``, the same as the sim twin's) and are acted
@@ -22,9 +23,11 @@ from __future__ import annotations
 import enum
 import logging
 import math
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import can
 
@@ -72,6 +75,7 @@ class Counters:
     frames_received: int = 0
     frames_rejected: int = 0
     send_failures: int = 0
+    send_retries: int = 0  # failed writes that a retry then got through (or that ended in a fault)
     bus_errors: int = 0
     watchdog_stops: int = 0
 
@@ -106,6 +110,20 @@ def check_config(cfg: Config) -> None:
             raise ConfigError(msg)
 
 
+def state_dir(cfg: Config) -> Path:
+    """Where the bridge keeps what must survive a restart: bridge.state_dir, else
+    $XDG_STATE_HOME/lookout, else ~/.local/state/lookout."""
+    if cfg.bridge.state_dir:
+        return Path(cfg.bridge.state_dir)
+    base = os.environ.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
+    return Path(base) / "lookout"
+
+
+def estop_latch_path(cfg: Config) -> Path:
+    """The file that holds a latched e-stop of robot ``cfg.robot.robot_id`` (its reason)."""
+    return state_dir(cfg) / f"estop-{cfg.robot.robot_id}"
+
+
 def _clip(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else hi if x > hi else x
 
@@ -120,7 +138,11 @@ class Bridge:
         *,
         clock: Callable[[], float] = time.monotonic,
         wall_clock: Callable[[], float] = time.time,
+        latch_file: Path | None = None,
+        sleep: Callable[[float], None] = time.sleep,
     ):
+        """``latch_file``: where a latched e-stop is kept across restarts (:func:`estop_latch_path`;
+        None keeps it in memory only, as unit tests do)."""
         self.cfg, self.r, self.b = cfg, cfg.robot, cfg.bridge
         self.bus = bus
         self.clock, self.wall = clock, wall_clock
@@ -157,6 +179,14 @@ class Bridge:
         self.odom = [0.0, 0.0, 0.0]  # x, y, yaw
         if self.b.auto_configure:
             self.configured = True
+        self.latch_file, self._sleep = latch_file, sleep
+        if latch_file is not None and latch_file.exists():
+            try:
+                reason = latch_file.read_text(errors="replace").strip()[:200]
+            except OSError as e:
+                reason = f"unreadable latch file ({e})"
+            self._set_state(State.ESTOP, f"{reason} (latched before a restart; rearm first)")
+            log.warning("e-stop latched before this start (%s): rearm required", latch_file)
 
     # ------------------------------------------------------------------ inputs: Zenoh
 
@@ -292,13 +322,25 @@ class Bridge:
             self._send(a.node, "Clear_Errors")
         if self.state is State.ESTOP:
             self._set_state(State.INACTIVE if self.configured else State.UNCONFIGURED, "")
+            if self.latch_file is not None:
+                self.latch_file.unlink(missing_ok=True)
         self.refusal = ""
         return True
 
     def estop(self, reason: str) -> None:
-        """Latch the e-stop: zero velocity, every axis idle; only ``rearm`` clears it."""
+        """Latch the e-stop: zero velocity, every axis idle; only ``rearm`` clears it. The latch is
+        written to ``latch_file`` (after the stop frames: stopping comes first), so a restarted
+        bridge comes up latched."""
         self._set_state(State.ESTOP, reason)
         self._stop_motion(idle=True, odrive_estop=self.b.estop_odrive_frame)
+        if self.latch_file is not None:
+            try:
+                self.latch_file.parent.mkdir(parents=True, exist_ok=True)
+                tmp = self.latch_file.with_name(self.latch_file.name + ".tmp")
+                tmp.write_text(reason + "\n")
+                os.replace(tmp, self.latch_file)
+            except OSError as e:
+                log.error("cannot persist the e-stop latch in %s: %s", self.latch_file, e)
 
     def fail(self, reason: str) -> None:
         """Latch a fault: zero velocity, every axis idle; recovery only by activation."""
@@ -439,6 +481,10 @@ class Bridge:
                 Torque_FF=0.0,
             )
 
+    def retry_budget_s(self) -> float:
+        """How long one frame's write may be retried before the bridge faults."""
+        return 0.5 * (self.b.axis_watchdog_s - self.b.control_period_s)
+
     def _send(self, node: int, name: str, **signals: float) -> bool:
         """Encode (strict) and send one frame; never blocks longer than one control period. A send
         failure latches a fault."""
@@ -448,13 +494,25 @@ class Bridge:
             self.counters.commands.reject(f"frame:{name}")
             log.warning("frame not sent: %s", e)
             return False
-        try:
-            self.bus.send(msg, timeout=self.b.control_period_s)
-        except can.CanError as e:
-            self.counters.send_failures += 1
-            if self.state is not State.FAULT:
-                self.fail(f"send failed: {e}")
-            return False
+        # a failed write is retried while the axes' own watchdog can still be fed in time (within
+        # half of what bridge.axis_watchdog_s leaves beyond one control period); the stop frames
+        # sent after a write failed for good are not retried: that line is dead
+        deadline = self.clock() + self.retry_budget_s()
+        backoff = 0.002
+        retries = 0 if self.state is State.FAULT and self._in_safety_stop else max(0, self.b.can_write_retries)
+        for attempt in range(1 + retries):
+            try:
+                self.bus.send(msg, timeout=self.b.control_period_s)
+                break
+            except can.CanError as e:
+                if attempt >= retries or self.clock() + backoff > deadline:
+                    self.counters.send_failures += 1
+                    if self.state is not State.FAULT:
+                        self.fail(f"send failed after {attempt + 1} tries: {e}")
+                    return False
+                self.counters.send_retries += 1
+                self._sleep(backoff)
+                backoff *= 2
         self.counters.frames_sent += 1
         return True
 

@@ -21,7 +21,7 @@ from collections.abc import Sequence
 import can
 
 from lookout import codec, keys
-from lookout.bridge.core import Bridge, check_config
+from lookout.bridge.core import Bridge, check_config, estop_latch_path
 from lookout.config import BridgeConfig, Config, ConfigError
 from lookout.transport import Bus, Inbox
 
@@ -70,28 +70,33 @@ def run(
 ) -> Bridge:
     """Run the bridge until ``stop`` is set; returns the Bridge (for tests and the bench)."""
     rid = robot_id or cfg.robot.robot_id
-    bridge = bridge or Bridge(cfg, can_bus)
+    bridge = bridge or Bridge(cfg, can_bus, latch_file=estop_latch_path(cfg))
     period = cfg.bridge.control_period_s
     state_period = 1.0 / cfg.robot.state_rate_hz
     status_period = 1.0 / cfg.bridge.status_rate_hz
     wake = threading.Event()
 
     # --- wiring: the keys this loop reads and writes ---
-    inbox = Inbox()
-    handlers = {
+    handlers = {  # in this order: e-stop first, then lifecycle, then motion
         keys.robot_estop(rid): bridge.on_estop,
         keys.robot_bridge_control(rid): bridge.on_control,
         keys.robot_cmd_drive(rid): bridge.on_drive,
         keys.robot_cmd_pan_tilt(rid): bridge.on_pan_tilt,
     }
-    priority = {key: i for i, key in enumerate(handlers)}  # e-stop first, then lifecycle, then motion
+    # one bounded inbox per key: a flood on one key drops its own oldest messages (counted as
+    # rejections "dropped:inbox"), never an e-stop queued behind it
+    inboxes = {key: Inbox(maxlen=cfg.bridge.inbox_limit) for key in handlers}
+    handler_errors = 0
 
-    def on_sample(key: str, data: bytes) -> None:
-        inbox(key, data)
-        wake.set()
+    def subscriber(inbox: Inbox):
+        def on_sample(key: str, data: bytes) -> None:
+            inbox(key, data)
+            wake.set()
+
+        return on_sample
 
     for key in handlers:
-        zbus.subscribe(key, on_sample)
+        zbus.subscribe(key, subscriber(inboxes[key]))
     pub_drive = zbus.publisher(keys.robot_state_drive(rid))
     pub_head = zbus.publisher(keys.robot_state_pan_tilt(rid))
     pub_status = zbus.publisher(keys.robot_bridge_status(rid))
@@ -117,10 +122,20 @@ def run(
                 frames.error = None
 
             # --- receive: Zenoh (e-stop first, then lifecycle requests, then commands) ---
-            for key, data in sorted(inbox.drain(), key=lambda kd: priority.get(kd[0], 99)):
-                handler = handlers.get(key)
-                if handler is not None:
-                    handler(data)
+            for key, handler in handlers.items():
+                inbox = inboxes[key]
+                for _ in range(inbox.take_dropped()):
+                    bridge.counters.commands.reject("dropped:inbox")
+                for _, data in inbox.drain():
+                    try:
+                        handler(data)
+                    except Exception:  # the backstop: one message never takes the bridge down
+                        handler_errors += 1
+                        bridge.counters.commands.reject("malformed:internal")
+                        if handler_errors <= 10 or handler_errors % 100 == 0:
+                            log.exception("dropped a message on %s whose handling failed", key)
+                        if key == keys.robot_estop(rid):
+                            bridge.estop("estop: unreadable message")  # anything on the e-stop key stops
 
             # --- control tick: health, command watchdog, setpoints (feeding the axes' watchdogs) ---
             if now >= next_tick:

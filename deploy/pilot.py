@@ -289,14 +289,25 @@ class RobotLink:
         return self
 
     def deliver(self, pilot: Pilot) -> None:
-        """Hand what arrived since the last call to ``pilot`` (on the caller's thread)."""
+        """Hand what arrived since the last call to ``pilot`` (on the caller's thread). The
+        backstop: a message whose handling raises is counted (``handler_errors``) and dropped."""
         for s, latest in self._frames.items():
             item = latest.take()
             if item is not None:
-                pilot.on_frame(s, item[1])
+                self._handle(pilot.on_frame, s, item[1])
         item = self._state.take()
         if item is not None:
-            pilot.on_state(item[1])
+            self._handle(pilot.on_state, item[1])
+
+    handler_errors = 0
+
+    def _handle(self, fn: Callable[..., None], *args: Any) -> None:
+        try:
+            fn(*args)
+        except Exception:
+            self.handler_errors += 1
+            if self.handler_errors <= 10 or self.handler_errors % 100 == 0:
+                log.exception("dropped a message whose handling failed (%d so far)", self.handler_errors)
 
     def __exit__(self, *exc: object) -> None:
         time.sleep(0.1)  # let the last messages leave

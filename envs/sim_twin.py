@@ -5,8 +5,9 @@ It consumes ``robot/<id>/cmd/drive`` and ``robot/<id>/cmd/pan_tilt`` and publish
 ``robot/<id>/camera/{rgb,depth,thermal}`` (at ``robot.camera_rate_hz``) and
 ``robot/<id>/bridge/status`` (at ``bridge.status_rate_hz``: always ACTIVE, with the command
 counters), in real time. Like the bridge, it admits commands through ``lookout.gate`` and zeroes
-the drive (not ramped) when no drive command arrived for ``robot.watchdog_timeout_s``. A pilot
-cannot tell it from the bridge and the real robot.
+the drive (not ramped) when no drive command arrived for ``robot.watchdog_timeout_s``; anything on
+``robot/<id>/estop`` stops it and latches (status ESTOP, commands refused) until a ``rearm`` on
+``robot/<id>/bridge/control``. A pilot cannot tell it from the bridge and the real robot.
 
 One loop, top to bottom: commands -> watchdog -> physics (catch up with the wall clock in fixed
 steps) -> state -> cameras -> status and stats.
@@ -25,7 +26,7 @@ import numpy as np
 
 from lookout import codec, keys
 from lookout.flags import parse_config, setup_logging
-from lookout.gate import CommandCounts, CommandGate
+from lookout.gate import CommandCounts, CommandGate, EstopLatch
 from lookout.messages import BridgeStatus, CameraFrame, DriveCommand, DriveState, PanTiltCommand, PanTiltState
 from lookout.transport import Inbox, ZenohBus
 
@@ -34,12 +35,15 @@ log = logging.getLogger("lookout.sim")
 MAX_CATCH_UP_STEPS = 12  # physics steps per loop pass at most (a stalled loop does not spiral)
 
 
-def status(counts: CommandCounts, watchdog_stops: int) -> BridgeStatus:
-    """The twin's answer on the bridge's status key: no lifecycle (always ACTIVE), no CAN."""
+def status(counts: CommandCounts, watchdog_stops: int, latch: EstopLatch | None = None) -> BridgeStatus:
+    """The twin's answer on the bridge's status key: no lifecycle (ACTIVE unless the e-stop is
+    latched), no CAN."""
+    latched = latch is not None and latch.latched
     return BridgeStatus(
         stamp=time.time(),
-        state="ACTIVE",
-        fault="",
+        state="ESTOP" if latched else "ACTIVE",
+        fault=latch.reason if latch is not None and latched else "",
+        refusal=latch.refusal if latch is not None else "",
         commands_accepted=counts.accepted,
         commands_rejected=counts.rejected,
         frames_sent=0,
@@ -73,9 +77,12 @@ def main(argv: Sequence[str]) -> int:
 
     # --- wiring: the robot keys this process reads and writes ---
     bus = ZenohBus(cfg.transport.router_endpoint, cfg.transport.connect_timeout_s)
-    drive_in, head_in = Inbox(), Inbox()
+    limit = cfg.bridge.inbox_limit  # bounded, as the bridge's: a flood drops its own oldest
+    drive_in, head_in, estop_in, control_in = Inbox(limit), Inbox(limit), Inbox(limit), Inbox(limit)
     bus.subscribe(keys.robot_cmd_drive(robot_id), drive_in)
     bus.subscribe(keys.robot_cmd_pan_tilt(robot_id), head_in)
+    bus.subscribe(keys.robot_estop(robot_id), estop_in)
+    bus.subscribe(keys.robot_bridge_control(robot_id), control_in)
     pub_drive = bus.publisher(keys.robot_state_drive(robot_id))
     pub_head = bus.publisher(keys.robot_state_pan_tilt(robot_id))
     pub_cam = {s: bus.publisher(keys.robot_camera(robot_id, s)) for s in keys.CAMERA_STREAMS}
@@ -88,6 +95,7 @@ def main(argv: Sequence[str]) -> int:
     counts = CommandCounts()
     drive_gate = CommandGate(DriveCommand, cfg.bridge, counts)
     head_gate = CommandGate(PanTiltCommand, cfg.bridge, counts)
+    latch = EstopLatch(cfg.bridge, counts)
     watchdog_stops = overruns = 0
     t0 = time.monotonic()
     last_drive = -math.inf  # monotonic time of the last accepted drive command
@@ -104,13 +112,27 @@ def main(argv: Sequence[str]) -> int:
             if args.duration and now - t0 >= args.duration:
                 break
 
-            # --- commands ---
+            # --- e-stop and rearm first, then commands (refused while the e-stop is latched) ---
+            for box in (estop_in, control_in, drive_in, head_in):
+                for _ in range(box.take_dropped()):
+                    counts.reject("dropped:inbox")
+            for _, data in estop_in.drain():
+                was = latch.latched
+                latch.on_estop(data)
+                if not was:
+                    sim.stop_drive()
+                    h = sim.head()
+                    sim.command_pan_tilt(h.pan, h.tilt)  # the head holds where it is
+                    driving = False
+                    log.warning("%s: latched until a rearm", latch.reason)
+            for _, data in control_in.drain():
+                latch.on_control(data)
             for _, data in drive_in.drain():
-                if (cmd := drive_gate.admit(data)) is not None:
+                if (cmd := drive_gate.admit(data, refuse=latch.refuse)) is not None:
                     sim.command_drive(cmd.linear, cmd.angular)  # limits applied inside
                     last_drive, driving = now, True
             for _, data in head_in.drain():
-                if (hcmd := head_gate.admit(data)) is not None:
+                if (hcmd := head_gate.admit(data, refuse=latch.refuse)) is not None:
                     sim.command_pan_tilt(hcmd.pan, hcmd.tilt)
 
             # --- watchdog: silence -> zero drive at once (the head holds its target) ---
@@ -187,7 +209,7 @@ def main(argv: Sequence[str]) -> int:
             # --- status and stats ---
             if now >= next_status:
                 next_status = max(next_status + status_period, now)
-                pub_status.put(codec.encode(status(counts, watchdog_stops)))
+                pub_status.put(codec.encode(status(counts, watchdog_stops, latch)))
             if now >= next_stats:
                 next_stats = now + 5.0
                 log.info(

@@ -28,7 +28,7 @@ from lookout.envs.registry import env_spec
 from lookout.learner.losses import make_algorithm
 from lookout.learner.recording import Metrics, Recording
 from lookout.learner.replay import Replay
-from lookout.lifecycle import Every, StopFlag
+from lookout.lifecycle import RUN_ENDED_FILE, Every, StopFlag
 from lookout.messages import ActorStats, Control, LearnerStats, TransitionBatch, WeightsUpdate
 from lookout.transport import Bus, Inbox
 
@@ -50,6 +50,8 @@ class ActorRecord:
     env_steps: int = 0
     policy_version: int = -1
     final: bool = False
+    batches_accepted: int = 0
+    rejected: int = 0  # transitions of this incarnation's batches that decoded and were then rejected
 
 
 @dataclasses.dataclass
@@ -62,6 +64,10 @@ class Counters:
     messages_rejected: int = 0
     seq_gaps: int = 0
     rejected_by_reason: dict = dataclasses.field(default_factory=dict)
+    stats_rejected: int = 0
+    stats_rejected_by_reason: dict = dataclasses.field(default_factory=dict)
+    handler_errors: int = 0  # messages whose handling raised something other than DecodeError (dropped)
+    run_started_at: float = dataclasses.field(default_factory=time.time)  # wall clock; kept across restarts
 
 
 class Learner:
@@ -114,26 +120,51 @@ class Learner:
         self.publish_stats()
 
     # --- receive ---
+    def check_batch(self, b: TransitionBatch) -> None:
+        """Bounds on a batch that decoded: its seq is next (or a bounded jump past it), its rewards
+        and priorities lie in the ranges of security.*. Raises DecodeError."""
+        sc = self.cfg.security
+        key = (b.actor_id, b.incarnation)
+        expected = self.actors[key].next_seq if key in self.actors else 0
+        if b.seq < expected:
+            raise codec.DecodeError("stale", f"actor {b.actor_id} seq {b.seq} < expected {expected}")
+        if b.seq - expected > sc.max_seq_jump:
+            raise codec.DecodeError(
+                "seq_jump", f"actor {b.actor_id} seq {b.seq} > expected {expected} + {sc.max_seq_jump}"
+            )
+        if len(b) and float(np.abs(b.reward).max()) > sc.max_abs_reward:
+            raise codec.DecodeError("range", f"reward beyond +-{sc.max_abs_reward} (security.max_abs_reward)")
+        if len(b) and float(b.priority.max()) > sc.max_priority:
+            raise codec.DecodeError("range", f"priority above {sc.max_priority} (security.max_priority)")
+
     def receive_transitions(self, data: bytes) -> None:
+        b: TransitionBatch | None = None
         try:
             b = codec.decode(data, TransitionBatch, max_bytes=self.cfg.transport.max_transition_bytes, dims=self.dims)
-            key = (b.actor_id, b.incarnation)
-            expected = self.actors[key].next_seq if key in self.actors else 0
-            if b.seq < expected:
-                raise codec.DecodeError("stale", f"actor {b.actor_id} seq {b.seq} < expected {expected}")
+            self.check_batch(b)
             self.replay.insert(b)  # raises "frame" (inserting nothing) for a frame never received
         except codec.DecodeError as e:
-            self.reject(e, data)
+            self.reject(e, data, b)
             return
+        key = (b.actor_id, b.incarnation)
         rec = self.actors.setdefault(key, ActorRecord(b.actor_id, b.incarnation))  # only once accepted
         self.c.seq_gaps += b.seq - rec.next_seq
         rec.next_seq = b.seq + 1
         rec.accepted += len(b)
+        rec.batches_accepted += 1
         self.c.transitions_accepted += len(b)
         self.latencies.append(time.time() - b.sent_at)
 
-    def reject(self, err: codec.DecodeError, data: bytes) -> None:
-        n = codec.peek_batch_size(data)
+    def reject(self, err: codec.DecodeError, data: bytes, decoded: TransitionBatch | None = None) -> None:
+        """Count a rejected batch: its real length when it decoded, else what its bytes can hold
+        (codec.peek_batch_size: never a size the sender merely claims)."""
+        if decoded is not None:
+            n = len(decoded)
+            rec = self.actors.get((decoded.actor_id, decoded.incarnation))
+            if rec is not None:
+                rec.rejected += n
+        else:
+            n = codec.peek_batch_size(data, self.cfg.transport.max_transition_bytes)
         self.c.messages_rejected += 1
         self.c.transitions_rejected += n
         count = self.c.rejected_by_reason.get(err.reason, 0) + 1
@@ -141,11 +172,38 @@ class Learner:
         if count <= 10 or count % 100 == 0:
             log.warning("rejected a transition batch (%d so far for %r): %s", count, err.reason, err)
 
+    def check_stats(self, s: ActorStats) -> None:
+        """Bounds on stats that decoded: counters never go back, env_steps grows by at most
+        security.max_env_steps_per_stats per message, the policy version is not past what this
+        learner published (plus security.max_version_jump). Raises DecodeError."""
+        sc = self.cfg.security
+        counters = (s.env_steps, s.episodes, s.transitions_published, s.batches_published, s.transitions_dropped)
+        if min(counters) < 0:
+            raise codec.DecodeError("range", "negative counter")
+        rec = self.actors.get((s.actor_id, s.incarnation))
+        before = rec.env_steps if rec is not None else 0
+        if s.env_steps < before:
+            raise codec.DecodeError("range", f"env_steps went back from {before} to {s.env_steps}")
+        if s.env_steps - before > sc.max_env_steps_per_stats:
+            raise codec.DecodeError(
+                "env_steps_jump", f"env_steps {before} -> {s.env_steps} (security.max_env_steps_per_stats)"
+            )
+        if not -1 <= s.policy_version <= self.c.policy_version + sc.max_version_jump:
+            raise codec.DecodeError("version_jump", f"policy_version {s.policy_version}")
+
+    def reject_stats(self, err: codec.DecodeError) -> None:
+        self.c.stats_rejected += 1
+        count = self.c.stats_rejected_by_reason.get(err.reason, 0) + 1
+        self.c.stats_rejected_by_reason[err.reason] = count
+        if count <= 10 or count % 100 == 0:
+            log.warning("rejected actor stats (%d so far for %r): %s", count, err.reason, err)
+
     def receive_stats(self, data: bytes) -> None:
         try:
             s = codec.decode(data, ActorStats, max_bytes=self.cfg.transport.max_stats_bytes)
+            self.check_stats(s)
         except codec.DecodeError as e:
-            log.warning("rejected actor stats: %s", e)
+            self.reject_stats(e)
             return
         k = (s.actor_id, s.incarnation)
         rec = self.actors.setdefault(k, ActorRecord(s.actor_id, s.incarnation))
@@ -163,10 +221,20 @@ class Learner:
         items = self.transitions_in.drain(limit=256)
         for _, data in items:
             self.bytes_received += len(data)
-            self.receive_transitions(data)
-        for _, data in self.stats_in.drain():
-            self.receive_stats(data)
+            self.backstop(self.receive_transitions, data)
+        for _, data in self.stats_in.drain(limit=1024):
+            self.backstop(self.receive_stats, data)
         return len(items)
+
+    def backstop(self, handle: Any, data: bytes) -> None:
+        """Handle one message; anything it raises is counted and the message dropped, so no single
+        message can take the learner down."""
+        try:
+            handle(data)
+        except Exception:
+            self.c.handler_errors += 1
+            if self.c.handler_errors <= 10 or self.c.handler_errors % 100 == 0:
+                log.exception("dropped a message whose handling failed (%d so far)", self.c.handler_errors)
 
     # --- learn ---
     def can_update(self) -> bool:
@@ -232,6 +300,20 @@ class Learner:
     def env_steps(self) -> int:
         return sum(r.env_steps for r in self.actors.values())
 
+    def transitions_published(self) -> int:
+        """Per incarnation, what it reported publishing, but never less than what arrived from it
+        (an actor that crashed never sent its last count)."""
+        return sum(max(r.published, r.accepted + r.rejected) for r in self.actors.values())
+
+    def batches_published(self) -> int:
+        """Per incarnation, batches up to the highest sequence number seen (gaps included), or what
+        it reported when that is more (in flight or lost at the end)."""
+        return sum(max(r.next_seq, r.batches) for r in self.actors.values())
+
+    def wall_seconds(self) -> float:
+        """Since the run started (kept in the checkpoint, so a restarted learner continues it)."""
+        return time.time() - self.c.run_started_at
+
     def live(self) -> list[ActorRecord]:
         now = time.monotonic()
         return [r for k, r in self.actors.items() if not r.final and now - self.last_seen.get(k, -1e9) < LIVE_S]
@@ -257,7 +339,7 @@ class Learner:
             replay_size=len(self.replay),
             priority_sum=self.replay.priority_sum(),
             env_steps=env_steps,
-            transitions_published=sum(r.published for r in self.actors.values()),
+            transitions_published=self.transitions_published(),
             actor_restarts=self.actor_restarts(),
             bytes_received=self.bytes_received,
             latency_ms_p50=float(np.percentile(lat, 50)) if lat.size else None,
@@ -350,6 +432,7 @@ class Learner:
             self.end_run(f"updates {self.c.updates} >= {lc.max_updates}")
 
     def end_run(self, reason: str) -> None:
+        (self.run_dir / RUN_ENDED_FILE).write_text(reason + "\n")
         self.control_pub.put(codec.encode(Control(command="stop", reason=reason)))
         self.run_complete = True
         self.stop.set(reason)
@@ -401,20 +484,26 @@ class Learner:
         for r in self.actors.values():
             a = by_actor.setdefault(str(r.actor_id), {"incarnations": 0, "published": 0, "accepted": 0})
             a["incarnations"] += 1
-            a["published"] += r.published
+            a["published"] += max(r.published, r.accepted + r.rejected)
             a["accepted"] += r.accepted
         summary = {
             "env_steps": self.env_steps(),
-            "transitions_published": sum(r.published for r in self.actors.values()),
+            "transitions_published": self.transitions_published(),
             "transitions_accepted": self.c.transitions_accepted,
             "transitions_rejected": self.c.transitions_rejected,
             "messages_rejected": self.c.messages_rejected,
             "rejected_by_reason": self.c.rejected_by_reason,
+            "stats_rejected": self.c.stats_rejected,
+            "stats_rejected_by_reason": self.c.stats_rejected_by_reason,
+            "handler_errors": self.c.handler_errors,
+            "batches_published": self.batches_published(),
+            "batches_accepted": sum(r.batches_accepted for r in self.actors.values()),
             "seq_gaps": self.c.seq_gaps,
             "updates": self.c.updates,
             "policy_version": self.c.policy_version,
             "actor_restarts": self.actor_restarts(),
-            "wall_seconds": round(time.monotonic() - self.t_start, 3),
+            "wall_seconds": round(self.wall_seconds(), 3),
+            "learner_seconds": round(time.monotonic() - self.t_start, 3),
             "final_return_mean": float(np.mean(self.recent_returns)) if self.recent_returns else None,
             "replay_size": len(self.replay),
             "replay_priority_sum": self.replay.priority_sum(),

@@ -10,6 +10,14 @@ offsets are relative to the payload and must tile it exactly. :func:`decode` rai
 :class:`DecodeError` with a short machine-readable ``reason`` (``size``, ``magic``, ``schema``,
 ``header``, ``kind``, ``field``, ``dtype``, ``shape``, ``nonfinite``, ``range``) which receivers
 count and log.
+
+Nothing in a message can make decoding raise anything else, recurse, or allocate before it is
+bounded: the header length is capped per message kind (:data:`HEADER_LIMITS`), JSON nesting is
+capped at :data:`MAX_DEPTH` before parsing, every JSON integer must fit int64 and every JSON
+number must be finite while it is parsed, an array has at most :data:`MAX_NDIM` dimensions of at
+most :data:`MAX_DIM` each, and its byte count is checked against the payload before any product
+or allocation. ``tests/unit/test_codec_fuzz.py`` and ``lookout bench codec`` check that only
+DecodeError escapes.
 """
 
 from __future__ import annotations
@@ -17,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 import struct
 from collections.abc import Mapping
 from typing import Any, TypeVar
@@ -27,8 +36,19 @@ from lookout.messages import REGISTRY, SCHEMA_VERSION, ArrayMapSpec, ArraySpec, 
 
 MAGIC = b"LKO"
 _PREFIX = struct.Struct("<3sHI")
-_MAX_HEADER = 1 << 20
 _ALIGN = 8
+
+#: header bytes allowed per message kind (the default for any kind not named); a weights header
+#: names every tensor of the policy, the others hold a few scalars and array descriptors
+HEADER_LIMIT = 8 << 10
+HEADER_LIMITS: dict[str, int] = {"weights_update": 256 << 10}
+MAX_HEADER = max(HEADER_LIMIT, *HEADER_LIMITS.values())
+MAX_DEPTH = 8  # JSON nesting: {"arrays": {name: [dtype, [shape], offset, nbytes]}} is 4
+MAX_NDIM = 8
+MAX_DIM = 1 << 31
+INT64_MAX = 2**63 - 1
+_MAX_INT_DIGITS = 20  # "-9223372036854775808"
+_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"')
 
 M = TypeVar("M", bound=Message)
 
@@ -98,13 +118,60 @@ def encode(msg: Message) -> bytes:
     header = json.dumps(
         {"kind": msg.KIND, "scalars": scalars, "arrays": header_arrays}, separators=(",", ":"), allow_nan=False
     ).encode()
+    if len(header) > header_limit(msg.KIND):
+        raise ValueError(f"{type(msg).__name__} header of {len(header)} bytes > limit {header_limit(msg.KIND)}")
     return b"".join([_PREFIX.pack(MAGIC, SCHEMA_VERSION, len(header)), header, *chunks])
 
 
 # --- decode ---
 
 
-def _split(data: bytes | memoryview, max_bytes: int) -> tuple[dict[str, Any], memoryview]:
+class _Reject(Exception):
+    """Raised by the JSON hooks while parsing; turned into DecodeError(reason)."""
+
+    def __init__(self, reason: str, detail: str):
+        super().__init__(detail)
+        self.reason = reason
+
+
+def _parse_int(text: str) -> int:
+    if len(text) > 4300:  # what Python's int() refuses: not a number a header can hold
+        raise _Reject("header", f"integer of {len(text)} digits")
+    if len(text) > _MAX_INT_DIGITS:
+        raise _Reject("range", f"integer of {len(text)} digits is outside int64")
+    v = int(text)
+    if not -INT64_MAX - 1 <= v <= INT64_MAX:
+        raise _Reject("range", "integer outside int64")
+    return v
+
+
+def _parse_float(text: str) -> float:
+    if len(text) > 4300:
+        raise _Reject("header", f"number of {len(text)} characters")
+    v = float(text)
+    if not math.isfinite(v):
+        raise _Reject("nonfinite", f"{text[:20]} overflows a float")
+    return v
+
+
+def _parse_constant(text: str) -> float:
+    raise _Reject("nonfinite", f"{text} is not a finite number")
+
+
+def _depth(raw: bytes) -> int:
+    """Deepest bracket nesting of a JSON text, outside its strings (without parsing it)."""
+    stripped = _STRING.sub(b'""', raw)
+    b = np.frombuffer(stripped, np.uint8)
+    step = np.isin(b, (0x5B, 0x7B)).astype(np.int32) - np.isin(b, (0x5D, 0x7D)).astype(np.int32)
+    return int(np.cumsum(step).max()) if step.size else 0
+
+
+def header_limit(kind: str | None) -> int:
+    """Header bytes allowed for ``kind`` (None: any kind, the largest limit)."""
+    return MAX_HEADER if kind is None else HEADER_LIMITS.get(kind, HEADER_LIMIT)
+
+
+def _split(data: bytes | memoryview, max_bytes: int, kind: str | None = None) -> tuple[dict[str, Any], memoryview]:
     if len(data) > max_bytes:
         raise DecodeError("size", f"{len(data)} bytes > limit {max_bytes}")
     if len(data) < _PREFIX.size:
@@ -114,12 +181,23 @@ def _split(data: bytes | memoryview, max_bytes: int) -> tuple[dict[str, Any], me
         raise DecodeError("magic", "not a Lookout message")
     if version != SCHEMA_VERSION:
         raise DecodeError("schema", f"schema version {version}, this build speaks {SCHEMA_VERSION}")
-    if hlen > _MAX_HEADER or _PREFIX.size + hlen > len(data):
-        raise DecodeError("header", f"header length {hlen} does not fit a {len(data)}-byte message")
+    limit = header_limit(kind)
+    if hlen > limit or _PREFIX.size + hlen > len(data):
+        raise DecodeError("header", f"header length {hlen} does not fit a {len(data)}-byte message (limit {limit})")
     view = memoryview(data)
+    raw = bytes(view[_PREFIX.size : _PREFIX.size + hlen])
+    if _depth(raw) > MAX_DEPTH:
+        raise DecodeError("header", f"header nested deeper than {MAX_DEPTH}")
     try:
-        header = json.loads(bytes(view[_PREFIX.size : _PREFIX.size + hlen]).decode("utf-8"))
-    except ValueError as e:  # not UTF-8, not JSON, or an int longer than Python parses (4300 digits)
+        header = json.loads(
+            raw.decode("utf-8"),
+            parse_int=_parse_int,
+            parse_float=_parse_float,
+            parse_constant=_parse_constant,
+        )
+    except _Reject as e:  # a number out of bounds: int64, finite floats
+        raise DecodeError(e.reason, str(e)) from None
+    except (ValueError, RecursionError) as e:  # not UTF-8, not JSON
         raise DecodeError("header", f"header is not JSON: {e}") from None
     if (
         not isinstance(header, dict)
@@ -128,7 +206,18 @@ def _split(data: bytes | memoryview, max_bytes: int) -> tuple[dict[str, Any], me
         or not isinstance(header.get("arrays"), dict)
     ):
         raise DecodeError("header", "header lacks kind / scalars / arrays")
+    if not all(_utf8(k) for k in header["scalars"]) or not all(_utf8(k) for k in header["arrays"]):
+        raise DecodeError("header", "a field name is not valid UTF-8")
     return header, view[_PREFIX.size + hlen :]
+
+
+def _utf8(text: str) -> bool:
+    """False for a string holding lone surrogates (valid JSON, but it cannot be written out again)."""
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
 
 
 def _array(name: str, entry: Any, payload: memoryview, dtype: str) -> tuple[np.ndarray, int, int]:
@@ -137,7 +226,8 @@ def _array(name: str, entry: Any, payload: memoryview, dtype: str) -> tuple[np.n
         and len(entry) == 4
         and isinstance(entry[0], str)
         and isinstance(entry[1], list)
-        and all(type(d) is int and d >= 0 for d in entry[1])
+        and len(entry[1]) <= MAX_NDIM
+        and all(type(d) is int and 0 <= d <= MAX_DIM for d in entry[1])
         and type(entry[2]) is int
         and type(entry[3]) is int
     ):
@@ -146,10 +236,26 @@ def _array(name: str, entry: Any, payload: memoryview, dtype: str) -> tuple[np.n
     want = np.dtype(dtype)
     if wire_dtype != want.str:
         raise DecodeError("dtype", f"{name} is {wire_dtype}, expected {want.str}")
-    if nbytes != want.itemsize * math.prod(shape) or offset < 0 or offset + nbytes > len(payload):
+    if offset < 0 or nbytes < 0 or offset + nbytes > len(payload):
+        raise DecodeError("shape", f"{name}: {nbytes} bytes at {offset} do not fit a {len(payload)}-byte payload")
+    count = _count(shape, nbytes // want.itemsize)
+    if count is None or nbytes != want.itemsize * count:
         raise DecodeError("shape", f"{name}: {nbytes} bytes at {offset} do not match shape {shape}")
-    arr = np.frombuffer(payload, dtype=want, count=math.prod(shape), offset=offset).reshape(shape)
+    arr = np.frombuffer(payload, dtype=want, count=count, offset=offset).reshape(shape)
     return arr, offset, nbytes
+
+
+def _count(shape: list[int], most: int) -> int | None:
+    """The element count of ``shape``, or None once it exceeds ``most`` (never a huge product)."""
+    n = 1
+    for d in shape:
+        if d == 0:
+            return 0
+    for d in shape:
+        n *= d
+        if n > most:
+            return None
+    return n
 
 
 def _check_values(name: str, arr: np.ndarray, spec: ArraySpec | ArrayMapSpec, dims: Mapping[str, int]) -> None:
@@ -167,7 +273,7 @@ def _check_values(name: str, arr: np.ndarray, spec: ArraySpec | ArrayMapSpec, di
 def decode(data: bytes | memoryview, cls: type[M], *, max_bytes: int, dims: Mapping[str, int] | None = None) -> M:
     """Parse and validate ``data`` as a ``cls`` message. ``dims`` pins symbolic dims, e.g.
     ``{"C": 3, "H": 24, "W": 48, "NUM_ACTIONS": 3}``. Raises DecodeError."""
-    header, payload = _split(data, max_bytes)
+    header, payload = _split(data, max_bytes, cls.KIND)
     if header["kind"] != cls.KIND:
         raise DecodeError("kind", f"got {header['kind']!r}, expected {cls.KIND!r}")
     scalars, arrays = header["scalars"], header["arrays"]
@@ -188,6 +294,8 @@ def decode(data: bytes | memoryview, cls: type[M], *, max_bytes: int, dims: Mapp
                 v, ok = float(v), True
             if not ok:
                 raise DecodeError("field", f"{name} must be {spec.type.__name__}")
+            if spec.type is str and not _utf8(v):
+                raise DecodeError("field", f"{name} is not valid UTF-8")
             if spec.type is float and not math.isfinite(v):
                 raise DecodeError("nonfinite", f"{name} is not finite")
             if not _in_range(v, spec):
@@ -236,24 +344,29 @@ def decode(data: bytes | memoryview, cls: type[M], *, max_bytes: int, dims: Mapp
         end = max(end, off + n)
     if len(payload) - end >= _ALIGN:
         raise DecodeError("size", f"{len(payload) - end} trailing bytes")
-    return cls(**values)
+    try:
+        return cls(**values)
+    except (TypeError, ValueError) as e:  # a message's own checks, should it have any
+        raise DecodeError("field", str(e)) from None
 
 
 def decode_any(data: bytes | memoryview, *, max_bytes: int) -> Message:
     """Decode whatever registered kind ``data`` holds."""
-    header, _ = _split(data, max_bytes)
+    header, _ = _split(data, max_bytes, None)
     cls = REGISTRY.get(header["kind"])
     if cls is None:
         raise DecodeError("kind", f"unknown kind {header['kind']!r}")
     return decode(data, cls, max_bytes=max_bytes)  # type: ignore[return-value]
 
 
-def peek_batch_size(data: bytes | memoryview) -> int:
-    """How many transitions a (possibly rejected) message claims to hold: the leading dim of its
-    ``action`` array when the header is readable, else 1. Used only for counting rejections."""
+def peek_batch_size(data: bytes | memoryview, max_bytes: int | None = None) -> int:
+    """How many transitions a rejected message held: the leading dim of its ``action`` array when
+    the header is readable within the codec's limits (TransitionBatch's header limit, ``max_bytes``)
+    and the array's bytes are really there, else 1. Never more than the bytes sent can carry, so a
+    sender cannot inflate the count by claiming a size. Used only for counting rejections."""
     try:
-        header, _ = _split(data, len(data))
-        n = header["arrays"]["action"][1][0]
-        return n if type(n) is int and 0 < n < 1 << 20 else 1
-    except (DecodeError, KeyError, IndexError, TypeError):
+        header, payload = _split(data, len(data) if max_bytes is None else max_bytes, "transition_batch")
+        arr, _, _ = _array("action", header["arrays"]["action"], payload, "<i8")
+        return int(arr.shape[0]) if arr.ndim == 1 and arr.shape[0] > 0 else 1
+    except (DecodeError, KeyError, TypeError):
         return 1

@@ -274,6 +274,14 @@ class BridgeConfig:
     estop_odrive_frame: bool = doc(
         False, "on e-stop also send CAN Simple Estop (0x002) besides idle, so axes latch an error"
     )
+    state_dir: str = doc(
+        "",
+        "where the bridge keeps state that must survive a restart (the e-stop latch); '' = $XDG_STATE_HOME/lookout or ~/.local/state/lookout",
+    )
+    can_write_retries: int = doc(
+        3, "a failed CAN write is retried this many times within the axes' watchdog budget before the bridge faults"
+    )
+    inbox_limit: int = doc(256, "robot messages queued per key before the oldest are dropped (and counted)")
 
 
 @dataclass
@@ -426,6 +434,34 @@ class InterestConfig:
     top_k: int = doc(8, "lookout interest: thumbnails of the k most interesting frames kept in the rerun recording")
 
 
+@dataclass
+class SecurityConfig:
+    """Who may say what (docs/security.md): Zenoh TLS with client certificates and access control, and the bounds receivers put on values that decode."""
+
+    secrets_dir: str = doc(
+        "",
+        "credentials made by `lookout secrets init DIR` (CA, per-role certificates); '' = no authentication",
+    )
+    identity: str = doc(
+        "",
+        "the role whose certificate this process presents ('' = the command's own: learner, actor<K>, supervisor, pilot, bridge, operator, ...)",
+    )
+    insecure: bool = doc(
+        False, "allow a router to listen beyond loopback without authentication (never on a shared network)"
+    )
+    max_seq_jump: int = doc(
+        100_000, "learner: a batch whose seq is this far past the next expected one is rejected (seq_jump)"
+    )
+    max_version_jump: int = doc(
+        1_000_000, "actor: weights whose version is this far past the current ones are rejected; learner: stats alike"
+    )
+    max_env_steps_per_stats: int = doc(
+        1_000_000, "learner: an actor's env_steps may grow by at most this much from one stats message to the next"
+    )
+    max_abs_reward: float = doc(100.0, "learner: batches holding an n-step reward beyond +-this are rejected (range)")
+    max_priority: float = doc(1e3, "learner: batches holding an initial priority above this are rejected (range)")
+
+
 #: learner.algorithm "auto" -> the algorithm of the task (any task not named here: double_dqn)
 TASK_ALGORITHM: dict[str, str] = {
     "victim_search": "guided_q",
@@ -502,6 +538,10 @@ class Config:
     interest: InterestConfig = field(
         default_factory=InterestConfig,
         metadata={"doc": "interestingness memory: lookout interest, lookout eval interestingness"},
+    )
+    security: SecurityConfig = field(
+        default_factory=SecurityConfig,
+        metadata={"doc": "authentication, access control and receiver-side value bounds (docs/security.md)"},
     )
 
     # --- conversions ---

@@ -30,7 +30,7 @@ from typing import Generic, TypeVar
 
 from lookout import codec
 from lookout.config import BridgeConfig
-from lookout.messages import DriveCommand, PanTiltCommand
+from lookout.messages import BridgeControl, DriveCommand, Estop, PanTiltCommand
 
 #: a stamp may be this far ahead of the receiver's clock: the pilot usually runs on the robot's
 #: own clock, and NTP keeps a LAN host within milliseconds; a sender further ahead has a wrong
@@ -87,6 +87,9 @@ class CommandGate(Generic[C]):
         except codec.DecodeError as e:
             self.counts.reject(f"malformed:{e.reason}")
             return None
+        except Exception:  # the backstop: nothing one message holds may crash a robot's loop
+            self.counts.reject("malformed:internal")
+            return None
         reason = self._check(cmd) or refuse
         if reason:
             self.counts.reject(reason)
@@ -108,3 +111,43 @@ class CommandGate(Generic[C]):
             return "stale:seq"
         self.last, self.last_stamp = order, cmd.stamp
         return ""
+
+
+class EstopLatch:
+    """The e-stop of a robot without the bridge's lifecycle (the sim twin): anything on the
+    e-stop key latches it, even bytes that do not decode; only a ``rearm`` on bridge/control
+    clears it. While latched, commands are refused as ``not_active:ESTOP``, as the bridge does."""
+
+    def __init__(self, limits: BridgeConfig, counts: CommandCounts):
+        self.max_bytes, self.counts = limits.max_message_bytes, counts
+        self.latched = False
+        self.reason = ""
+        self.refusal = ""
+
+    @property
+    def refuse(self) -> str:
+        """The ``refuse`` argument for :meth:`CommandGate.admit`."""
+        return "not_active:ESTOP" if self.latched else ""
+
+    def on_estop(self, data: bytes) -> None:
+        try:
+            reason = codec.decode(data, Estop, max_bytes=self.max_bytes).reason
+        except Exception as e:  # anything on the e-stop key stops
+            reason = f"undecodable estop message ({getattr(e, 'reason', type(e).__name__)})"
+        self.latched, self.reason = True, f"estop: {reason}"
+
+    def on_control(self, data: bytes) -> None:
+        try:
+            req = codec.decode(data, BridgeControl, max_bytes=self.max_bytes).request
+        except codec.DecodeError as e:
+            self.counts.reject(f"malformed:{e.reason}")
+            return
+        except Exception:
+            self.counts.reject("malformed:internal")
+            return
+        if req == "rearm":
+            self.latched, self.reason, self.refusal = False, "", ""
+        elif req == "activate" and self.latched:
+            self.refusal = "activate: e-stop latched, rearm first"
+        elif req not in ("configure", "activate", "deactivate"):
+            self.refusal = f"unknown request {req!r}"

@@ -14,6 +14,9 @@ log = logging.getLogger(__name__)
 
 #: set by the supervisor in its children's environment: stop when the supervisor is gone
 SUPERVISED_ENV = "LOOKOUT_SUPERVISOR_PID"
+#: written into the run dir by the learner when it ends the run; the supervisor restarts an actor
+#: that exits 0 unless this file is there (a control message could be forged, a file cannot)
+RUN_ENDED_FILE = "run.ended"
 
 
 class StopFlag:

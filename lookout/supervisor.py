@@ -28,7 +28,7 @@ from pathlib import Path
 
 from lookout import codec, keys
 from lookout.config import Config
-from lookout.lifecycle import SUPERVISED_ENV, Every, StopFlag
+from lookout.lifecycle import RUN_ENDED_FILE, SUPERVISED_ENV, Every, StopFlag
 from lookout.messages import LearnerStats
 from lookout.procs import ROUTER_ENDPOINT_FILE, Child, Group, lookout_argv, port_is_free, wait_for_endpoint
 from lookout.transport import Latest, ZenohBus
@@ -71,6 +71,7 @@ class Supervisor:
         self.actors = [child(f"actor{k}", "actor", "--id", str(k)) for k in range(cfg.actor.num_actors)]
         self.prep = child("prepare", "prepare")
         self.stop = StopFlag()
+        self.stats_rejected = 0
 
     def prepare(self) -> bool:
         """Run ``lookout prepare`` (what the task needs once, e.g. the victim-search segmentation
@@ -123,6 +124,7 @@ class Supervisor:
         if not self.prepare():
             return 1
         t0 = time.monotonic()
+        (self.run_dir / RUN_ENDED_FILE).unlink(missing_ok=True)  # a resumed run has not ended
         endpoint = self.start_router()
         bus = ZenohBus(endpoint, self.cfg.transport.connect_timeout_s)
         latest_stats = Latest()
@@ -150,22 +152,36 @@ class Supervisor:
                     learner_rc = None
                 for a in self.actors:
                     rc = a.poll()
-                    if rc is not None and rc != 0:
+                    # exit 0 is the end of the run only once the learner said so in the run dir; a
+                    # forged or stray Control(stop) must not leave the run without actors
+                    if rc is not None and (rc != 0 or not (self.run_dir / RUN_ENDED_FILE).exists()):
                         self.restart(a, rc)
                 # --- progress ---
                 item = latest_stats.take()
                 if item is not None:
-                    try:
-                        stats = codec.decode(item[1], LearnerStats, max_bytes=self.cfg.transport.max_stats_bytes)
-                    except codec.DecodeError as e:
-                        log.warning("bad learner stats: %s", e)
+                    stats = self.read_stats(item[1], stats)
                 if show():
-                    print(("\r" if tty else "") + progress_line(stats, t0), end="" if tty else "\n", flush=True)
+                    try:
+                        line = progress_line(stats, t0)
+                    except Exception:  # stats that decode but do not format: shown as missing
+                        line = progress_line(None, t0)
+                    print(("\r" if tty else "") + line, end="" if tty else "\n", flush=True)
         finally:
             print(flush=True)
             self.shutdown(learner_rc)
             bus.close()
         return self.report(learner_rc)
+
+    def read_stats(self, data: bytes, last: LearnerStats | None) -> LearnerStats | None:
+        """The learner's stats for the progress line; a message that fails to decode (or whose
+        handling raises anything) is counted and dropped, never fatal to the run."""
+        try:
+            return codec.decode(data, LearnerStats, max_bytes=self.cfg.transport.max_stats_bytes)
+        except Exception as e:
+            self.stats_rejected += 1
+            if self.stats_rejected <= 10 or self.stats_rejected % 100 == 0:
+                log.warning("dropped learner stats (%d so far): %s", self.stats_rejected, e)
+            return last
 
     def shutdown(self, learner_rc: int | None) -> None:
         if learner_rc is None:  # we are stopping the run: the learner drains and checkpoints

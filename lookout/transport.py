@@ -197,13 +197,23 @@ class LocalBus(_Closing):
 
 class Inbox:
     """A thread-safe FIFO that a subscriber callback fills without ever blocking the sender;
-    the owning loop drains it. Bytes are kept as received and decoded on the loop's thread."""
+    the owning loop drains it. Bytes are kept as received and decoded on the loop's thread.
+    With ``maxlen``, a full inbox drops its oldest item for each new one and counts it
+    (:meth:`take_dropped`), so a flood costs memory for ``maxlen`` messages at most."""
 
-    def __init__(self) -> None:
-        self._q: collections.deque[tuple[str, bytes]] = collections.deque()
+    def __init__(self, maxlen: int | None = None) -> None:
+        self._q: collections.deque[tuple[str, bytes]] = collections.deque(maxlen=maxlen)
+        self._dropped = 0
 
     def __call__(self, key: str, data: bytes) -> None:
+        if self._q.maxlen is not None and len(self._q) >= self._q.maxlen:
+            self._dropped += 1
         self._q.append((key, data))
+
+    def take_dropped(self) -> int:
+        """Items dropped from a full inbox since the last call."""
+        n, self._dropped = self._dropped, 0
+        return n
 
     def __len__(self) -> int:
         return len(self._q)

@@ -18,6 +18,13 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.process)
 
 
+@pytest.fixture(autouse=True)
+def _state_dir(tmp_path, monkeypatch):
+    """State a process keeps across restarts (the bridge's e-stop latch) goes to the test's own
+    folder, inherited by the processes it starts: never the user's ~/.local/state."""
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "xdg-state"))
+
+
 @pytest.fixture
 def procs(tmp_path):
     """The test's child processes (lookout.procs.Group, run from the repository root): every one

@@ -10,6 +10,10 @@ from __future__ import annotations
 
 #: lookout bench <name> -> (entry point, help)
 BENCHES: dict[str, tuple[str, str]] = {
+    "codec": (
+        "lookout.experiments.bench_codec:main",
+        "hostile messages (>= 100,000) against the decoder: rejected, slowest rejection, non-DecodeError exceptions",
+    ),
     "env": (
         "lookout.experiments.bench_env:main",
         "steps/s of each robot task at the default resolution, single process",

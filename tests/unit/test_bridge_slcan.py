@@ -89,8 +89,9 @@ def test_bridge_send_on_a_stalled_serial_line_is_bounded_and_faults():
             br.on_drive(codec.encode(DriveCommand(incarnation=1, seq=seq, stamp=time.time(), linear=0.2, angular=0.0)))
             worst = max(worst, time.monotonic() - t)
         assert br.state is State.FAULT and "send failed" in br.fault
-        # one command: its failing frame, then the first failing stop frame -- each one period at most
-        assert worst < 2 * period + 0.03, worst
+        # one command: its failing frame (retried within the retry budget, each try one period at
+        # most), then the first failing stop frame (not retried: the line is dead)
+        assert worst < br.retry_budget_s() + 2 * period + 0.03, worst
     finally:
         try:
             host.shutdown()
