@@ -38,7 +38,9 @@ WALL_HEIGHT_M = 2.6
 CAMERA_HEIGHT_M = 0.7
 FOV_DEG = 60.0
 FAR_M = 14.0  # the camera sees this far; farther geometry is clipped
-MIN_PIXELS = 30  # an event is visible with >= this many pixels (0.3 % of the frame)
+MIN_PIXELS = (
+    200  # an event is visible with >= this many pixels: ~2 % of the frame, three cells of the encoder's 8 x 8 px map
+)
 INTEREST1_FRAMES = 10
 INTEREST2_FRAMES = 5
 REVISIT_OFFSET_M = 0.3
@@ -102,10 +104,11 @@ class Sequence:
     categories: list[str]  # (E,)
     revisit_frames: np.ndarray  # (R, 96, 96, 3) uint8 (R = 0 without a revisit)
     revisit_start: int = 0  # first-pass frame index the revisit starts at
+    min_pixels: int = MIN_PIXELS  # the visibility threshold of the ground truth (interest.min_pixels)
 
     def onsets(self) -> np.ndarray:
         """First frame each event is visible (-1: never)."""
-        vis = self.visible >= MIN_PIXELS
+        vis = self.visible >= self.min_pixels
         return np.where(vis.any(axis=0), vis.argmax(axis=0), -1) if vis.size else np.zeros(0, int)
 
     def interest1(self) -> np.ndarray:

@@ -430,6 +430,10 @@ class InterestConfig:
         3000, "lookout prepare: frames rendered from the seek / line_tracking / obstacle_avoidance scenes"
     )
     ae_steps: int = doc(1500, "lookout prepare: autoencoder training steps (batch 32)")
+    min_pixels: int = doc(
+        200,
+        "tunnels ground truth: an event is visible from the first frame with at least this many of its pixels in view (segmentation buffer)",
+    )
     tunnels_cache: str = doc("", "rendered tunnel sequences ('' = ~/.cache/lookout/tunnels)")
     top_k: int = doc(8, "lookout interest: thumbnails of the k most interesting frames kept in the rerun recording")
 

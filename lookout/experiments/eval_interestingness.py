@@ -67,11 +67,15 @@ class _Scorer:
     def __init__(self, ae, base, short, bank, rng):
         self.ae, self.base, self.short, self.bank, self.rng = ae, base, short, bank, rng
         self.online_time, self.online_frames = 0.0, 0
+        self._codes: dict = {}
 
     def __call__(self, method: str, seq, revisit: bool = False) -> tuple[np.ndarray, float | None]:
         from lookout.interest import InterestModel
 
-        codes = self.base.encode(seq.frames)
+        name = seq.spec.name()
+        if name not in self._codes:  # every method of a sequence scores the same codes
+            self._codes[name] = self.base.encode(seq.frames)
+        codes = self._codes[name]
         if method in MEMORY_METHODS:
             src = self.short[method]
             m = InterestModel(self.ae, dataclasses.replace(src.opt, online_write=MEMORY_METHODS[method][2]))
@@ -183,6 +187,8 @@ def run(cfg, sequences: int, num_seeds: int, length_m: float, gt_dir: str = "") 
         st = T.streams(seed, sequences, length_m)
         t0 = time.time()
         seqs = {k: [T.load_or_render(sp, ic.tunnels_cache or None) for sp in v] for k, v in st.items()}
+        for q in (q for v in seqs.values() for q in v):
+            q.min_pixels = ic.min_pixels
         log.info("seed %d: %d sequences ready in %.0f s", seed, sum(len(v) for v in seqs.values()), time.time() - t0)
         base = InterestModel(
             ae, InterestOptions(memory_size=ic.memory_size, gamma_r=ic.gamma_r, gamma_w=ic.gamma_w, seed=seed)
@@ -215,7 +221,15 @@ def run(cfg, sequences: int, num_seeds: int, length_m: float, gt_dir: str = "") 
             for q in seqs["eval"]:
                 sc, rv = scorer(method, q, revisit=method in ("full", "no_translation"))
                 r = _seq_metrics(sc, q, thr)
-                r.update({"sequence": q.spec.name(), "threshold": thr, "frames": len(sc)})
+                r.update(
+                    {
+                        "sequence": q.spec.name(),
+                        "threshold": thr,
+                        "frames": len(sc),
+                        "events": len(q.categories),
+                        "events_visible": int((q.onsets() >= 0).sum()),
+                    }
+                )
                 cats = q.categories
                 if "persistent" in cats:
                     onset = int(q.onsets()[cats.index("persistent")])
