@@ -29,7 +29,9 @@ x-env: &env
 services:
   router:
     <<: *lookout
-    command: ["router"]
+    # --insecure: the router listens on 0.0.0.0 without authentication (docs/security.md: mounting
+    # `lookout secrets init` credentials per service is not wired here yet); trusted networks only
+    command: ["router", "--insecure"]
     environment:
       LOOKOUT_TRANSPORT__ROUTER_ENDPOINT: tcp/0.0.0.0:7447
     ports:

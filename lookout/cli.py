@@ -53,6 +53,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "lookout.deploy.interest:main",
         "score each camera frame's interestingness with a visual memory that loses interest (--robot-id R [--fleet F])",
     ),
+    "secrets": (
+        "lookout.auth:secrets_main",
+        "credentials for authenticated Zenoh: lookout secrets init DIR (a CA, per-identity certificates, files 0600)",
+    ),
     "deploy": (
         "lookout.deploy.install:main",
         "ship bundle, code and config to a robot over ssh/rsync and install systemd units",
@@ -82,7 +86,13 @@ def router_main(argv: Sequence[str]) -> int:
         ),
     )
     setup_logging("router")
-    run_router(cfg.transport.router_endpoint, StopFlag(), ready_file=args.ready_file)
+    from lookout.auth import InsecureListen
+
+    try:
+        run_router(cfg.transport.router_endpoint, StopFlag(), ready_file=args.ready_file)
+    except InsecureListen as e:
+        print(f"lookout router: {e}", file=sys.stderr)
+        return 2
     return 0
 
 

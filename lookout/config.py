@@ -618,7 +618,7 @@ class Config:
                 "learner.min_updates must be <= learner.max_updates",
             ),
             (
-                self.transport.router_endpoint.startswith(("tcp/", "udp/", "unixsock-stream/")),
+                self.transport.router_endpoint.startswith(("tcp/", "tls/", "udp/", "unixsock-stream/")),
                 "transport.router_endpoint must be an explicit endpoint like tcp/127.0.0.1:7447",
             ),
         ]

@@ -14,6 +14,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from lookout import auth
 from lookout import config as config_mod
 
 
@@ -44,6 +45,7 @@ SHORTCUTS: dict[str, tuple[str, type, str]] = {
     "algorithm": ("learner.algorithm", str, "learner.algorithm"),
     "task": ("env.task", str, "env.task: a built-in task, module:callable (your make_env(cfg)) or gym:<id>"),
     "robot_id": ("robot.robot_id", str, "robot.robot_id: the <id> in robot/<id>/... keys"),
+    "secrets": ("security.secrets_dir", str, "security.secrets_dir: credentials from `lookout secrets init DIR`"),
 }
 
 
@@ -61,6 +63,12 @@ def add_config_args(parser: argparse.ArgumentParser) -> None:
     for dest, (_, typ, text) in SHORTCUTS.items():
         g.add_argument("--" + dest.replace("_", "-"), dest=dest, type=typ, help=text)
     g.add_argument("--resume", action="store_true", default=None, help="run.resume")
+    g.add_argument(
+        "--insecure",
+        action="store_true",
+        default=None,
+        help="security.insecure: let a router listen beyond loopback without authentication",
+    )
 
 
 _COMMAND_SHORTCUT = "shortcut:"
@@ -89,6 +97,8 @@ def overrides_from_args(args: argparse.Namespace) -> list[str]:
             overrides.append(f"{dest[len(_COMMAND_SHORTCUT) :]}={value}")
     if getattr(args, "resume", None):
         overrides.append("run.resume=true")
+    if getattr(args, "insecure", None):
+        overrides.append("security.insecure=true")
     return overrides
 
 
@@ -122,4 +132,6 @@ def parse_config(
         cfg = config_from_args(args, base)
     except config_mod.ConfigError as e:
         parser.error(str(e))
+    actor_id = getattr(args, "id", None)
+    auth.use(prog, cfg.security, actor_id if isinstance(actor_id, int) else None)  # this process's identity
     return args, cfg

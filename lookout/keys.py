@@ -20,6 +20,11 @@ def _check(part: str | int, what: str) -> str:
     return s
 
 
+def everything() -> str:
+    """Every key (access-control rules that apply to all of them)."""
+    return "**"
+
+
 # --- training (lookout/<run>/...) ---
 
 

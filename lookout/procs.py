@@ -66,8 +66,8 @@ def _split(endpoint: str) -> tuple[str, int]:
 
 
 def port_is_free(endpoint: str) -> bool:
-    """True when nothing listens on a tcp/ endpoint (port 0, other transports: True)."""
-    if not endpoint.startswith("tcp/"):
+    """True when nothing listens on a tcp/ or tls/ endpoint (port 0, other transports: True)."""
+    if not endpoint.startswith(("tcp/", "tls/")):
         return True
     host, port = _split(endpoint)
     if port == 0:
@@ -97,8 +97,9 @@ def wait_for_port(endpoint: str, timeout_s: float) -> None:
 def bound_endpoint(requested: str, timeout_s: float = 5.0) -> str:
     """In the process that listens: ``requested`` with port 0 replaced by the port this process
     listens on (found among its own listening sockets); other endpoints unchanged."""
-    if not requested.startswith("tcp/"):
+    if not requested.startswith(("tcp/", "tls/")):
         return requested
+    proto = requested.split("/", 1)[0]
     host, port = _split(requested)
     if port != 0:
         return requested
@@ -115,7 +116,7 @@ def bound_endpoint(requested: str, timeout_s: float = 5.0) -> str:
             }
         )
         if len(ports) == 1:
-            return f"tcp/{host}:{ports[0]}"
+            return f"{proto}/{host}:{ports[0]}"
         if len(ports) > 1:
             raise RuntimeError(f"{requested}: this process listens on several ports {ports}")
         if time.monotonic() > deadline:

@@ -26,7 +26,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from lookout import codec, keys
+from lookout import auth, codec, keys
 from lookout.config import Config
 from lookout.lifecycle import RUN_ENDED_FILE, SUPERVISED_ENV, Every, StopFlag
 from lookout.messages import LearnerStats
@@ -126,6 +126,7 @@ class Supervisor:
         t0 = time.monotonic()
         (self.run_dir / RUN_ENDED_FILE).unlink(missing_ok=True)  # a resumed run has not ended
         endpoint = self.start_router()
+        print(f"router {endpoint}: {auth.check_listen(endpoint)}", flush=True)
         bus = ZenohBus(endpoint, self.cfg.transport.connect_timeout_s)
         latest_stats = Latest()
         bus.subscribe(keys.learner_stats(self.cfg.run.name), latest_stats)
@@ -226,6 +227,23 @@ def main(argv: Sequence[str]) -> int:
         return 2
     run_dir = Path(cfg.resolve_run_dir().run.run_dir)
     endpoint = cfg.transport.router_endpoint
+    try:
+        auth.check_listen(endpoint)
+        if cfg.security.secrets_dir:
+            auth.identities(cfg.security.secrets_dir)
+            missing = [
+                i
+                for i in ["supervisor", "learner", *(auth.actor_identity(k) for k in range(cfg.actor.num_actors))]
+                if i not in auth.identities(cfg.security.secrets_dir)
+            ]
+            if missing:
+                raise FileNotFoundError(
+                    f"{cfg.security.secrets_dir} has no certificates for {', '.join(missing)} "
+                    f"(lookout secrets init {cfg.security.secrets_dir} --actors {cfg.actor.num_actors})"
+                )
+    except (auth.InsecureListen, FileNotFoundError) as e:
+        print(f"lookout train: {e}", file=sys.stderr)
+        return 2
     if not port_is_free(endpoint):
         print(
             f"lookout train: {endpoint} is already in use (another run?); pass --router "

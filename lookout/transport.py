@@ -17,6 +17,8 @@ from typing import TYPE_CHECKING, Protocol
 
 import zenoh
 
+from lookout import auth
+
 if TYPE_CHECKING:
     from lookout.lifecycle import StopFlag
 
@@ -25,11 +27,21 @@ log = logging.getLogger(__name__)
 Handler = Callable[[str, bytes], None]
 
 
-def zenoh_config(mode: str, endpoint: str) -> zenoh.Config:
-    """A Zenoh config for ``mode`` (router | client | peer) on one explicit endpoint."""
+def zenoh_config(mode: str, endpoint: str, creds: auth.Credentials | None = None) -> zenoh.Config:
+    """A Zenoh config for ``mode`` (router | client | peer) on one explicit endpoint. With
+    credentials (``creds``, else this process's, lookout.auth), the endpoint speaks TLS with
+    client certificates, and a router enforces the access-control rules of lookout.auth."""
     if mode not in ("router", "client", "peer"):
         raise ValueError(f"zenoh mode {mode!r}")
+    creds = creds or auth.current()
     conf = zenoh.Config()
+    if creds.enabled:
+        endpoint = auth.secure_endpoint(endpoint)
+        if mode == "router":
+            conf.insert_json5("transport/link/tls", json.dumps(auth.tls_router(creds.secrets_dir)))
+            conf.insert_json5("access_control", json.dumps(auth.acl_config(auth.identities(creds.secrets_dir))))
+        else:
+            conf.insert_json5("transport/link/tls", json.dumps(auth.tls_client(creds.secrets_dir, creds.identity)))
     conf.insert_json5("mode", json.dumps(mode))
     if mode == "router":
         conf.insert_json5("listen/endpoints", json.dumps([endpoint]))
@@ -43,12 +55,14 @@ def zenoh_config(mode: str, endpoint: str) -> zenoh.Config:
     return conf
 
 
-def open_session(mode: str, endpoint: str, timeout_s: float = 30.0) -> zenoh.Session:
+def open_session(
+    mode: str, endpoint: str, timeout_s: float = 30.0, creds: auth.Credentials | None = None
+) -> zenoh.Session:
     """Open a session, retrying until ``timeout_s`` while the router is not up yet."""
     deadline = time.monotonic() + timeout_s
     while True:
         try:
-            return zenoh.open(zenoh_config(mode, endpoint))
+            return zenoh.open(zenoh_config(mode, endpoint, creds))
         except zenoh.ZError as e:
             if time.monotonic() > deadline:
                 raise ConnectionError(f"cannot open a zenoh {mode} session on {endpoint}: {e}") from None
@@ -97,8 +111,10 @@ class _ZPublisher:
 class ZenohBus(_Closing):
     """A client session on the router endpoint."""
 
-    def __init__(self, endpoint: str, timeout_s: float = 30.0, mode: str = "client"):
-        self.session = open_session(mode, endpoint, timeout_s)
+    def __init__(
+        self, endpoint: str, timeout_s: float = 30.0, mode: str = "client", creds: auth.Credentials | None = None
+    ):
+        self.session = open_session(mode, endpoint, timeout_s, creds)
         self._keep: list[object] = []
 
     def publisher(self, key: str, block: bool = True) -> Publisher:
@@ -247,11 +263,15 @@ def run_router(endpoint: str, stop: threading.Event | StopFlag | None = None, re
     port the kernel picks; ``ready_file`` receives the endpoint listened on (lookout.procs)."""
     from lookout import procs
 
-    session = zenoh.open(zenoh_config("router", endpoint))
+    creds = auth.current()
+    security = auth.check_listen(endpoint, creds)  # raises InsecureListen: beyond loopback, no auth
+    if creds.enabled:
+        endpoint = auth.secure_endpoint(endpoint)
+    session = zenoh.open(zenoh_config("router", endpoint, creds))
     stop = stop if stop is not None else threading.Event()
     try:
         bound = procs.bound_endpoint(endpoint)
-        log.info("zenoh router %s listening on %s (multicast scouting disabled)", session.zid(), bound)
+        log.info("zenoh router %s listening on %s (multicast scouting disabled); %s", session.zid(), bound, security)
         if ready_file:
             procs.report_endpoint(ready_file, bound)
         while not stop.wait(0.5):
