@@ -84,7 +84,9 @@ def task_layout(cfg: Config) -> tuple[S.ObsLayout, dict[str, Any]]:
 
     classes = {"line_tracking": LineTrackingEnv, "obstacle_avoidance": ObstacleAvoidanceEnv}
     if cfg.env.task not in classes:
-        raise ValueError(f"export: task {cfg.env.task!r} does not run on the robot; robot tasks: {', '.join(classes)}")
+        raise ValueError(
+            f"export: task {cfg.env.task!r} does not run on the robot; robot tasks: {', '.join(classes)}, victim_search"
+        )
     cls = classes[cfg.env.task]
     obs = S.ObsLayout(S.parse_channels(cfg.nav.obs_channels, cls.default_channels), cfg.env.height, cfg.env.width)
     head = {"pan": 0.0, "tilt": float(cls.camera_tilt_rad)}
@@ -244,6 +246,12 @@ def export_run(run_dir: str | Path, out: str | Path) -> dict[str, Any]:
     from lookout import checkpoint
 
     cfg, policy, state, path = checkpoint.load_policy(run_dir)
+    if cfg.env.task == "victim_search":  # its own bundle: Q on state planes + the segmentation models
+        from lookout.deploy.victim_pilot import export_victim_bundle
+
+        return export_victim_bundle(
+            cfg, policy, int(state["counters"]["policy_version"]), out, _source(run_dir, path, state)
+        )
     layout, action = task_layout(cfg)
     if tuple(state["obs_shape"]) != layout.shape or int(state["num_actions"]) != action["num_actions"]:
         raise ValueError(
@@ -251,13 +259,17 @@ def export_run(run_dir: str | Path, out: str | Path) -> dict[str, Any]:
             f"the task layout {layout.shape} x {action['num_actions']}"
         )
     version = int(state["counters"]["policy_version"])
-    source = {
+    return export_bundle(cfg, policy, version, out, _source(run_dir, path, state))
+
+
+def _source(run_dir: str | Path, path: Path, state: dict[str, Any]) -> dict[str, Any]:
+    """The manifest's source_checkpoint."""
+    return {
         "run_dir": str(Path(run_dir).resolve()),
         "checkpoint": path.name,
         "state_sha256": B.sha256_file(path / "state.pt"),
         "updates": int(state["counters"].get("updates", 0)),
     }
-    return export_bundle(cfg, policy, version, out, source)
 
 
 def main(argv: Sequence[str]) -> int:

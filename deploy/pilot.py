@@ -33,7 +33,7 @@ from lookout.deploy import bundle as B
 from lookout.deploy.systemd import Watchdog, sd_notify
 from lookout.gate import new_incarnation
 from lookout.lifecycle import StopFlag
-from lookout.messages import CameraFrame, DriveCommand, DriveState, PanTiltCommand, PilotStatus
+from lookout.messages import CameraFrame, DriveCommand, DriveState, PanTiltCommand, PanTiltState, PilotStatus
 from lookout.transport import Latest, Publisher, ZenohBus
 
 log = logging.getLogger("lookout.pilot")
@@ -112,12 +112,13 @@ class Pilot:
         self.decide_period = 1.0 / float(manifest["control_rate_hz"])
         self.command_period = 1.0 / dc.command_rate_hz
         self.streams = list(manifest["observation"]["streams"])
-        self.actions = ActionMap(manifest["action"])
+        self.actions = self._action_map(manifest["action"])
         self.head = (float(manifest["action"]["head"]["pan"]), float(manifest["action"]["head"]["tilt"]))
         self.policy_version = int(manifest["policy_version"])
         self.incarnation = new_incarnation()  # a restarted pilot is heard at once (lookout.gate)
         self.frames: dict[str, CameraFrame | None] = {s: None for s in self.streams}
         self.drive: DriveState | None = None
+        self.head_state: PanTiltState | None = None
         self.drive_seq = self.head_seq = self.decisions = self.sent = self.rejected = 0
         self.action = -1
         self.command: tuple[float, float] | None = None  # (linear, angular) of the current decision; None while holding
@@ -147,6 +148,20 @@ class Pilot:
             self.drive = codec.decode(data, DriveState, max_bytes=MAX_STATE_BYTES)
         except codec.DecodeError:
             pass  # odometry is only logged
+
+    def on_head_state(self, data: bytes) -> None:
+        try:
+            self.head_state = codec.decode(data, PanTiltState, max_bytes=MAX_STATE_BYTES)
+        except codec.DecodeError:
+            pass
+
+    def _action_map(self, layout: dict[str, Any]) -> ActionMap:
+        """How a decision becomes a drive command (a task mode may replace it)."""
+        return ActionMap(layout)
+
+    def _status_extra(self) -> dict[str, Any]:
+        """Task-specific PilotStatus fields (victim search: coverage)."""
+        return {}
 
     # --- the loop ---
 
@@ -249,6 +264,7 @@ class Pilot:
                     commands_sent=self.sent,
                     action=self.action,
                     frames_rejected=self.rejected,
+                    **self._status_extra(),
                 )
             )
         )
@@ -278,8 +294,9 @@ class RobotLink:
             self._frames = {s: Latest() for s in self.streams}
             for s, latest in self._frames.items():
                 self.bus.subscribe(keys.robot_camera(rid, s), latest)
-            self._state = Latest()
+            self._state, self._head_state = Latest(), Latest()
             self.bus.subscribe(keys.robot_state_drive(rid), self._state)
+            self.bus.subscribe(keys.robot_state_pan_tilt(rid), self._head_state)
             self.drive = self.bus.publisher(keys.robot_cmd_drive(rid), block=False)
             self.head = self.bus.publisher(keys.robot_cmd_pan_tilt(rid), block=False)
             self.status = self.bus.publisher(keys.robot_pilot_status(rid), block=False)
@@ -298,6 +315,9 @@ class RobotLink:
         item = self._state.take()
         if item is not None:
             self._handle(pilot.on_state, item[1])
+        item = self._head_state.take()
+        if item is not None:
+            self._handle(pilot.on_head_state, item[1])
 
     handler_errors = 0
 
@@ -312,6 +332,16 @@ class RobotLink:
     def __exit__(self, *exc: object) -> None:
         time.sleep(0.1)  # let the last messages leave
         self.bus.close()
+
+
+def _pilot_factory(manifest: dict[str, Any], bundle: str | Path, cfg: Config) -> Callable[..., Pilot]:
+    """The Pilot class for the bundle's task: victim search has its own mode (deploy/victim_pilot.py),
+    which checks the bundle's runtime settings against this code first (ValueError on a mismatch)."""
+    if manifest["task"] != "victim_search":
+        return Pilot
+    from lookout.deploy.victim_pilot import victim_pilot_factory
+
+    return victim_pilot_factory(manifest, bundle, cfg)
 
 
 def _args(p: argparse.ArgumentParser) -> None:
@@ -331,7 +361,13 @@ def main(argv: Sequence[str]) -> int:
     cfg = config_from_args(args)
     setup_logging("pilot")
     torch.set_num_threads(1)
-    manifest, model = load_policy(args.bundle)
+    try:
+        manifest, model = load_policy(args.bundle)
+        make_pilot = _pilot_factory(manifest, args.bundle, cfg)
+    except ValueError as e:  # a bundle this code cannot run: say why, move nothing
+        log.error("refusing bundle %s: %s", args.bundle, e)
+        print(f"lookout pilot: {e}", flush=True)
+        return 1
     robot_id = cfg.robot.robot_id  # --robot-id: the shared shortcut
     dc = cfg.deploy
     if 1.0 / dc.command_rate_hz >= cfg.robot.watchdog_timeout_s:
@@ -359,7 +395,7 @@ def main(argv: Sequence[str]) -> int:
     stop = StopFlag()
     watchdog = Watchdog()
     with RobotLink(cfg, robot_id, streams) as link:
-        pilot = Pilot(manifest, model, dc, link.drive, link.head, link.status, notify=sd_notify)
+        pilot = make_pilot(manifest, model, dc, link.drive, link.head, link.status, notify=sd_notify)
         t0 = time.monotonic()
         watchdog.ready(f"robot {robot_id}, policy v{manifest['policy_version']}")
         try:

@@ -66,6 +66,13 @@ def main(argv: Sequence[str]) -> int:
     setup_logging("sim")
     rc = cfg.robot
     robot_id = rc.robot_id  # --robot-id: the shared shortcut for robot.robot_id
+    if cfg.env.task == "victim_search":  # its own scene and sensors (envs/victim/twin.py)
+        from lookout.envs.victim import twin
+
+        victim_stop = threading.Event()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: victim_stop.set())
+        return twin.run(args, cfg, victim_stop)
     task = cfg.env.task if cfg.env.task in ROBOT_TASKS else "line_tracking"
     log.info("sim twin robot %s, task %s seed %d, config:\n%s", robot_id, task, cfg.run.seed, cfg.to_yaml())
 

@@ -366,6 +366,16 @@ class PilotStatus(Message):
     commands_sent: int = scalar(int, "drive commands published so far")
     action: int = scalar(int, "last chosen action (-1 = none yet)")
     frames_rejected: int = scalar(int, "camera messages that failed to decode")
+    # victim search (deploy/victim_pilot.py): what the thermal head covered so far; 0 / None otherwise
+    positions_done: int = scalar(int, "victim search: path positions whose thermal image was taken", default=0)
+    voxels_mapped: int = scalar(int, "victim search: occupied voxels of the map built so far", default=0)
+    voxels_covered: int = scalar(int, "victim search: of those, voxels the thermal camera measured", default=0)
+    dh_estimate: float = scalar(
+        float, "victim search: self-supervised gain of the covered voxels, sum D_KL(psi || theta), nats", default=0.0
+    )
+    viewpoints: np.ndarray = array(
+        "int64", ("P",), "victim search: viewpoint index taken at each position so far", low=0, optional=True
+    )
 
 
 # --- interestingness (lookout interest) ---

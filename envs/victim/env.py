@@ -146,29 +146,20 @@ class VictimSearchEnv(gym.Env):
 
     # --- state and guide ---
     def _obs(self) -> np.ndarray:
-        m, k, H, N = self.map, self.k, self.H, self.N
-        obs = np.zeros((NUM_PLANES, H, N), np.float64)
-        mapped = m.first_seen <= min(k, self.K - 1)
-        unc = mapped & ~self.covered
-        rows = max(0, min(H, self.K - k))
-        if rows:
-            vis = m.vis[k : k + rows].astype(np.float64)  # (rows, N, M)
-            obs[0, :rows] = vis @ ((self.gain if self.vc.state_gain == "map" else self.ent) * unc) / ENT_SCALE
-            obs[1, :rows] = vis @ (m.p_theta * unc) / P_SCALE
-            obs[2, :rows] = vis @ unc.astype(np.float64) / COUNT_SCALE
-            seen = vis @ mapped.astype(np.float64)
-            obs[3, :rows] = np.where(
-                seen > 0, (vis @ (mapped & self.covered).astype(np.float64)) / np.maximum(seen, 1), 0
-            )
-        if self.prev is not None:
-            obs[4] = m.dist[self.prev][None, :] / math.pi  # the head starts at self.start
-        obs[5] = (self.K - k) / self.K
-        f = self.vc.features
-        if f in ("dH", "dH+D"):
-            obs[:4, 1:] = 0.0
-        if f == "dH":
-            obs[4] = 0.0
-        return np.clip(np.rint(obs * 255.0), 0, 255).astype(np.uint8)
+        m, k = self.map, self.k
+        rows = max(0, min(self.H, self.K - k))
+        return state_planes(
+            m.vis[k : k + rows],
+            self.gain if self.vc.state_gain == "map" else self.ent,
+            m.p_theta,
+            m.first_seen <= min(k, self.K - 1),
+            self.covered,
+            m.dist[self.prev] if self.prev is not None else None,
+            k,
+            self.K,
+            self.H,
+            self.vc.features,
+        )
 
     def cell_gains(self) -> np.ndarray:
         """(H, N) gain (nats / ENT_SCALE) of the mapped, uncovered voxels each (position k + r,
@@ -214,3 +205,40 @@ class VictimSearchEnv(gym.Env):
         else:
             guide = np.clip(np.where(ok, q, 0.0) / q_star, 0.0, 1.0).astype(np.float32)
         return {"guide": guide, "expert_action": int(np.argmax(np.where(ok, q, -np.inf))), "q_star": q_star}
+
+
+def state_planes(
+    vis: np.ndarray,
+    gain: np.ndarray,
+    p_theta: np.ndarray,
+    mapped: np.ndarray,
+    covered: np.ndarray,
+    dist_from_prev: np.ndarray | None,
+    k: int,
+    K: int,
+    H: int,
+    features: str,
+) -> np.ndarray:
+    """The uint8 state X (NUM_PLANES, H, N) of the module docstring from the voxels the rows ahead
+    see: ``vis`` (rows, N, M) bool for path positions k..k+rows-1, per-voxel ``gain`` (plane 0's
+    quantity), ``p_theta``, ``mapped`` and ``covered`` (M,) and the angular distance of every
+    viewpoint from the current one. The env builds it from its scene map; the pilot on the robot
+    (lookout.envs.victim.online) from the map it builds online: the same function."""
+    rows, N = vis.shape[0], vis.shape[1]
+    obs = np.zeros((NUM_PLANES, H, N), np.float64)
+    unc = mapped & ~covered
+    if rows:
+        v = vis.astype(np.float64)  # (rows, N, M)
+        obs[0, :rows] = v @ (gain * unc) / ENT_SCALE
+        obs[1, :rows] = v @ (p_theta * unc) / P_SCALE
+        obs[2, :rows] = v @ unc.astype(np.float64) / COUNT_SCALE
+        seen = v @ mapped.astype(np.float64)
+        obs[3, :rows] = np.where(seen > 0, (v @ (mapped & covered).astype(np.float64)) / np.maximum(seen, 1), 0)
+    if dist_from_prev is not None:
+        obs[4] = dist_from_prev[None, :] / math.pi  # the head starts at the middle viewpoint
+    obs[5] = (K - k) / K
+    if features in ("dH", "dH+D"):
+        obs[:4, 1:] = 0.0
+    if features == "dH":
+        obs[4] = 0.0
+    return np.clip(np.rint(obs * 255.0), 0, 255).astype(np.uint8)

@@ -66,6 +66,17 @@ def reachable(angles: np.ndarray, max_step_deg: float) -> np.ndarray:
     return angular_distance(angles) <= math.radians(max_step_deg) + 1e-9
 
 
+def camera_pose_at(
+    x: float, y: float, yaw: float, tilt: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(origin, forward, right, up) of a head camera at (x, y) looking at world heading ``yaw``, ``tilt``."""
+    o = np.array([x, y, CAMERA_HEIGHT_M])
+    f = np.array([math.cos(yaw) * math.cos(tilt), math.sin(yaw) * math.cos(tilt), math.sin(tilt)])
+    right = np.array([math.sin(yaw), -math.cos(yaw), 0.0])
+    up = np.cross(right, f)
+    return o, f, right, up
+
+
 @dataclass
 class SceneSpec:
     """What was placed (for tests and plots); the PyBullet bodies live in :class:`Scene`."""
@@ -238,30 +249,40 @@ class Scene:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(origin, forward, right, up) of a camera at path position k looking at (yaw, tilt)."""
         x, y = path_points(self.positions)[k]
-        o = np.array([x, y, CAMERA_HEIGHT_M])
-        f = np.array([math.cos(yaw) * math.cos(tilt), math.sin(yaw) * math.cos(tilt), math.sin(tilt)])
-        right = np.array([math.sin(yaw), -math.cos(yaw), 0.0])
-        up = np.cross(right, f)
-        return o, f, right, up
+        return camera_pose_at(x, y, yaw, tilt)
 
     def render_rgbd(self, k: int, yaw: float, thermal_rng: np.random.Generator | None = None, noise_c: float = 0.2):
         """rgb (H, W, 3) uint8, depth (H, W) m, seg (H, W) body id, and (privileged, registered to
         the RGB-D frame) thermal (H, W) C from the wide camera at position k, heading ``yaw``."""
         o, f, _, up = self.camera_pose(k, yaw)
-        view = p.computeViewMatrix(o.tolist(), (o + f).tolist(), up.tolist())
+        return self.render_view(o, f, up, RGBD, thermal_rng, noise_c)
+
+    def render_view(
+        self,
+        origin: np.ndarray,
+        fwd: np.ndarray,
+        up: np.ndarray,
+        spec: CameraSpec = RGBD,
+        thermal_rng: np.random.Generator | None = None,
+        noise_c: float = 0.2,
+    ):
+        """rgb, depth (m), seg and thermal (C) of a ``spec`` camera at ``origin`` looking along
+        ``fwd`` (any pose: the sim twin renders where its robot stands)."""
+        o, f = np.asarray(origin, float), np.asarray(fwd, float)
+        view = p.computeViewMatrix(o.tolist(), (o + f).tolist(), np.asarray(up, float).tolist())
         _, _, rgba, zbuf, seg = p.getCameraImage(
-            RGBD.width,
-            RGBD.height,
+            spec.width,
+            spec.height,
             view,
-            self._proj,
+            self._proj if spec == RGBD else spec.projection(),
             renderer=p.ER_TINY_RENDERER,
             shadow=0,
             physicsClientId=self.client,
         )
-        h, w = RGBD.height, RGBD.width
+        h, w = spec.height, spec.width
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)[:, :, :3]
         z = np.asarray(zbuf, dtype=np.float32).reshape(h, w)
-        depth = (RGBD.far * RGBD.near / (RGBD.far - (RGBD.far - RGBD.near) * z)).astype(np.float32)
+        depth = (spec.far * spec.near / (spec.far - (spec.far - spec.near) * z)).astype(np.float32)
         segm = np.asarray(seg, dtype=np.int32).reshape(h, w)
         rng = thermal_rng if thermal_rng is not None else np.random.default_rng(self.seed)
         thermal = synthesize(segm, depth, self.temperatures, AMBIENT_C - 5.0, AMBIENT_C, rng, noise_c)
