@@ -138,7 +138,8 @@ def test_no_secret_lands_in_a_bundle(tmp_path, monkeypatch):
     cfg.transport.router_endpoint = f"tcp/admin:{secret}@127.0.0.1:7447"  # a credential in a config value
     _fake_checkpoint(tmp_path / "run", cfg, _policy(cfg), 1)
     m = export_run(tmp_path / "run", tmp_path / "bundle")
-    assert m["config_redacted"] == ["transport.router_endpoint"]
+    # the credential in the endpoint, and where this host keeps its credentials (the robot has its own)
+    assert sorted(m["config_redacted"]) == ["security.secrets_dir", "transport.router_endpoint"]
     for f in (tmp_path / "bundle").rglob("*"):
         assert secret.encode() not in f.read_bytes(), f
     # the scan after writing refuses a bundle that holds a credential-like env value
