@@ -29,6 +29,8 @@ PRIORITY_KEY = TRANSITION_TD_KEYS["priority"]
 FRAME_SLACK = 1024
 #: how many recent frame ids per actor incarnation stay resolvable for later batches
 FRAME_ID_WINDOW = 8192
+#: written instead of TorchRL's dump when the replay was empty at the checkpoint
+EMPTY_MARKER = "EMPTY"
 
 
 def _tensor(a: np.ndarray) -> torch.Tensor:
@@ -157,7 +159,14 @@ class Replay:
 
     # --- checkpoint ---
     def save(self, path: Path) -> None:
-        self.buffer.dumps(path)
+        # TorchRL cannot dump a storage that never received data ("Cannot save a non-initialized
+        # storage."): a learner that checkpoints before its first transition (it started before
+        # its actors) writes only the marker below, and load() leaves the buffer empty
+        if len(self.buffer):
+            self.buffer.dumps(path)
+        else:
+            Path(path).mkdir(parents=True, exist_ok=True)
+            (Path(path) / EMPTY_MARKER).write_text("no transitions when this checkpoint was written\n")
         used = min(self.frames_written, self.frame_capacity)
         torch.save(
             {
@@ -171,7 +180,8 @@ class Replay:
         )
 
     def load(self, path: Path) -> None:
-        self.buffer.loads(path)
+        if not (Path(path) / EMPTY_MARKER).exists():
+            self.buffer.loads(path)
         state = torch.load(Path(path) / "frames.pt", weights_only=True)
         self.frame_written = state["frame_written"]
         self.frames_written = int(state["frames_written"])
