@@ -1,12 +1,17 @@
 # Lookout training cluster: a Zenoh router, the learner and N actor replicas (one image, Dockerfile).
-#   docker compose up --build                       # router, learner, 2 actors
+#   lookout secrets init secrets/ --actors 2        # once: credentials (docs/security.md)
+#   docker compose up --build                       # router, learner, 2 actors (project: this folder's name)
 #   LOOKOUT_ACTORS=4 docker compose up -d           # 4 actors (also sizes the epsilon ladder)
 #   docker compose --profile viewer up              # + rerun web viewer on :9090
 # Every setting goes through the one config as LOOKOUT_<SECTION>__<FIELD> variables.
 # Zenoh: explicit TCP endpoints only (tcp/router:7447 inside the compose network; the router's port
 # is published so actors on other hosts can join with tcp/<this host>:7447); multicast scouting is
 # disabled by lookout.transport in every process. See README "Deploy and the training cluster".
-name: lookout
+# Authentication: each service mounts only its own credentials, read-only at /secrets, from
+# ${LOOKOUT_SECRETS:-./secrets}/compose/<service>/ (written by `lookout secrets init`; never in the
+# image); with them every connection is mutual TLS (tls/router:7447) and the router enforces each
+# identity's rights. Valid for Compose v2 and v1.29 (no top-level `name:`: v1 rejects it;
+# `docker compose -p NAME` names the project).
 
 x-lookout: &lookout
   image: lookout:latest
@@ -25,13 +30,17 @@ x-env: &env
   LOOKOUT_LEARNER__ALGORITHM: ${LOOKOUT_ALGORITHM:-double_dqn}
   LOOKOUT_ACTOR__NUM_ACTORS: ${LOOKOUT_ACTORS:-2}
   LOOKOUT_ACTOR__ENVS_PER_ACTOR: ${LOOKOUT_ENVS_PER_ACTOR:-4}
+  LOOKOUT_SECURITY__SECRETS_DIR: /secrets
 
 services:
   router:
     <<: *lookout
-    # --insecure: the router listens on 0.0.0.0 without authentication (docs/security.md: mounting
-    # `lookout secrets init` credentials per service is not wired here yet); trusted networks only
-    command: ["router", "--insecure"]
+    # listens on 0.0.0.0 inside its container: mutual TLS + access control from its credentials
+    # (ca.pem, router.pem/.key, identities.json); it refuses to start without them
+    command: ["router", "--secrets", "/secrets"]
+    volumes:
+      - runs:/runs
+      - ${LOOKOUT_SECRETS:-./secrets}/compose/router:/secrets:ro
     environment:
       LOOKOUT_TRANSPORT__ROUTER_ENDPOINT: tcp/0.0.0.0:7447
     ports:
@@ -47,6 +56,9 @@ services:
   learner:
     <<: *lookout
     command: ["learner"]
+    volumes:
+      - runs:/runs
+      - ${LOOKOUT_SECRETS:-./secrets}/compose/learner:/secrets:ro
     environment:
       <<: *env
       # a restarted learner continues from its latest checkpoint (a fresh run dir starts fresh)
@@ -65,9 +77,13 @@ services:
 
   actor:
     <<: *lookout
-    # replicas share this command: --id auto takes the replica number of the container name
-    # (lookout-actor-<n> -> id n-1, lookout/replica.py)
+    # replicas share this command: --id auto takes the replica number of the container name, asked
+    # of Docker's DNS (<project>-actor-<n> or <project>_actor_<n> -> id n-1, lookout/replica.py)
     command: ["actor", "--id", "auto"]
+    # one mount for all replicas: ca.pem and every actor-K pair (each replica presents its own id's)
+    volumes:
+      - runs:/runs
+      - ${LOOKOUT_SECRETS:-./secrets}/compose/actor:/secrets:ro
     environment:
       <<: *env
     deploy:

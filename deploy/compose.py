@@ -53,3 +53,17 @@ def environment(service: Mapping[str, Any]) -> dict[str, str]:
     if isinstance(env, list):
         env = dict(item.split("=", 1) for item in env)
     return {str(k): str(v) for k, v in env.items()}
+
+
+SECRETS_TARGET = "/secrets"
+
+
+def mount_source(service: Mapping[str, Any], target: str = SECRETS_TARGET) -> Path | None:
+    """The host folder a service bind-mounts at ``target`` (relative paths from compose.yaml's
+    folder, as compose resolves them); None when it mounts nothing there."""
+    for volume in service.get("volumes") or []:
+        parts = str(volume).split(":")
+        if len(parts) >= 2 and parts[1] == target and parts[0].startswith((".", "/", "~")):
+            source = Path(parts[0]).expanduser()
+            return source if source.is_absolute() else (COMPOSE.parent / source).resolve()
+    return None

@@ -398,7 +398,49 @@ def init_secrets(
     if (out / MANIFEST).exists():
         known |= set(identities(out))
     _write_private(out / MANIFEST, json.dumps({"identities": sorted(known)}, indent=1).encode())
+    write_compose_mounts(out)
     return sorted(known)
+
+
+#: ``<secrets dir>/compose/<service>/``: what each compose.yaml service mounts read-only at /secrets
+COMPOSE_MOUNTS = "compose"
+
+
+def compose_mount_files(identities_: Iterable[str]) -> dict[str, list[str]]:
+    """Per compose service, the files of the secrets dir it gets: the CA certificate and its own
+    identity's pair (the router: also identities.json, for its rules). Actor replicas share one
+    service, so the ``actor`` mount holds every ``actor-K`` pair (docs/security.md). Never
+    ``ca.key``."""
+    actors = sorted(i for i in identities_ if i.startswith("actor-"))
+
+    def pair(identity: str) -> list[str]:
+        return [f"{identity}.pem", f"{identity}.key"]
+
+    return {
+        "router": ["ca.pem", *pair("router"), MANIFEST],
+        "learner": ["ca.pem", *pair("learner")],
+        "actor": ["ca.pem", *(f for a in actors for f in pair(a))],
+    }
+
+
+def write_compose_mounts(secrets_dir: str | Path) -> dict[str, list[str]]:
+    """(Re)write ``<secrets_dir>/compose/<service>/`` as copies (files 0600, dirs 0700), so each
+    service mounts only its own credentials; stale files there are removed."""
+    out = Path(secrets_dir)
+    files = compose_mount_files(identities(out))
+    root = out / COMPOSE_MOUNTS
+    root.mkdir(exist_ok=True)
+    os.chmod(root, 0o700)
+    for service, names in files.items():
+        d = root / service
+        d.mkdir(exist_ok=True)
+        os.chmod(d, 0o700)
+        for old in d.iterdir():
+            if old.name not in names:
+                old.unlink()
+        for name in names:
+            _write_private(d / name, (out / name).read_bytes())
+    return files
 
 
 def secrets_main(argv: Sequence[str]) -> int:
@@ -419,5 +461,8 @@ def secrets_main(argv: Sequence[str]) -> int:
     print(
         f"use: lookout train --secrets {args.dir} ...; processes elsewhere: --secrets DIR "
         "with the CA certificate and their own identity's pair"
+    )
+    print(
+        f"compose.yaml mounts {args.dir}/{COMPOSE_MOUNTS}/<service>/ read-only at /secrets (LOOKOUT_SECRETS={args.dir})"
     )
     return 0

@@ -13,6 +13,7 @@ import subprocess
 
 import pytest
 
+from lookout.auth import init_secrets
 from lookout.deploy import compose
 from lookout.procs import free_port, wait_for_endpoint
 
@@ -25,17 +26,20 @@ MIN_UPDATES = 20
 SHORT = {"LOOKOUT_LEARNER__LEARNING_STARTS": "200", "LOOKOUT_LEARNER__MIN_UPDATES": str(MIN_UPDATES)}
 
 
-def _local(value: str, port: int, runs: str) -> str:
-    """Compose-network names -> this host: the only substitutions made."""
+def _local(value: str, port: int, runs: str, secrets: str = "") -> str:
+    """Compose-network names -> this host: the only substitutions made (``/secrets``: the host
+    folder the service mounts there)."""
+    if value == compose.SECRETS_TARGET and secrets:
+        return secrets
     for host in ("router:", "0.0.0.0:", "127.0.0.1:"):
         value = value.replace(f"{host}7447", f"127.0.0.1:{port}")
     return value.replace("/runs", runs)
 
 
-def _argv(argv: list[str], port: int, runs: str) -> list[str]:
+def _argv(argv: list[str], port: int, runs: str, secrets: str = "") -> list[str]:
     import sys
 
-    out = [_local(a, port, runs) for a in argv]
+    out = [_local(a, port, runs, secrets) for a in argv]
     if out[0] == "lookout":
         return [sys.executable, "-m", "lookout.cli", *out[1:]]
     if out[:2] == ["python", "-m"]:
@@ -45,16 +49,28 @@ def _argv(argv: list[str], port: int, runs: str) -> list[str]:
 
 @pytest.mark.timeout(120)
 def test_compose_topology_as_local_processes(procs, tmp_path):
-    spec = compose.load({"LOOKOUT_ENV_STEPS": str(ENV_STEPS), "LOOKOUT_ENVS_PER_ACTOR": "2"})
+    """With the credentials `lookout secrets init` writes, each process given only its service's
+    mount (mutual TLS and access control on, as in the containers)."""
+    init_secrets(tmp_path / "secrets", actors=2)
+    spec = compose.load(
+        {
+            "LOOKOUT_ENV_STEPS": str(ENV_STEPS),
+            "LOOKOUT_ENVS_PER_ACTOR": "2",
+            "LOOKOUT_SECRETS": str(tmp_path / "secrets"),
+        }
+    )
     runs = str(tmp_path / "runs")
     port = free_port()  # nothing listens there: only for the negative healthcheck below
     svc = spec["services"]
 
     def start(name: str, service: str, extra_env: dict | None = None, extra_argv: tuple = ()):
-        env = {k: _local(v, port, runs) for k, v in compose.environment(svc[service]).items()}
+        mount = compose.mount_source(svc[service])
+        assert mount is not None and mount.is_relative_to(tmp_path / "secrets"), (service, mount)
+        secrets = str(mount)
+        env = {k: _local(v, port, runs, secrets) for k, v in compose.environment(svc[service]).items()}
         return procs.start(
             name,
-            [*_argv(compose.argv(svc[service]), port, runs), *extra_argv],
+            [*_argv(compose.argv(svc[service]), port, runs, secrets), *extra_argv],
             env={**env, **SHORT, **(extra_env or {})},
         )
 
@@ -71,6 +87,7 @@ def test_compose_topology_as_local_processes(procs, tmp_path):
     )
     port = int(wait_for_endpoint(ready, router, 20).rpartition(":")[2])
     wait_until(lambda: healthy("router"), 20, lambda: "router healthcheck: " + procs.log("router")[-2000:])
+    assert "authenticated: mutual TLS" in procs.log("router"), procs.log("router")[-2000:]
     # --- learner and the actor replicas (one command; the replica number stands in for the
     # container name that --id auto reads inside Docker) ---
     learner = start("learner", "learner")

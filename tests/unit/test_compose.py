@@ -1,20 +1,31 @@
 """compose.yaml and the Dockerfile, checked without Docker: every service's command exists, its
 environment resolves into a valid config through the one config, explicit Zenoh endpoints only,
-restart policies, healthchecks, the run-dir volume, actor replicas."""
+restart policies, healthchecks, the run-dir volume, actor replicas; the file is valid for Compose
+v1.29 (its own schema, vendored) and v2; each connecting service mounts only its own credentials
+and the router requires them; the Dockerfile names no registry or index."""
 
 from __future__ import annotations
 
 import importlib.util
+import json
+import re
 import shutil
+import subprocess
+from pathlib import Path
 
 import pytest
 
+from lookout import auth
 from lookout import config as config_mod
 from lookout.cli import COMMANDS
 from lookout.deploy import compose
 from lookout.deploy.install import RUNTIME_PACKAGES
 
 SERVICES = {"router", "learner", "actor", "viewer"}
+CONNECTING = {"router", "learner", "actor"}  # the viewer only serves the recording over HTTP
+#: compose_spec.json of docker-compose 1.29.2 (Debian bookworm's docker-compose 1.29.2-3,
+#: compose/config/compose_spec.json, Apache-2.0): what v1 validates a file without `version` by
+V1_SCHEMA = Path(__file__).resolve().parent.parent / "data" / "compose_spec_v1.29.2.json"
 
 
 @pytest.fixture
@@ -89,3 +100,94 @@ def test_dockerfile_one_image_for_every_role():
     assert "pip install ." in text and "USER lookout" in text
     ignore = (compose.REPO / ".dockerignore").read_text().split()
     assert ".git" in ignore and "runs" in ignore
+
+
+def test_valid_for_compose_v1_29_schema():
+    """Compose v1.29 validates the interpolated file against its compose_spec.json (Draft 4); it
+    rejected the top-level `name:` ("'name' does not match any of the regexes: '^x-'")."""
+    jsonschema = pytest.importorskip("jsonschema")
+    schema = json.loads(V1_SCHEMA.read_text())
+    for variables in ({}, {"LOOKOUT_ACTORS": "4", "LOOKOUT_SECRETS": "/srv/lookout-secrets"}):
+        spec = compose.load(variables)
+        errors = sorted(e.message for e in jsonschema.Draft4Validator(schema).iter_errors(spec))
+        assert not errors, errors
+    bad = {**compose.load({}), "name": "lookout"}
+    assert any("name" in e.message for e in jsonschema.Draft4Validator(schema).iter_errors(bad))
+
+
+@pytest.mark.timeout(60)
+def test_docker_compose_v1_config_accepts_the_file(tmp_path):
+    """Where docker-compose (v1) is installed, its own `config` check (no engine needed)."""
+    exe = shutil.which("docker-compose")
+    if exe is None:
+        pytest.skip("docker-compose (v1) is not installed")
+    r = subprocess.run(
+        [exe, "-f", str(compose.COMPOSE), "config", "-q"],
+        capture_output=True,
+        text=True,
+        timeout=50,
+        env={"PATH": "/usr/bin:/bin", "LOOKOUT_SECRETS": str(tmp_path)},
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_each_service_mounts_only_its_own_credentials_and_the_router_requires_them(spec, tmp_path):
+    svc = spec["services"]
+    router_argv = compose.argv(svc["router"])
+    assert "--insecure" not in router_argv and router_argv[-2:] == ["--secrets", compose.SECRETS_TARGET]
+    for name in CONNECTING:
+        mount = compose.mount_source(svc[name])
+        assert mount == compose.REPO / "secrets" / auth.COMPOSE_MOUNTS / name, (name, mount)
+        assert f"{compose.SECRETS_TARGET}:ro" in " ".join(svc[name]["volumes"]), name  # read-only
+        if name != "router":
+            assert compose.environment(svc[name])["LOOKOUT_SECURITY__SECRETS_DIR"] == compose.SECRETS_TARGET
+    assert compose.mount_source(svc["viewer"]) is None
+    moved = compose.load({"LOOKOUT_SECRETS": str(tmp_path / "s")})["services"]
+    assert compose.mount_source(moved["learner"]) == tmp_path / "s" / auth.COMPOSE_MOUNTS / "learner"
+
+    # what `lookout secrets init` writes there: the CA certificate and the identity's own pair
+    ids = auth.init_secrets(tmp_path / "s", actors=3)
+    root = tmp_path / "s" / auth.COMPOSE_MOUNTS
+    assert {p.name for p in root.iterdir()} == CONNECTING
+    assert sorted(p.name for p in (root / "learner").iterdir()) == ["ca.pem", "learner.key", "learner.pem"]
+    assert sorted(p.name for p in (root / "router").iterdir()) == [
+        "ca.pem",
+        auth.MANIFEST,
+        "router.key",
+        "router.pem",
+    ]
+    assert sorted(p.name for p in (root / "actor").iterdir()) == sorted(
+        ["ca.pem", *(f"actor-{k}.{ext}" for k in range(3) for ext in ("pem", "key"))]
+    )
+    for f in root.rglob("*"):
+        assert f.name != "ca.key" and f.stat().st_mode & 0o077 == 0, f
+    assert (root / "learner" / "learner.key").read_bytes() == (tmp_path / "s" / "learner.key").read_bytes()
+    # the files each process reads come from its own mount alone
+    assert auth.tls_client(root / "learner", "learner")["connect_certificate"].startswith(str(root / "learner"))
+    assert auth.tls_router(root / "router") and auth.identities(root / "router") == ids
+    # rotation rewrites the mounts; an identity gone from a mount is removed there
+    (root / "learner" / "stale.pem").write_text("x")
+    auth.init_secrets(tmp_path / "s", actors=3)
+    assert not (root / "learner" / "stale.pem").exists()
+    assert (root / "learner" / "learner.key").read_bytes() == (tmp_path / "s" / "learner.key").read_bytes()
+
+
+def test_dockerfile_names_no_registry_or_index():
+    text = compose.DOCKERFILE.read_text()
+    lines = [line for line in text.splitlines() if not line.lstrip().startswith("#")]
+    froms = [line.split()[1] for line in lines if line.startswith("FROM ")]
+    assert froms == ["${BASE_IMAGE}", "${BASE_IMAGE}"], froms  # multi-stage, one base, from an ARG
+    args = dict((m.group(1), m.group(2)) for m in (re.match(r"ARG (\w+)(?:=(.*))?$", line) for line in lines) if m)
+    assert args["BASE_IMAGE"] == "lookout-base:bookworm"  # docker/build-base.sh (debootstrap + docker import)
+    assert {"PIP_INDEX_URL", "PIP_EXTRA_INDEX_URL", "TORCH_INDEX_URL", "EXTRA_CA_CERT"} <= set(args)
+    assert args["TORCH_INDEX_URL"].endswith("/whl/cpu")  # CPU torch by default
+    for line in lines:  # URLs only as ARG defaults
+        assert "://" not in line or line.startswith("ARG "), line
+    assert '--index-url "$TORCH_INDEX_URL"' in text
+    final = text.rsplit("FROM ", 1)[1]
+    assert "build-essential" not in text and "BUILD_PACKAGES" not in final and "COPY --from=build /opt/venv" in final
+    assert "secrets" not in "".join(line.split("#")[0] for line in lines)  # never built into the image
+    base = (compose.REPO / "docker" / "build-base.sh").read_text()
+    assert "debootstrap --variant=minbase" in base and "docker import" in base and "python3-venv" in base
+    torch_pin = re.search(r'"torch==([^"]+)"', (compose.REPO / "pyproject.toml").read_text())
+    assert torch_pin and args["TORCH_VERSION"] == torch_pin.group(1)
