@@ -57,6 +57,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "lookout.auth:secrets_main",
         "credentials for authenticated Zenoh: lookout secrets init DIR (a CA, per-identity certificates, files 0600)",
     ),
+    "sdm": (
+        "lookout.cli:sdm_main",
+        "view-sequence navigation: lookout sdm teach|repeat (see lookout sdm --help)",
+    ),
     "deploy": (
         "lookout.deploy.install:main",
         "ship bundle, code and config to a robot over ssh/rsync and install systemd units",
@@ -118,6 +122,28 @@ def eval_main(argv: Sequence[str]) -> int:
             print(f"  {name:12s} {text}")
         return 0 if argv and argv[0] in ("-h", "--help") else 2
     return int(_resolve(EVALS[argv[0]][0])(argv[1:]) or 0)
+
+
+#: lookout sdm <name>: view-sequence navigation with a sparse distributed memory (docs/view-sequence-nav.md)
+SDM: dict[str, tuple[str, str]] = {
+    "teach": (
+        "lookout.deploy.view_robot:teach_main",
+        "teach one route into a view memory: --robot-id R --route NAME --memory M",
+    ),
+    "repeat": (
+        "lookout.deploy.view_robot:repeat_main",
+        "follow taught views to a goal: --robot-id R --memory M --goal L2[:end] [--start L1]",
+    ),
+}
+
+
+def sdm_main(argv: Sequence[str]) -> int:
+    if not argv or argv[0] in ("-h", "--help") or argv[0] not in SDM:
+        print("usage: lookout sdm <teach|repeat> [options]\n\nprocesses:")
+        for name, (_, text) in SDM.items():
+            print(f"  {name:12s} {text}")
+        return 0 if argv and argv[0] in ("-h", "--help") else 2
+    return int(_resolve(SDM[argv[0]][0])(argv[1:]) or 0)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

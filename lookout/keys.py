@@ -106,6 +106,12 @@ def robot_pilot_status(robot_id: str) -> str:
     return f"robot/{_check(robot_id, 'robot id')}/pilot/status"
 
 
+def robot_sdm_status(robot_id: str) -> str:
+    """ViewNavStatus (FOLLOWING | SWITCHING | LOST | ARRIVED | HOLDING, with seq, index, distance,
+    plan, reason), lookout sdm repeat -> anyone."""
+    return f"robot/{_check(robot_id, 'robot id')}/sdm/status"
+
+
 def robot_bridge_control(robot_id: str) -> str:
     """BridgeControl requests (configure, activate, deactivate, rearm), operator -> bridge."""
     return f"robot/{_check(robot_id, 'robot id')}/bridge/control"

@@ -378,6 +378,31 @@ class PilotStatus(Message):
     )
 
 
+@message
+class ViewNavStatus(Message):
+    """What ``lookout sdm repeat`` (view-sequence navigation, lookout.deploy.view_robot) is doing,
+    a few times a second."""
+
+    KIND = "view_nav_status"
+    stamp: float = scalar(float, "time of report")
+    status_seq: int = scalar(int, "counter of these reports, from 0", low=0, high=INT63)
+    state: str = scalar(
+        str,
+        "FOLLOWING | SWITCHING (moved to the next leg since the last report) | LOST (stopped: reads out of the "
+        "radius) | ARRIVED | HOLDING (not commanding: no fresh frame, or not started)",
+    )
+    seq: int = scalar(int, "sequence (route) of the view recalled last, -1 = none yet", low=-1, high=INT63)
+    index: int = scalar(int, "index of that view in its sequence, -1 = none yet", low=-1, high=INT63)
+    distance: float = scalar(float, "per-pixel L1 distance to that view, -1 = none yet", low=-1.0, high=255.0)
+    radius: float = scalar(float, "the memory's activation radius (per pixel)", low=0.0, high=255.0)
+    leg: int = scalar(int, "leg of the plan being followed, from 0", low=0, high=INT63)
+    plan: str = scalar(str, "the planned legs 'seq:from-to ...' ('' before the start is known)")
+    reason: str = scalar(str, "why it holds, is lost or arrived ('' while following)")
+    reads: int = scalar(int, "memory reads (live views) so far", low=0, high=INT63)
+    commands_sent: int = scalar(int, "drive commands published so far", low=0, high=INT63)
+    frames_rejected: int = scalar(int, "camera messages that failed to decode", low=0, high=INT63)
+
+
 # --- interestingness (lookout interest) ---
 
 
