@@ -99,7 +99,7 @@ def test_dockerfile_one_image_for_every_role():
         assert f"COPY {pkg} ./{pkg}" in text, pkg
     assert "pip install ." in text and "USER lookout" in text
     ignore = (compose.REPO / ".dockerignore").read_text().split()
-    assert ".git" in ignore and "runs" in ignore
+    assert ".git" in ignore and "runs" in ignore and "secrets" in ignore  # credentials stay out of the build
 
 
 def test_valid_for_compose_v1_29_schema():
