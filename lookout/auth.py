@@ -77,7 +77,13 @@ def _may_put(identity: str) -> list[str]:
         k = identity[len("actor-") :]
         return [keys.transitions("*", k), keys.actor_stats("*", k)]
     if identity == "pilot":
-        return [keys.robot_cmd_drive("*"), keys.robot_cmd_pan_tilt("*"), keys.robot_pilot_status("*")]
+        # the pilot's identity also runs lookout sdm repeat (deploy/view_robot.py): its status key
+        return [
+            keys.robot_cmd_drive("*"),
+            keys.robot_cmd_pan_tilt("*"),
+            keys.robot_pilot_status("*"),
+            keys.robot_sdm_status("*"),
+        ]
     if identity == "operator":
         return [keys.robot_bridge_control("*")]
     if identity == "bridge":
