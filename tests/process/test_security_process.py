@@ -41,8 +41,10 @@ def creds(secrets: Path, identity: str) -> auth.Credentials:
 def test_secrets_are_private_files(secrets):
     files = list(secrets.iterdir())
     assert {"ca.pem", "ca.key", "router.pem", "learner.key", "actor-1.pem", "operator.key"} <= {f.name for f in files}
-    assert all(stat.S_IMODE(f.stat().st_mode) == 0o600 for f in files)
-    assert stat.S_IMODE(secrets.stat().st_mode) == 0o700
+    every = list(secrets.rglob("*"))  # with the compose/<service>/ copies
+    assert all(stat.S_IMODE(f.stat().st_mode) == 0o600 for f in every if f.is_file())
+    assert all(stat.S_IMODE(d.stat().st_mode) == 0o700 for d in [secrets, *(d for d in every if d.is_dir())])
+    assert (secrets / "compose" / "learner" / "learner.key").is_file()
 
 
 @pytest.mark.timeout(90)
