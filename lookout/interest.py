@@ -316,7 +316,12 @@ class InterestModel:
         return torch.cat([self.ae.encoder(x[i : i + batch]) for i in range(0, len(x), batch)])
 
     def short_term(self, frames: np.ndarray | None = None, codes: torch.Tensor | None = None) -> None:
-        for code in self.encode(frames) if codes is None else codes:
+        """Write event-free frames (or their codes) into the memory."""
+        if codes is None:
+            if frames is None:
+                raise ValueError("short_term needs frames or codes")
+            codes = self.encode(frames)
+        for code in codes:
             self.memory.write(code)
 
     def online_code(self, code: torch.Tensor) -> float:
