@@ -85,7 +85,8 @@ def _may_put(identity: str) -> list[str]:
             keys.robot_sdm_status("*"),
         ]
     if identity == "operator":
-        return [keys.robot_bridge_control("*")]
+        # activate / rearm a bridge, and mark views seen enough for a fleet's interest memories
+        return [keys.robot_bridge_control("*"), keys.fleet_uninteresting("*")]
     if identity == "bridge":
         return [keys.robot_state_drive("*"), keys.robot_state_pan_tilt("*"), keys.robot_bridge_status("*")]
     if identity == "sim":

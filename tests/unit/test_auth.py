@@ -34,7 +34,7 @@ def test_acl_grants_per_identity():
     assert rules["put:actor-0"]["key_exprs"] == [keys.transitions("*", 0), keys.actor_stats("*", 0)]
     assert keys.weights("*") in rules["put:learner"]["key_exprs"]
     assert rules["serve:learner"]["key_exprs"] == [keys.weights_latest("*")]
-    assert rules["put:operator"]["key_exprs"] == [keys.robot_bridge_control("*")]
+    assert rules["put:operator"]["key_exprs"] == [keys.robot_bridge_control("*"), keys.fleet_uninteresting("*")]
     assert keys.robot_bridge_control("*") not in rules["put:pilot"]["key_exprs"]
     assert "put:observer" not in rules  # read-only, and e-stop like everyone
     assert rules["estop"]["key_exprs"] == [keys.robot_estop("*")]
