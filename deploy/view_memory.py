@@ -87,6 +87,7 @@ class ViewMemory:
         image_shape: tuple[int, int] = IMAGE_SHAPE,
         seed: int = 0,
         max_locations: int = MAX_LOCATIONS,
+        write_radius: float | None = None,
     ):
         if radius <= 0:
             raise ValueError(f"radius must be > 0, got {radius}")
@@ -102,6 +103,12 @@ class ViewMemory:
             float(alpha),
             int(spread),
         )
+        # filtering and writes use write_radius (default: the activation radius, as the paper);
+        # reads use radius. A smaller write radius stores views closer together than the radius
+        write_radius = self.radius if write_radius is None else float(write_radius)
+        if not spread < write_radius <= self.radius:
+            raise ValueError(f"write_radius must be in (spread, radius], got {write_radius}")
+        self.write_radius = write_radius
         self.image_shape = tuple(int(v) for v in image_shape)
         self.pixels = int(np.prod(self.image_shape))
         self.max_locations = int(max_locations)
@@ -184,14 +191,18 @@ class ViewMemory:
         )
 
     # --- write ---
-    def write(self, image: np.ndarray, seq: int, index: int, timestamp: int, motion: str) -> int:
+    def write(
+        self, image: np.ndarray, seq: int, index: int, timestamp: int, motion: str, own_sequence: bool = False
+    ) -> int:
         """Store one datum at its own address (auto-associative), by Randomised Reallocation;
-        returns the number of hard locations allocated for it."""
+        returns the number of hard locations allocated for it. ``own_sequence``: the sequence id
+        is part of the address, so only locations of ``seq`` are activated (others are far)."""
         if motion not in MOTIONS or len(motion) != 1:
             raise ValueError(f"motion must be one of {MOTIONS!r}, got {motion!r}")
         x = self._flat(image)
         meta = np.array([seq, index, timestamp, MOTIONS.index(motion)], np.int64)
-        active = np.flatnonzero(self.distances(image) <= self.radius) if len(self) else np.zeros(0, np.int64)
+        rows = self._rows(seq if own_sequence else None, None)
+        active = rows[self.distances(image, rows) <= self.write_radius] if rows.size else np.zeros(0, np.int64)
         missing = max(0, self.min_locations - active.size)
         if len(self) + missing > self.max_locations:
             raise MemoryError(f"the memory is full ({len(self)} of {self.max_locations} hard locations)")
@@ -238,19 +249,24 @@ class ViewMemory:
         filtering: bool = True,
         force: bool = False,
         exemplars: bool = False,
+        own_sequence: bool = False,
     ) -> bool:
         """Section 5.1: store the view unless a location lies within the radius (``filtering``);
         ``force`` stores it anyway (a route's first and last views), in a location of its own
         (:meth:`append`); ``exemplars`` stores every view that way instead of an SDM write.
-        True when stored."""
-        if filtering and not force and len(self) and float(self.distances(image).min()) <= self.radius:
-            return False
+        True when stored. ``own_sequence``: filter (and write) against this sequence's locations
+        only, the sequence id being part of the address (reads restricted to a sequence could not
+        recall a view of another one that stands in for this one's)."""
+        if filtering and not force:
+            rows = self._rows(seq if own_sequence else None, None)
+            if rows.size and float(self.distances(image, rows).min()) <= self.write_radius:
+                return False
         if exemplars or force:
             # a forced view gets a location of its own: an SDM write would overwrite the
             # neighbours in its radius (alpha = 1), losing the views they hold
             self.append(image, seq, index, timestamp, motion)
         else:
-            self.write(image, seq, index, timestamp, motion)
+            self.write(image, seq, index, timestamp, motion, own_sequence=own_sequence)
         return True
 
     # --- files ---
@@ -263,6 +279,7 @@ class ViewMemory:
             "version": VERSION,
             "image_shape": list(self.image_shape),
             "radius": self.radius,
+            "write_radius": self.write_radius,
             "min_locations": self.min_locations,
             "alpha": self.alpha,
             "spread": self.spread,
@@ -330,6 +347,7 @@ def load(
             spread=int(meta["spread"]),
             image_shape=shape,
             max_locations=max_locations,
+            write_radius=float(meta.get("write_radius", meta["radius"])),
         )
     except (KeyError, TypeError, ValueError) as e:
         raise bad(f"bad header ({e})") from None

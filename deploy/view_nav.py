@@ -86,12 +86,14 @@ class Navigator:
         restrict: bool = True,
         fov_deg: float = 40.0,
         aim_next: bool = False,
+        progress_motion: bool | None = None,
     ):
         if not legs:
             raise ValueError("no legs to follow")
         self.mem, self.legs, self.sdm, self.restrict, self.fov = memory, list(legs), sdm, restrict, fov_deg
         self.rates = motion_rates(sdm)
         self.aim_next = aim_next
+        self.progress_motion = sdm.progress_motion if progress_motion is None else progress_motion
         self.max_rate = max(abs(v) for v in self.rates.values())
         self.leg = 0
         self.cur = self.legs[0][1]
@@ -105,6 +107,16 @@ class Navigator:
     @property
     def plan_text(self) -> str:
         return " ".join(f"{s}:{a}-{b}" for s, a, b in self.legs)
+
+    def _taught_s(self, seq: int, i: int, j: int) -> float:
+        """Taught seconds from view ``i`` to view ``j`` of ``seq`` (inf when one is not stored)."""
+        m = self.mem.meta
+        ti, tj = m[(m[:, 0] == seq) & (m[:, 1] == i), 2], m[(m[:, 0] == seq) & (m[:, 1] == j), 2]
+        return float(tj[0] - ti[0]) / 1000.0 if ti.size and tj.size else math.inf
+
+    def _motion_at(self, seq: int, index: int) -> str | None:
+        rows = np.flatnonzero((self.mem.meta[:, 0] == seq) & (self.mem.meta[:, 1] == index))
+        return MOTIONS[int(self.mem.meta[rows[0], 3])] if rows.size else None
 
     def _read(self, view: np.ndarray) -> Recall | None:
         seq, lo, hi = self.legs[self.leg]
@@ -121,6 +133,21 @@ class Navigator:
         seq, lo, hi = self.legs[self.leg]
         if r is None or not r.in_radius:
             self.misses += 1
+            last = self.leg == len(self.legs) - 1
+            near_goal = last and self._taught_s(seq, self.cur, hi) <= self.sdm.arrive_s
+            if r is not None and (self.goal_reads or near_goal) and self.misses >= self.sdm.lost_reads:
+                # the goal's last views were matched and the reads have since left the radius: at
+                # the goal (views change fast there, e.g. close to a wall), not lost
+                self.done = Decision(
+                    "ARRIVED",
+                    0.0,
+                    0.0,
+                    seq,
+                    self.cur,
+                    r.distance,
+                    reason="reads left the radius at the goal's last views",
+                )
+                return self.done
             if r is None or self.misses >= self.sdm.lost_reads:
                 d = math.nan if r is None else r.distance
                 self.done = Decision(
@@ -159,7 +186,12 @@ class Navigator:
             if nxt is not None:
                 target = nxt.image
         shift = best_shift(view, target, self.sdm.max_shift_px)
-        angular = self.rates[r.motion] + drift_correction(shift, view.shape[1], self.fov, self.sdm.drift_gain)
+        motion = r.motion
+        if self.progress_motion and self.restrict and r.seq == seq and r.index < self.cur:
+            # a recall behind the progress made (a near-duplicate view further back): execute the
+            # motion taught at the furthest view matched, never an older one
+            motion = self._motion_at(seq, self.cur) or motion
+        angular = self.rates[motion] + drift_correction(shift, view.shape[1], self.fov, self.sdm.drift_gain)
         angular = float(np.clip(angular, -self.max_rate, self.max_rate))
         if self.cur >= hi and last and r.seq == seq:
             self.goal_reads += 1

@@ -206,7 +206,13 @@ def teach_main(argv: Sequence[str]) -> int:
     else:
         if sdm.radius <= 0:
             return fail("a new memory needs sdm.radius > 0 (lookout eval sdm-nav reports the calibrated radius)")
-        mem = vm.ViewMemory(sdm.radius, min_locations=sdm.min_locations, alpha=sdm.alpha, spread=sdm.spread)
+        mem = vm.ViewMemory(
+            sdm.radius,
+            min_locations=sdm.min_locations,
+            alpha=sdm.alpha,
+            spread=sdm.spread,
+            write_radius=sdm.radius * sdm.write_fraction,
+        )
         routes, conns = {}, []
     seq = max(routes.values(), default=0) + 1
     teacher = RouteTeacher(
@@ -217,6 +223,7 @@ def teach_main(argv: Sequence[str]) -> int:
         sdm.window_back,
         sdm.window_ahead,
         filtering=sdm.filtering,
+        own_sequence=sdm.filter_own_sequence,
     )
     teaching = Teaching(teacher, sdm, args.idle_s)
     rid = cfg.robot.robot_id

@@ -39,8 +39,10 @@ import numpy as np
 
 from lookout.deploy.view_memory import MOTIONS, Recall, ViewMemory
 
-#: weight of a connection edge, in taught seconds: switching routes costs about one frame
-SWITCH_WEIGHT_S = 0.1
+#: weight of a connection edge, in taught seconds. Among near-equal paths the planner takes the one
+#: with the fewest switches: at 0.1 s a same-route plan detoured through the other route's views
+#: of a shared stretch that teaching had cut into several A/B pieces, and stalled at the switch
+SWITCH_WEIGHT_S = 3.0
 
 
 @dataclass(frozen=True)
@@ -97,6 +99,7 @@ class RouteTeacher:
     filtering: bool = True
     detect: bool = True
     exemplars: bool = False  # store frames as exemplars (ViewMemory.append): the nearest-neighbour baseline
+    own_sequence: bool = False  # filter and write against this route's own views only (ViewMemory.learn)
     connections: list[Connection] = field(default_factory=list)
     frames: int = 0
     next_index: int = 0
@@ -104,6 +107,7 @@ class RouteTeacher:
     last_match: int = -1
     _hits: list[tuple[int, Recall]] = field(default_factory=list)
     _misses: list[_Pending] = field(default_factory=list)
+    _last_hit: _Pending | None = None  # while paused: the last frame read within the radius
     _last: _Pending | None = None
     _open: int | None = None  # index of the last stored view while its stretch is being taught
     _open_motions: list[str] = field(default_factory=list)
@@ -147,7 +151,7 @@ class RouteTeacher:
         r = self.memory.read(item.image, seq=self.paused_on, window=(lo, hi))
         if r is not None and r.in_radius:
             self.last_match = max(self.last_match, r.index)
-            self._misses = []
+            self._misses, self._last_hit = [], item
             return ""
         self._misses.append(item)
         if len(self._misses) < self.split_misses:
@@ -156,7 +160,11 @@ class RouteTeacher:
             Connection("B", (self.paused_on, self.last_match), (self.seq, self.next_index), self._misses[0].frame)
         )
         self.paused_on = None
-        pending, self._misses = self._misses, []
+        # the route's first view after B is its last frame still on the shared stretch: seen from
+        # there (in the shared heading) a repeat can switch to this route before the paths part,
+        # and that view's motion is this route's turn away
+        pending = ([self._last_hit] if self._last_hit is not None else []) + self._misses
+        self._misses, self._last_hit = [], None
         for k, p in enumerate(pending):
             self._store(p, force=k == 0)  # the first view after B is the connection's node
         return "B"
@@ -179,6 +187,7 @@ class RouteTeacher:
             filtering=self.filtering,
             force=force,
             exemplars=self.exemplars,
+            own_sequence=self.own_sequence,
         )
         if item.stored:
             self._close()

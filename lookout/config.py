@@ -391,15 +391,34 @@ class SdmConfig:
         2, "Randomised Reallocation: a new location is the datum's address plus up to this many grey levels per pixel"
     )
     filtering: bool = doc(True, "store a view only when no location lies within the radius (paper 5.1)")
+    filter_own_sequence: bool = doc(
+        False,
+        "filter and write a taught view against its own route's views only (the sequence id as an address coordinate, as the restricted reads); False: against the whole memory",
+    )
+    write_fraction: float = doc(
+        0.7,
+        "filtering and SDM writes use this fraction of the activation radius (1 = the paper's 5.1: the activation radius; smaller stores views closer together, reads still use the full radius)",
+    )
     connect_hits: int = doc(3, "consecutive reads within the radius of another route that establish connection point A")
     split_misses: int = doc(3, "consecutive reads out of the radius that mark the divergence B")
     lost_reads: int = doc(3, "consecutive reads out of the radius after which the navigator stops (LOST)")
     window_back: int = doc(2, "read window: stored views behind the last match")
     window_ahead: int = doc(8, "read window: stored views ahead of the last match")
+    progress_motion: bool = doc(
+        False,
+        "repeat: when the read recalls a view behind the furthest one matched on the leg, execute the furthest one's motion (never an older stretch's)",
+    )
+    arrive_s: float = doc(
+        1.0,
+        "repeat: reads leaving the radius once the furthest view matched was taught within this many seconds of the goal view end the run ARRIVED, not LOST (0 = only once the goal view itself was matched)",
+    )
     max_shift_px: int = doc(8, "lateral correction: horizontal shifts searched, +- pixels")
     drift_gain: float = doc(2.0, "lateral correction: yaw rate per radian of image shift, 1/s")
     speed_mps: float = doc(0.3, "forward speed while teaching and repeating")
-    turn_step_rps: float = doc(0.15, "yaw rate between neighbouring motions: motion k of 0..8 turns at (k - 4) times this (4 = straight, 0 = sharpest right)")
+    turn_step_rps: float = doc(
+        0.15,
+        "yaw rate between neighbouring motions: motion k of 0..8 turns at (k - 4) times this (4 = straight, 0 = sharpest right)",
+    )
     max_frame_age_s: float = doc(0.5, "repeat: a camera frame older than this is stale -> hold (stop commanding)")
     command_rate_hz: float = doc(
         10.0, "repeat: the current command is re-sent this often (must beat robot.watchdog_timeout_s)"

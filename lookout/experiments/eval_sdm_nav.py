@@ -100,6 +100,7 @@ def teach(
         alpha=sdm.alpha,
         spread=sdm.spread if spread is None else spread,
         seed=0,
+        write_radius=radius * sdm.write_fraction if filtering else None,
     )
     routes = seqs or {name: k + 1 for k, name in enumerate(taught)}
     conns: list[Connection] = []
@@ -115,6 +116,7 @@ def teach(
             filtering=filtering,
             detect=detect,
             exemplars=exemplars,
+            own_sequence=sdm.filter_own_sequence,
         )
         for v, m, s in zip(t.views, t.motions, t.stamps, strict=True):
             rt.observe(v, s, m)

@@ -30,7 +30,7 @@ def test_drift_correction_sign():
 
 
 def test_lost_after_reads_out_of_radius_and_switching():
-    sdm = SdmConfig(lost_reads=3)
+    sdm = SdmConfig(lost_reads=3, arrive_s=0.0)  # these views are 0.1 s apart: all "near the goal"
     mem = ViewMemory(radius=10.0)
     a = [scene(k) for k in range(3)]
     b = [scene(10 + k) for k in range(3)]
@@ -49,3 +49,19 @@ def test_lost_after_reads_out_of_radius_and_switching():
     d = nav.step(far)
     assert d.state == "LOST" and d.linear == 0.0 and d.angular == 0.0  # never drives blind
     assert nav.step(b[1]).state == "LOST"  # stays stopped
+
+
+def test_reads_leaving_the_radius_at_the_goals_last_views_arrive():
+    """Within sdm.arrive_s taught seconds of the goal view, reads out of the radius mean the robot
+    is at the goal (views change fast there), not lost; further back they are LOST."""
+    mem = ViewMemory(radius=10.0)
+    a = [scene(k) for k in range(6)]
+    for i, v in enumerate(a):
+        mem.append(v, 1, i, 1000 * i, "4")  # 1 s apart
+    far = scene(99)
+    for arrive_s, want in ((1.0, "ARRIVED"), (0.5, "LOST")):
+        nav = Navigator(mem, [(1, 0, 5)], SdmConfig(lost_reads=1, arrive_s=arrive_s))
+        for v in a[:5]:
+            assert nav.step(v).state == "FOLLOWING"
+        assert nav.cur == 4  # 1 taught second before the goal view
+        assert nav.step(far).state == want

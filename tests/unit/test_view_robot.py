@@ -64,6 +64,7 @@ def _memory() -> tuple[ViewMemory, list]:
 
 def test_repeat_commands_with_incarnation_holds_on_stale_frames_and_stops_when_lost():
     cfg = Config()
+    cfg.sdm.arrive_s = 0.0  # the test route's views are 0.1 s apart
     mem, legs = _memory()
     clock = [100.0]
     drive, head, status = Pub(), Pub(), Pub()

@@ -47,8 +47,10 @@ def test_three_consecutive_hits_connect_and_three_misses_split():
     a, b = t.connections
     assert a == Connection("A", (2, 1), (1, 3), 2)  # from L2's last stored view to the first match
     assert b == Connection("B", (1, 7), (2, 3), 7)  # from the last match to L2's first view after
-    # the shared stretch v3..v7 is not stored again; index 2 is the gap that stands for it
-    assert set(mem.indices(2)) == {0, 1, 3, 4, 5, 6}
+    # the shared stretch v3..v6 is not stored again (index 2 is the gap that stands for it); its
+    # last frame v7 is L2's first view after B (seen in the shared heading, before the paths part)
+    assert set(mem.indices(2)) == {0, 1, 3, 4, 5, 6, 7}
+    assert mem.read(v[7], seq=2).index == 3
     g = build_graph(mem, t.connections)
     assert not g.has_edge((2, 1), (2, 3))
     assert plan(g, (1, 0), (2, 6)) == [(1, 0, 7), (2, 3, 6)]
