@@ -147,18 +147,24 @@ def sdm_main(argv: Sequence[str]) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command in this process (tests call it too, so it leaves signal handling alone)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help") or argv[0] not in COMMANDS:
         print("usage: lookout <command> [options]\n\ncommands:")
         for name, (_, text) in COMMANDS.items():
             print(f"  {name:12s} {text}")
         return 0 if argv and argv[0] in ("-h", "--help") else 2
-    import signal
-
-    # a closed pipe (| head) ends us quietly
-    signal.signal(signal.SIGPIPE, signal.SIG_DFL)
     return int(_resolve(COMMANDS[argv[0]][0])(argv[1:]) or 0)
 
 
-if __name__ == "__main__":
+def entry() -> None:
+    """The ``lookout`` executable and ``python -m lookout.cli``: a process of its own, so a closed
+    pipe (``| head``) may end it quietly; inside another program (pytest) SIGPIPE stays ignored."""
+    import signal
+
+    signal.signal(signal.SIGPIPE, signal.SIG_DFL)
     sys.exit(main())
+
+
+if __name__ == "__main__":
+    entry()
