@@ -260,7 +260,6 @@ def _prepare_victim(cfg: Config) -> str:
     return f"victim_search: segmentation models ready ({path})"
 
 
-
 def _prepare_tunnels(cfg: Config) -> str:
     """The interestingness pipeline's long-term stage: the conv autoencoder, trained on frames of
     the other scenes and cached (envs/tunnels.py; lookout interest and lookout eval interestingness load it)."""
@@ -269,6 +268,7 @@ def _prepare_tunnels(cfg: Config) -> str:
     ic = cfg.interest
     _, path, report = load_or_train_encoder(ic.encoder_path, frames=ic.ae_frames, steps=ic.ae_steps, seed=cfg.run.seed)
     return f"tunnels: interest autoencoder ready ({path}{'; trained: ' + str(report) if report else ''})"
+
 
 #: task -> what it needs built once per machine before actors start
 PREPARE: dict[str, Callable[[Config], str]] = {"victim_search": _prepare_victim}
