@@ -191,3 +191,12 @@ def test_dockerfile_names_no_registry_or_index():
     assert "debootstrap --variant=minbase" in base and "docker import" in base and "python3-venv" in base
     torch_pin = re.search(r'"torch==([^"]+)"', (compose.REPO / "pyproject.toml").read_text())
     assert torch_pin and args["TORCH_VERSION"] == torch_pin.group(1)
+
+
+@pytest.mark.timeout(30)
+def test_docker_scripts_parse_and_stay_out_of_ci():
+    for script in ("build-base.sh", "cluster-smoke.sh"):
+        path = compose.REPO / "docker" / script
+        r = subprocess.run(["sh", "-n", str(path)], capture_output=True, text=True, timeout=20)
+        assert r.returncode == 0, r.stderr
+    assert "cluster-smoke" not in (compose.REPO / ".ci" / "run").read_text()  # minutes and an engine

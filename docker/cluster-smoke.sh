@@ -1,0 +1,87 @@
+#!/bin/sh
+# The training cluster for real, on one machine: dockerd (started here when none answers, and
+# stopped again), the base image without a registry (docker/build-base.sh, reused when present),
+# the image, credentials (lookout secrets init), then with Compose (v2 `docker compose` or v1.29
+# `docker-compose`):
+#   1. 2 actors: the learner exits 0 with summary.json, actor ids 0 and 1, published == accepted;
+#   2. 3 actors (--scale actor=3) and a kill -9 of the learner's process: restarted, it resumes
+#      from its checkpoint and ends the run with exit 0, actor ids 0, 1, 2;
+# then `down -v`. Run as root from the repo. Not part of .ci/run (it takes minutes and an engine).
+#   docker/cluster-smoke.sh
+#   TORCH_INDEX_URL=https://pypi.org/simple EXTRA_CA_CERT_FILE=proxy-ca.pem docker/cluster-smoke.sh
+# Install the parts on Debian: apt-get install docker.io docker-compose debootstrap
+set -eu
+REPO=$(cd "$(dirname "$0")/.." && pwd)
+WORK=${WORK:-/tmp/lookout-cluster-smoke}
+STEPS=${STEPS:-3000}
+mkdir -p "$WORK"
+DOCKERD_PID=
+cleanup() {
+  [ -n "${COMPOSE_UP:-}" ] && $COMPOSE down -v >/dev/null 2>&1 || true
+  if [ -n "$DOCKERD_PID" ]; then kill "$DOCKERD_PID" 2>/dev/null || true; wait "$DOCKERD_PID" 2>/dev/null || true; fi
+}
+trap cleanup EXIT
+if ! docker info >/dev/null 2>&1; then
+  export DOCKER_HOST="unix://$WORK/docker.sock"
+  dockerd --data-root "$WORK/data" --exec-root "$WORK/exec" --pidfile "$WORK/dockerd.pid" \
+    -H "$DOCKER_HOST" >"$WORK/dockerd.log" 2>&1 &
+  DOCKERD_PID=$!
+  i=0; until docker info >/dev/null 2>&1; do i=$((i + 1)); [ $i -lt 60 ] || { tail "$WORK/dockerd.log"; exit 1; }; sleep 1; done
+fi
+"$REPO/docker/build-base.sh"
+t0=$(date +%s)
+set -- --build-arg "EXTRA_CA_CERT=$([ -z "${EXTRA_CA_CERT_FILE:-}" ] || cat "$EXTRA_CA_CERT_FILE")"
+[ -z "${TORCH_INDEX_URL:-}" ] || set -- "$@" --build-arg "TORCH_INDEX_URL=$TORCH_INDEX_URL"
+[ -z "${PIP_INDEX_URL:-}" ] || set -- "$@" --build-arg "PIP_INDEX_URL=$PIP_INDEX_URL"
+docker build -q -t lookout:latest "$@" "$REPO"
+echo "image built in $(( $(date +%s) - t0 )) s: $(docker image inspect -f '{{.Size}}' lookout:latest) bytes"
+
+rm -rf "$WORK/secrets"
+"${PYTHON:-python3}" -m lookout.cli secrets init "$WORK/secrets" --actors 3 >/dev/null
+chown -R 1000:1000 "$WORK/secrets/compose"
+if docker compose version >/dev/null 2>&1; then DC="docker compose"; else DC=docker-compose; fi
+PROJECT=lookoutsmoke
+export LOOKOUT_SECRETS="$WORK/secrets" LOOKOUT_ROUTER_PORT=127.0.0.1:${ROUTER_PORT:-17447} LOOKOUT_ENVS_PER_ACTOR=2
+COMPOSE="$DC -p $PROJECT -f $REPO/compose.yaml"
+COMPOSE_UP=1
+
+summary() {  # run name, expected actor ids
+  docker run --rm -v "${PROJECT}_runs:/runs" --entrypoint python lookout:latest -c "
+import json, sys
+s = json.load(open('/runs/$1/summary.json'))
+print({k: s[k] for k in ('env_steps', 'transitions_published', 'transitions_accepted', 'seq_gaps', 'updates')}, sorted(s['actors']))
+assert sorted(s['actors']) == '$2'.split(), s['actors']
+assert s['env_steps'] >= int('$3') and s['updates'] > 0
+if '$4' == 'exact': assert s['transitions_published'] == s['transitions_accepted'] > 0
+"
+}
+learner_exit() {  # once it has stopped for good (a kill -9 is restarted by on-failure first)
+  id=$($COMPOSE ps -q learner); i=0
+  until [ "$(docker inspect -f '{{.State.Status}}' "$id")" = exited ]; do
+    i=$((i + 1)); [ $i -lt 600 ] || return 1; sleep 1
+  done
+  docker inspect -f '{{.State.ExitCode}}' "$id"
+}
+
+echo "== 1: 2 actors, $STEPS env steps"
+LOOKOUT_RUN_NAME=two LOOKOUT_ENV_STEPS=$STEPS $COMPOSE up -d --no-build router learner actor
+rc=$(learner_exit); echo "learner exit $rc"; [ "$rc" = 0 ]
+summary two "0 1" "$STEPS" exact
+
+echo "== 2: 3 actors, learner kill -9 and resume"
+STEPS2=$((STEPS * 20))
+LOOKOUT_RUN_NAME=three LOOKOUT_ENV_STEPS=$STEPS2 $COMPOSE up -d --no-build --scale actor=3 router learner actor
+lid=$($COMPOSE ps -q learner)
+i=0; until docker logs "$lid" 2>&1 | grep -q "checkpoint ckpt-"; do i=$((i + 1)); [ $i -lt 120 ] || exit 1; sleep 1; done
+docker exec "$lid" python -c "
+import os
+for p in os.listdir('/proc'):
+    if p.isdigit() and int(p) not in (1, os.getpid()):
+        a = open(f'/proc/{p}/cmdline', 'rb').read().split(b'\0')
+        if b'learner' in a and any(x.endswith(b'/lookout') for x in a):
+            os.kill(int(p), 9)
+"
+rc=$(learner_exit); echo "learner exit $rc, restarts $(docker inspect -f '{{.RestartCount}}' "$lid")"; [ "$rc" = 0 ]
+docker logs "$lid" 2>&1 | grep "resumed from ckpt-"
+summary three "0 1 2" "$STEPS2" gaps-allowed
+echo "cluster smoke: OK"
