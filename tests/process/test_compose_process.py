@@ -110,12 +110,19 @@ def test_compose_topology_as_local_processes(procs, tmp_path):
     assert (run_dir / "checkpoints" / "LATEST").exists()
 
 
+def _compose_cli() -> list[str]:
+    """`docker compose` (v2), else `docker-compose` (v1.29), else []."""
+    if shutil.which("docker") and subprocess.run(["docker", "compose", "version"], capture_output=True).returncode == 0:
+        return ["docker", "compose"]
+    return ["docker-compose"] if shutil.which("docker-compose") else []
+
+
 def _docker_engine() -> str:
-    """'' when `docker compose` and an engine are usable, else why not."""
+    """'' when Compose and an engine are usable, else why not."""
     if shutil.which("docker") is None:
         return "no docker client installed"
-    if subprocess.run(["docker", "compose", "version"], capture_output=True).returncode != 0:
-        return "the docker compose plugin is not installed"
+    if not _compose_cli():
+        return "neither the docker compose plugin nor docker-compose is installed"
     r = subprocess.run(["docker", "info"], capture_output=True, text=True, timeout=20)
     if r.returncode != 0:
         return "no Docker engine answers (docker info: " + (r.stderr.strip().splitlines() or ["?"])[-1] + ")"
@@ -124,23 +131,50 @@ def _docker_engine() -> str:
 
 @pytest.mark.timeout(900)
 def test_docker_compose_up_smoke(tmp_path):
+    """The real thing where an engine answers: credentials from `lookout secrets init` (readable by
+    the image's uid 1000), a short run with 2 actors; the learner's container exits 0. (Not
+    `up --exit-code-from learner`: the first actor to exit on the stop broadcast makes Compose stop
+    the rest, the learner too, and it returns 143.) docker/cluster-smoke.sh does more."""
     why = _docker_engine()
     if why:
         pytest.skip(why)
-    project = f"lookout-smoke-{free_port()}"
-    env_vars = {"LOOKOUT_ENV_STEPS": "2000", "LOOKOUT_RUN_NAME": "smoke", "LOOKOUT_ROUTER_PORT": str(free_port())}
     import os
+    import time
 
+    secrets = tmp_path / "secrets"
+    init_secrets(secrets, actors=2)
+    if os.geteuid() == 0:
+        for path in [secrets / "compose", *(secrets / "compose").rglob("*")]:
+            os.chown(path, 1000, 1000)
+    project = f"lookoutsmoke{free_port()}"
+    env_vars = {
+        "LOOKOUT_ENV_STEPS": "2000",
+        "LOOKOUT_RUN_NAME": "smoke",
+        "LOOKOUT_ROUTER_PORT": f"127.0.0.1:{free_port()}",
+        "LOOKOUT_SECRETS": str(secrets),
+    }
     env = {**os.environ, **env_vars}
-    base = ["docker", "compose", "-p", project, "-f", str(compose.COMPOSE)]
+    base = [*_compose_cli(), "-p", project, "-f", str(compose.COMPOSE)]
+
+    def run(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+        return subprocess.run([*base, *args], env=env, capture_output=True, text=True, timeout=timeout)
+
     try:
-        up = subprocess.run(
-            [*base, "up", "--build", "--exit-code-from", "learner", "router", "learner", "actor"],
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=840,
-        )
+        up = run("up", "-d", "--build", "router", "learner", "actor", timeout=780)
         assert up.returncode == 0, up.stdout[-3000:] + up.stderr[-3000:]
+        learner = run("ps", "-q", "learner").stdout.strip()
+        deadline = time.monotonic() + 300
+        state = ""
+        while time.monotonic() < deadline:
+            state = subprocess.run(
+                ["docker", "inspect", "-f", "{{.State.Status}} {{.State.ExitCode}}", learner],
+                capture_output=True,
+                text=True,
+                timeout=20,
+            ).stdout.strip()
+            if state.startswith("exited"):
+                break
+            time.sleep(2)
+        assert state == "exited 0", state + "\n" + run("logs", "--tail", "50").stdout[-4000:]
     finally:
-        subprocess.run([*base, "down", "-v"], env=env, capture_output=True, timeout=120)
+        run("down", "-v")
