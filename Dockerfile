@@ -1,12 +1,12 @@
 # One image for every role of the training cluster (router, learner, actor, viewer) and for tests.
-#   docker/build-base.sh                      # once: lookout-base:bookworm from Debian packages
+#   deploy/docker/build-base.sh                      # once: lookout-base:bookworm from Debian packages
 #   docker build -t lookout .                 docker run --rm lookout config --doc
 # Nothing below names a registry or a package index: the base image and the indexes are build
 # arguments (docs/deploy.md "The image"), e.g.
 #   docker build --build-arg BASE_IMAGE=python:3.11-slim-bookworm -t lookout .
 #   docker build --build-arg PIP_INDEX_URL=https://pypi.example/simple \
 #     --build-arg TORCH_INDEX_URL=https://pypi.example/torch-cpu/simple -t lookout .
-# The base needs python3 (3.11) with venv and ca-certificates; docker/build-base.sh makes one
+# The base needs python3 (3.11) with venv and ca-certificates; deploy/docker/build-base.sh makes one
 # with debootstrap + docker import where no registry is reachable.
 ARG BASE_IMAGE=lookout-base:bookworm
 

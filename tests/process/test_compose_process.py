@@ -134,7 +134,7 @@ def test_docker_compose_up_smoke(tmp_path):
     """The real thing where an engine answers: credentials from `lookout secrets init` (readable by
     the image's uid 1000), a short run with 2 actors; the learner's container exits 0. (Not
     `up --exit-code-from learner`: the first actor to exit on the stop broadcast makes Compose stop
-    the rest, the learner too, and it returns 143.) docker/cluster-smoke.sh does more."""
+    the rest, the learner too, and it returns 143.) deploy/docker/cluster-smoke.sh does more."""
     why = _docker_engine()
     if why:
         pytest.skip(why)

@@ -178,7 +178,7 @@ def test_dockerfile_names_no_registry_or_index():
     froms = [line.split()[1] for line in lines if line.startswith("FROM ")]
     assert froms == ["${BASE_IMAGE}", "${BASE_IMAGE}"], froms  # multi-stage, one base, from an ARG
     args = dict((m.group(1), m.group(2)) for m in (re.match(r"ARG (\w+)(?:=(.*))?$", line) for line in lines) if m)
-    assert args["BASE_IMAGE"] == "lookout-base:bookworm"  # docker/build-base.sh (debootstrap + docker import)
+    assert args["BASE_IMAGE"] == "lookout-base:bookworm"  # deploy/docker/build-base.sh (debootstrap + docker import)
     assert {"PIP_INDEX_URL", "PIP_EXTRA_INDEX_URL", "TORCH_INDEX_URL", "EXTRA_CA_CERT"} <= set(args)
     assert args["TORCH_INDEX_URL"].endswith("/whl/cpu")  # CPU torch by default
     for line in lines:  # URLs only as ARG defaults
@@ -187,7 +187,7 @@ def test_dockerfile_names_no_registry_or_index():
     final = text.rsplit("FROM ", 1)[1]
     assert "build-essential" not in text and "BUILD_PACKAGES" not in final and "COPY --from=build /opt/venv" in final
     assert "secrets" not in "".join(line.split("#")[0] for line in lines)  # never built into the image
-    base = (compose.REPO / "docker" / "build-base.sh").read_text()
+    base = (compose.REPO / "deploy" / "docker" / "build-base.sh").read_text()
     assert "debootstrap --variant=minbase" in base and "docker import" in base and "python3-venv" in base
     torch_pin = re.search(r'"torch==([^"]+)"', (compose.REPO / "pyproject.toml").read_text())
     assert torch_pin and args["TORCH_VERSION"] == torch_pin.group(1)
@@ -196,7 +196,7 @@ def test_dockerfile_names_no_registry_or_index():
 @pytest.mark.timeout(30)
 def test_docker_scripts_parse_and_stay_out_of_ci():
     for script in ("build-base.sh", "cluster-smoke.sh"):
-        path = compose.REPO / "docker" / script
+        path = compose.REPO / "deploy" / "docker" / script
         r = subprocess.run(["sh", "-n", str(path)], capture_output=True, text=True, timeout=20)
         assert r.returncode == 0, r.stderr
     assert "cluster-smoke" not in (compose.REPO / ".ci" / "run").read_text()  # minutes and an engine

@@ -1,17 +1,17 @@
 #!/bin/sh
 # The training cluster for real, on one machine: dockerd (started here when none answers, and
-# stopped again), the base image without a registry (docker/build-base.sh, reused when present),
+# stopped again), the base image without a registry (deploy/docker/build-base.sh, reused when present),
 # the image, credentials (lookout secrets init), then with Compose (v2 `docker compose` or v1.29
 # `docker-compose`):
 #   1. 2 actors: the learner exits 0 with summary.json, actor ids 0 and 1, published == accepted;
 #   2. 3 actors (--scale actor=3) and a kill -9 of the learner's process: restarted, it resumes
 #      from its checkpoint and ends the run with exit 0, actor ids 0, 1, 2;
 # then `down -v`. Run as root from the repo. Not part of .ci/run (it takes minutes and an engine).
-#   docker/cluster-smoke.sh
-#   TORCH_INDEX_URL=https://pypi.org/simple EXTRA_CA_CERT_FILE=proxy-ca.pem docker/cluster-smoke.sh
+#   deploy/docker/cluster-smoke.sh
+#   TORCH_INDEX_URL=https://pypi.org/simple EXTRA_CA_CERT_FILE=proxy-ca.pem deploy/docker/cluster-smoke.sh
 # Install the parts on Debian: apt-get install docker.io docker-compose debootstrap
 set -eu
-REPO=$(cd "$(dirname "$0")/.." && pwd)
+REPO=$(cd "$(dirname "$0")/../.." && pwd)
 WORK=${WORK:-/tmp/lookout-cluster-smoke}
 STEPS=${STEPS:-3000}
 mkdir -p "$WORK"
@@ -28,7 +28,7 @@ if ! docker info >/dev/null 2>&1; then
   DOCKERD_PID=$!
   i=0; until docker info >/dev/null 2>&1; do i=$((i + 1)); [ $i -lt 60 ] || { tail "$WORK/dockerd.log"; exit 1; }; sleep 1; done
 fi
-"$REPO/docker/build-base.sh"
+"$REPO/deploy/docker/build-base.sh"
 t0=$(date +%s)
 set -- --build-arg "EXTRA_CA_CERT=$([ -z "${EXTRA_CA_CERT_FILE:-}" ] || cat "$EXTRA_CA_CERT_FILE")"
 [ -z "${TORCH_INDEX_URL:-}" ] || set -- "$@" --build-arg "TORCH_INDEX_URL=$TORCH_INDEX_URL"

@@ -2,8 +2,8 @@
 # Build the Dockerfile's default base image, lookout-base:bookworm, from Debian packages alone:
 # debootstrap a minimal bookworm root with python3 (3.11), venv and CA certificates, and import it
 # with `docker import` -- no image registry needed. Run as root (debootstrap) with dockerd up.
-#   docker/build-base.sh [IMAGE] [MIRROR]
-# e.g. docker/build-base.sh lookout-base:bookworm http://deb.debian.org/debian
+#   deploy/docker/build-base.sh [IMAGE] [MIRROR]
+# e.g. deploy/docker/build-base.sh lookout-base:bookworm http://deb.debian.org/debian
 set -eu
 IMAGE=${1:-lookout-base:bookworm}
 MIRROR=${2:-http://deb.debian.org/debian}
