@@ -21,6 +21,7 @@ import signal
 import threading
 import time
 from collections.abc import Sequence
+from typing import Protocol
 
 import numpy as np
 
@@ -55,6 +56,104 @@ def status(counts: CommandCounts, watchdog_stops: int, latch: EstopLatch | None 
     )
 
 
+class TwinRobot(Protocol):
+    """What :class:`TwinPorts` drives: a simulated base and head with the robot's limits."""
+
+    def command_drive(self, linear: float, angular: float) -> object: ...
+    def stop_drive(self) -> None: ...
+    def command_head(self, pan: float, tilt: float) -> object: ...
+    def hold_head(self) -> None: ...
+
+
+class TwinPorts:
+    """The robot side of the robot contract for a simulated robot, the same for every twin scene:
+    bounded inboxes on ``cmd/drive``, ``cmd/pan_tilt``, ``estop`` and ``bridge/control``; the one
+    :class:`lookout.gate.CommandGate` per stream and the e-stop latch, as on the bridge; the drive
+    watchdog (silence -> zero at once, the head holds); the state, camera and status publishers."""
+
+    def __init__(self, cfg, bus: ZenohBus, robot: TwinRobot):
+        rid, limit = cfg.robot.robot_id, cfg.bridge.inbox_limit  # bounded like the bridge's
+        self.robot, self.watchdog_timeout_s = robot, cfg.robot.watchdog_timeout_s
+        self.drive_in, self.head_in, self.estop_in, self.control_in = (Inbox(limit) for _ in range(4))
+        bus.subscribe(keys.robot_cmd_drive(rid), self.drive_in)
+        bus.subscribe(keys.robot_cmd_pan_tilt(rid), self.head_in)
+        bus.subscribe(keys.robot_estop(rid), self.estop_in)
+        bus.subscribe(keys.robot_bridge_control(rid), self.control_in)
+        # as on the robot: state and status like the bridge's (reliable, BLOCK), frames like the
+        # camera process's (DROP under congestion, so a slow viewer never stalls the loop)
+        self.pub_drive = bus.publisher(keys.robot_state_drive(rid))
+        self.pub_head = bus.publisher(keys.robot_state_pan_tilt(rid))
+        self.pub_cam = {s: bus.publisher(keys.robot_camera(rid, s), block=False) for s in keys.CAMERA_STREAMS}
+        self.pub_status = bus.publisher(keys.robot_bridge_status(rid))
+        self.counts = CommandCounts()
+        self.drive_gate = CommandGate(DriveCommand, cfg.bridge, self.counts)
+        self.head_gate = CommandGate(PanTiltCommand, cfg.bridge, self.counts)
+        self.latch = EstopLatch(cfg.bridge, self.counts)
+        self.last_drive, self.driving, self.watchdog_stops = -math.inf, False, 0
+
+    def take_commands(self, now: float) -> None:
+        """E-stop and rearm first, then commands (refused while the e-stop is latched), then the
+        watchdog; ``now`` is the loop's monotonic time."""
+        for box in (self.estop_in, self.control_in, self.drive_in, self.head_in):
+            for _ in range(box.take_dropped()):
+                self.counts.reject("dropped:inbox")
+        for _, data in self.estop_in.drain():
+            was = self.latch.latched
+            self.latch.on_estop(data)
+            if not was:
+                self.robot.stop_drive()
+                self.robot.hold_head()
+                self.driving = False
+                log.warning("%s: latched until a rearm", self.latch.reason)
+        for _, data in self.control_in.drain():
+            self.latch.on_control(data)
+        for _, data in self.drive_in.drain():
+            if (cmd := self.drive_gate.admit(data, refuse=self.latch.refuse)) is not None:
+                self.robot.command_drive(cmd.linear, cmd.angular)  # limits applied inside
+                self.last_drive, self.driving = now, True
+        for _, data in self.head_in.drain():
+            if (hcmd := self.head_gate.admit(data, refuse=self.latch.refuse)) is not None:
+                self.robot.command_head(hcmd.pan, hcmd.tilt)
+        if self.driving and now - self.last_drive > self.watchdog_timeout_s:
+            self.robot.stop_drive()
+            self.driving = False
+            self.watchdog_stops += 1
+            log.info("watchdog: no drive command for %.2f s, drive stopped", now - self.last_drive)
+
+    def publish_state(self, drive: DriveState, head: PanTiltState) -> None:
+        self.pub_drive.put(codec.encode(drive))
+        self.pub_head.put(codec.encode(head))
+
+    def publish_frames(self, seq: int, stamp: float, rgb: np.ndarray, depth: np.ndarray, thermal: np.ndarray) -> None:
+        """One frame on each camera stream; ``depth`` and ``thermal`` as (H, W, 1) float images."""
+        self.pub_cam["rgb"].put(codec.encode(CameraFrame(stream="rgb", seq=seq, stamp=stamp, rgb=rgb)))
+        self.pub_cam["depth"].put(codec.encode(CameraFrame(stream="depth", seq=seq, stamp=stamp, image=depth)))
+        self.pub_cam["thermal"].put(codec.encode(CameraFrame(stream="thermal", seq=seq, stamp=stamp, image=thermal)))
+
+    def publish_status(self) -> None:
+        self.pub_status.put(codec.encode(status(self.counts, self.watchdog_stops, self.latch)))
+
+
+class _TaskRobot:
+    """The tasks' :class:`lookout.envs.robot.RobotSim` as a :class:`TwinRobot`."""
+
+    def __init__(self, sim):
+        self.sim = sim
+
+    def command_drive(self, linear: float, angular: float) -> object:
+        return self.sim.command_drive(linear, angular)
+
+    def stop_drive(self) -> None:
+        self.sim.stop_drive()
+
+    def command_head(self, pan: float, tilt: float) -> object:
+        return self.sim.command_pan_tilt(pan, tilt)
+
+    def hold_head(self) -> None:
+        h = self.sim.head()
+        self.sim.command_pan_tilt(h.pan, h.tilt)
+
+
 def _args(p) -> None:
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0 = run until signalled)")
 
@@ -84,29 +183,14 @@ def main(argv: Sequence[str]) -> int:
 
     # --- wiring: the robot keys this process reads and writes ---
     bus = ZenohBus(cfg.transport.router_endpoint, cfg.transport.connect_timeout_s)
-    limit = cfg.bridge.inbox_limit  # bounded, as the bridge's: a flood drops its own oldest
-    drive_in, head_in, estop_in, control_in = Inbox(limit), Inbox(limit), Inbox(limit), Inbox(limit)
-    bus.subscribe(keys.robot_cmd_drive(robot_id), drive_in)
-    bus.subscribe(keys.robot_cmd_pan_tilt(robot_id), head_in)
-    bus.subscribe(keys.robot_estop(robot_id), estop_in)
-    bus.subscribe(keys.robot_bridge_control(robot_id), control_in)
-    pub_drive = bus.publisher(keys.robot_state_drive(robot_id))
-    pub_head = bus.publisher(keys.robot_state_pan_tilt(robot_id))
-    pub_cam = {s: bus.publisher(keys.robot_camera(robot_id, s)) for s in keys.CAMERA_STREAMS}
-    pub_status = bus.publisher(keys.robot_bridge_status(robot_id))
+    ports = TwinPorts(cfg, bus, _TaskRobot(sim))
 
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
 
-    counts = CommandCounts()
-    drive_gate = CommandGate(DriveCommand, cfg.bridge, counts)
-    head_gate = CommandGate(PanTiltCommand, cfg.bridge, counts)
-    latch = EstopLatch(cfg.bridge, counts)
-    watchdog_stops = overruns = 0
+    overruns = 0
     t0 = time.monotonic()
-    last_drive = -math.inf  # monotonic time of the last accepted drive command
-    driving = False
     odom = [0.0, 0.0, 0.0]  # x, y, yaw integrated from the wheels, like the real robot's odometry
     state_period, camera_period = 1.0 / rc.state_rate_hz, 1.0 / rc.camera_rate_hz
     status_period = 1.0 / cfg.bridge.status_rate_hz
@@ -118,36 +202,7 @@ def main(argv: Sequence[str]) -> int:
             now = time.monotonic()
             if args.duration and now - t0 >= args.duration:
                 break
-
-            # --- e-stop and rearm first, then commands (refused while the e-stop is latched) ---
-            for box in (estop_in, control_in, drive_in, head_in):
-                for _ in range(box.take_dropped()):
-                    counts.reject("dropped:inbox")
-            for _, data in estop_in.drain():
-                was = latch.latched
-                latch.on_estop(data)
-                if not was:
-                    sim.stop_drive()
-                    h = sim.head()
-                    sim.command_pan_tilt(h.pan, h.tilt)  # the head holds where it is
-                    driving = False
-                    log.warning("%s: latched until a rearm", latch.reason)
-            for _, data in control_in.drain():
-                latch.on_control(data)
-            for _, data in drive_in.drain():
-                if (cmd := drive_gate.admit(data, refuse=latch.refuse)) is not None:
-                    sim.command_drive(cmd.linear, cmd.angular)  # limits applied inside
-                    last_drive, driving = now, True
-            for _, data in head_in.drain():
-                if (hcmd := head_gate.admit(data, refuse=latch.refuse)) is not None:
-                    sim.command_pan_tilt(hcmd.pan, hcmd.tilt)
-
-            # --- watchdog: silence -> zero drive at once (the head holds its target) ---
-            if driving and now - last_drive > rc.watchdog_timeout_s:
-                sim.stop_drive()
-                driving = False
-                watchdog_stops += 1
-                log.info("watchdog: no drive command for %.2f s, drive stopped", now - last_drive)
+            ports.take_commands(now)
 
             # --- physics: fixed steps until simulated time catches up with the wall clock ---
             steps = 0
@@ -168,30 +223,20 @@ def main(argv: Sequence[str]) -> int:
                 next_state = max(next_state + state_period, now)
                 stamp = time.time()
                 d, h = sim.drive(), sim.head()
-                pub_drive.put(
-                    codec.encode(
-                        DriveState(
-                            stamp=stamp,
-                            left_wheel=d.left_wheel,
-                            right_wheel=d.right_wheel,
-                            linear=d.linear,
-                            angular=d.angular,
-                            x=odom[0],
-                            y=odom[1],
-                            yaw=odom[2],
-                        )
-                    )
-                )
-                pub_head.put(
-                    codec.encode(
-                        PanTiltState(
-                            stamp=stamp,
-                            pan=h.pan,
-                            tilt=h.tilt,
-                            pan_velocity=h.pan_velocity,
-                            tilt_velocity=h.tilt_velocity,
-                        )
-                    )
+                ports.publish_state(
+                    DriveState(
+                        stamp=stamp,
+                        left_wheel=d.left_wheel,
+                        right_wheel=d.right_wheel,
+                        linear=d.linear,
+                        angular=d.angular,
+                        x=odom[0],
+                        y=odom[1],
+                        yaw=odom[2],
+                    ),
+                    PanTiltState(
+                        stamp=stamp, pan=h.pan, tilt=h.tilt, pan_velocity=h.pan_velocity, tilt_velocity=h.tilt_velocity
+                    ),
                 )
 
             # --- cameras ---
@@ -200,37 +245,31 @@ def main(argv: Sequence[str]) -> int:
                 stamp = time.time()
                 frame = sim.render()
                 thermal, _ = sim.render_thermal(noise_rng, cfg.env.thermal_noise_c)
-                pub_cam["rgb"].put(
-                    codec.encode(
-                        CameraFrame(stream="rgb", seq=frame_seq, stamp=stamp, rgb=np.ascontiguousarray(frame.rgb))
-                    )
-                )
-                pub_cam["depth"].put(
-                    codec.encode(CameraFrame(stream="depth", seq=frame_seq, stamp=stamp, image=frame.depth[:, :, None]))
-                )
-                pub_cam["thermal"].put(
-                    codec.encode(CameraFrame(stream="thermal", seq=frame_seq, stamp=stamp, image=thermal[:, :, None]))
+                ports.publish_frames(
+                    frame_seq, stamp, np.ascontiguousarray(frame.rgb), frame.depth[:, :, None], thermal[:, :, None]
                 )
                 frame_seq += 1
 
             # --- status and stats ---
             if now >= next_status:
                 next_status = max(next_status + status_period, now)
-                pub_status.put(codec.encode(status(counts, watchdog_stops, latch)))
+                ports.publish_status()
             if now >= next_stats:
                 next_stats = now + 5.0
                 log.info(
                     "sim t=%.1f s frames=%d watchdog_stops=%d overruns=%d commands %s",
                     sim_elapsed,
                     frame_seq,
-                    watchdog_stops,
+                    ports.watchdog_stops,
                     overruns,
-                    counts,
+                    ports.counts,
                 )
 
             time.sleep(max(0.0, t0 + sim_elapsed + sim.dt - time.monotonic()))
     finally:
-        log.info("sim twin stopping: watchdog_stops=%d overruns=%d commands %s", watchdog_stops, overruns, counts)
+        log.info(
+            "sim twin stopping: watchdog_stops=%d overruns=%d commands %s", ports.watchdog_stops, overruns, ports.counts
+        )
         bus.close()
         env.close()
     return 0

@@ -13,8 +13,8 @@ the real robot's topics, like the other tasks' twin:
   ``RGBD_YAWS_DEG`` views side by side, from where the robot stands; ``camera/thermal``: the narrow
   thermal camera (``online.THERMAL``) at the head's pan and tilt.
 
-E-stop, rearm, bounded inboxes and the status are the tasks' twin's (``lookout.gate.EstopLatch``,
-``sim_twin.status``).
+The robot side of the contract (inboxes, command gates, e-stop latch, watchdog, state, frame and
+status publishers) is the tasks' twin's :class:`lookout.envs.sim_twin.TwinPorts`.
 
 The base is kinematic (no PyBullet body: the scene has nothing to collide with on the path):
 wheel speeds from ``lookout.kinematics`` with the wheel acceleration limit, zeroed at once by the
@@ -30,10 +30,9 @@ import time
 
 import numpy as np
 
-from lookout import codec, keys, kinematics
-from lookout.gate import CommandCounts, CommandGate, EstopLatch
-from lookout.messages import CameraFrame, DriveCommand, DriveState, PanTiltCommand, PanTiltState
-from lookout.transport import Inbox, ZenohBus
+from lookout import kinematics
+from lookout.messages import DriveState, PanTiltState
+from lookout.transport import ZenohBus
 
 log = logging.getLogger("lookout.sim")
 
@@ -107,7 +106,7 @@ def render_frames(scene, robot: VictimRobot, rng: np.random.Generator, noise_c: 
 
 
 def run(args, cfg, stop: threading.Event) -> int:
-    from lookout.envs.sim_twin import status as twin_status
+    from lookout.envs.sim_twin import TwinPorts
     from lookout.envs.victim.scene import Scene
 
     rc, robot_id = cfg.robot, cfg.robot.robot_id
@@ -118,57 +117,17 @@ def run(args, cfg, stop: threading.Event) -> int:
     rng = np.random.default_rng([seed, 11])
 
     bus = ZenohBus(cfg.transport.router_endpoint, cfg.transport.connect_timeout_s)
-    limit = cfg.bridge.inbox_limit  # bounded, as the bridge's: a flood drops its own oldest
-    drive_in, head_in, estop_in, control_in = Inbox(limit), Inbox(limit), Inbox(limit), Inbox(limit)
-    bus.subscribe(keys.robot_cmd_drive(robot_id), drive_in)
-    bus.subscribe(keys.robot_cmd_pan_tilt(robot_id), head_in)
-    bus.subscribe(keys.robot_estop(robot_id), estop_in)
-    bus.subscribe(keys.robot_bridge_control(robot_id), control_in)
-    pub_drive = bus.publisher(keys.robot_state_drive(robot_id), block=False)
-    pub_head = bus.publisher(keys.robot_state_pan_tilt(robot_id), block=False)
-    pub_cam = {s: bus.publisher(keys.robot_camera(robot_id, s), block=False) for s in keys.CAMERA_STREAMS}
-    pub_status = bus.publisher(keys.robot_bridge_status(robot_id), block=False)
-
-    counts = CommandCounts()
-    drive_gate = CommandGate(DriveCommand, cfg.bridge, counts)
-    head_gate = CommandGate(PanTiltCommand, cfg.bridge, counts)
-    latch = EstopLatch(cfg.bridge, counts)
+    ports = TwinPorts(cfg, bus, robot)
     t0 = time.monotonic()
     sim_t = 0.0
-    last_drive, driving = -math.inf, False
-    watchdog_stops = frame_seq = 0
+    frame_seq = 0
     next_state = next_camera = next_status = next_log = t0
     try:
         while not stop.is_set():
             now = time.monotonic()
             if args.duration and now - t0 >= args.duration:
                 break
-            # --- e-stop and rearm first, then commands (refused while latched): the tasks' twin's rules ---
-            for box in (estop_in, control_in, drive_in, head_in):
-                for _ in range(box.take_dropped()):
-                    counts.reject("dropped:inbox")
-            for _, data in estop_in.drain():
-                was = latch.latched
-                latch.on_estop(data)
-                if not was:
-                    robot.stop_drive()
-                    robot.hold_head()
-                    driving = False
-                    log.warning("%s: latched until a rearm", latch.reason)
-            for _, data in control_in.drain():
-                latch.on_control(data)
-            for _, data in drive_in.drain():
-                if (cmd := drive_gate.admit(data, refuse=latch.refuse)) is not None:
-                    robot.command_drive(cmd.linear, cmd.angular)
-                    last_drive, driving = now, True
-            for _, data in head_in.drain():
-                if (hcmd := head_gate.admit(data, refuse=latch.refuse)) is not None:
-                    robot.command_head(hcmd.pan, hcmd.tilt)
-            if driving and now - last_drive > rc.watchdog_timeout_s:  # silence: zero at once, the head holds
-                robot.stop_drive()
-                driving = False
-                watchdog_stops += 1
-                log.info("watchdog: no drive command for %.2f s, drive stopped", now - last_drive)
+            ports.take_commands(now)
 
             steps = 0
             while sim_t + PHYSICS_DT <= now - t0 and steps < 20:
@@ -182,44 +141,34 @@ def run(args, cfg, stop: threading.Event) -> int:
                 next_state = max(next_state + 1.0 / rc.state_rate_hz, now)
                 stamp = time.time()
                 v, w = robot.velocity()
-                pub_drive.put(
-                    codec.encode(
-                        DriveState(
-                            stamp=stamp,
-                            left_wheel=robot.wheels[0],
-                            right_wheel=robot.wheels[1],
-                            linear=v,
-                            angular=w,
-                            x=robot.x,
-                            y=robot.y,
-                            yaw=robot.yaw,
-                        )
-                    )
-                )
-                pub_head.put(
-                    codec.encode(
-                        PanTiltState(
-                            stamp=stamp,
-                            pan=robot.pan,
-                            tilt=robot.tilt,
-                            pan_velocity=robot.pan_v,
-                            tilt_velocity=robot.tilt_v,
-                        )
-                    )
+                ports.publish_state(
+                    DriveState(
+                        stamp=stamp,
+                        left_wheel=robot.wheels[0],
+                        right_wheel=robot.wheels[1],
+                        linear=v,
+                        angular=w,
+                        x=robot.x,
+                        y=robot.y,
+                        yaw=robot.yaw,
+                    ),
+                    PanTiltState(
+                        stamp=stamp,
+                        pan=robot.pan,
+                        tilt=robot.tilt,
+                        pan_velocity=robot.pan_v,
+                        tilt_velocity=robot.tilt_v,
+                    ),
                 )
             if now >= next_camera:
                 next_camera = max(next_camera + 1.0 / rc.camera_rate_hz, now)
                 stamp = time.time()  # the pose the frames were rendered from is the pose at this stamp
                 rgb, depth, thermal = render_frames(scene, robot, rng, cfg.env.thermal_noise_c)
-                pub_cam["rgb"].put(codec.encode(CameraFrame(stream="rgb", seq=frame_seq, stamp=stamp, rgb=rgb)))
-                pub_cam["depth"].put(codec.encode(CameraFrame(stream="depth", seq=frame_seq, stamp=stamp, image=depth)))
-                pub_cam["thermal"].put(
-                    codec.encode(CameraFrame(stream="thermal", seq=frame_seq, stamp=stamp, image=thermal))
-                )
+                ports.publish_frames(frame_seq, stamp, rgb, depth, thermal)
                 frame_seq += 1
             if now >= next_status:
                 next_status = max(next_status + 1.0 / cfg.bridge.status_rate_hz, now)
-                pub_status.put(codec.encode(twin_status(counts, watchdog_stops, latch)))
+                ports.publish_status()
             if now >= next_log:
                 next_log = now + 5.0
                 log.info(
@@ -229,12 +178,12 @@ def run(args, cfg, stop: threading.Event) -> int:
                     robot.y,
                     robot.pan,
                     frame_seq,
-                    watchdog_stops,
-                    counts,
+                    ports.watchdog_stops,
+                    ports.counts,
                 )
             time.sleep(max(0.0, t0 + sim_t + PHYSICS_DT - time.monotonic()))
     finally:
-        log.info("sim twin stopping: watchdog_stops=%d commands %s", watchdog_stops, counts)
+        log.info("sim twin stopping: watchdog_stops=%d commands %s", ports.watchdog_stops, ports.counts)
         bus.close()
         scene.close()
     return 0
