@@ -158,12 +158,15 @@ def _parse_constant(text: str) -> float:
     raise _Reject("nonfinite", f"{text} is not a finite number")
 
 
+#: +1 for an opening bracket ([ {), -1 for a closing one (] }), 0 for every other byte
+_BRACKET_STEP = np.zeros(256, np.int8)
+_BRACKET_STEP[[0x5B, 0x7B]], _BRACKET_STEP[[0x5D, 0x7D]] = 1, -1
+
+
 def _depth(raw: bytes) -> int:
     """Deepest bracket nesting of a JSON text, outside its strings (without parsing it)."""
-    stripped = _STRING.sub(b'""', raw)
-    b = np.frombuffer(stripped, np.uint8)
-    step = np.isin(b, (0x5B, 0x7B)).astype(np.int32) - np.isin(b, (0x5D, 0x7D)).astype(np.int32)
-    return int(np.cumsum(step).max()) if step.size else 0
+    step = _BRACKET_STEP[np.frombuffer(_STRING.sub(b'""', raw), np.uint8)]
+    return int(np.cumsum(step, dtype=np.int32).max()) if step.size else 0
 
 
 def header_limit(kind: str | None) -> int:
