@@ -157,10 +157,12 @@ def test_bridge_and_emulator_over_slcan_pty_with_zenoh(procs, router, tmp_path):
             )
         finally:
             os.kill(bridge.pid, signal.SIGCONT)
-        # back awake, the bridge finds stale heartbeats / the axes' watchdog errors: a latched fault,
-        # recovered only by rearm (clear the axes' errors) + activate
+        # back awake, the bridge finds stale heartbeats, the axes' watchdog errors or, the line
+        # having backed up while it slept, a write that fails: which comes first depends on how
+        # long the freeze lasted; any of them latches a fault, recovered only by rearm (clear the
+        # axes' errors) + activate
         fault = wait_state("FAULT").fault
-        assert "heartbeat lost" in fault or "axis error" in fault, fault
+        assert any(why in fault for why in ("heartbeat lost", "axis error", "send failed")), fault
         time.sleep(0.3)
         control("activate")
         wait_until(lambda: "in error" in status().refusal, 30, "activation refused while the axes are in error")
