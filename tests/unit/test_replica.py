@@ -75,11 +75,12 @@ def dns(monkeypatch):
 
 @pytest.fixture
 def container(monkeypatch, tmp_path):
-    """This process as compose's container 6af7683f96f1 at 172.18.0.3: /etc/hosts maps the address
+    """This process as compose's container 6af7683f96f1 at 127.18.0.3 (standing in for its compose
+    network address; tests name loopback addresses only): /etc/hosts maps the address
     to the container id; resolv.conf names Docker's DNS (here on 127.0.0.1)."""
     monkeypatch.delenv(replica.ACTOR_ID_ENV, raising=False)
     monkeypatch.setattr(socket, "gethostname", lambda: "6af7683f96f1")
-    monkeypatch.setattr(socket, "gethostbyname", lambda h: "172.18.0.3")
+    monkeypatch.setattr(socket, "gethostbyname", lambda h: "127.18.0.3")
     monkeypatch.setattr(socket, "gethostbyaddr", lambda ip: ("6af7683f96f1", [], [ip]))  # hosts: files
     conf = tmp_path / "resolv.conf"
     conf.write_text("# written by docker\nnameserver 127.0.0.1\noptions ndots:0\n")
@@ -89,14 +90,14 @@ def container(monkeypatch, tmp_path):
 
 @pytest.mark.timeout(30)
 def test_id_auto_asks_dockers_dns_when_etc_hosts_answers_with_the_container_id(container, dns):
-    server = dns({"172.18.0.3": ["lookout_actor_3.lookout_default"]})  # compose v1 naming
+    server = dns({"127.18.0.3": ["lookout_actor_3.lookout_default"]})  # compose v1 naming
     assert replica.actor_id("auto") == 2
-    assert server.asked == ["172.18.0.3"]
+    assert server.asked == ["127.18.0.3"]
 
 
 @pytest.mark.timeout(30)
 def test_id_auto_compose_v2_names(container, dns):
-    dns({"172.18.0.3": ["lookout-actor-1.lookout_default"]})
+    dns({"127.18.0.3": ["lookout-actor-1.lookout_default"]})
     assert replica.actor_id("auto") == 0
 
 
