@@ -134,7 +134,7 @@ def test_nameservers_and_answer_parsing(tmp_path):
     conf = tmp_path / "r"
     conf.write_text("nameserver 127.0.0.11\nnameserver ::1\nsearch x\n#nameserver 1.2.3.4\n")
     assert replica.nameservers(conf) == ["127.0.0.11"]
-    q = replica._ptr_query("10.0.0.7", 77)
+    q = replica._ptr_query("127.0.0.7", 77)
     assert replica.parse_ptr_answer(_answer(q, ["a_actor_2.net"]), 77) == ["a_actor_2.net"]
     assert replica.parse_ptr_answer(_answer(q, ["a_actor_2.net"]), 78) == []  # another query's id
     assert replica.parse_ptr_answer(_answer(q, []), 77) == []
