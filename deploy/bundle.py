@@ -16,12 +16,14 @@ bundle that holds one is deleted and refused.
 
 from __future__ import annotations
 
+import contextlib
+import datetime
 import hashlib
 import json
 import os
 import re
 import shutil
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -123,6 +125,44 @@ def verify(bundle: str | Path) -> dict[str, Any]:
         if sha256_file(Path(bundle) / name) != digest:
             raise ValueError(f"{bundle}/{name} does not match its manifest hash")
     return manifest
+
+
+@contextlib.contextmanager
+def staging(out: Path) -> Iterator[Path]:
+    """A scratch folder beside ``out`` to build a bundle in: moved into place when the block ends
+    normally, deleted when it raises, so a failed export leaves nothing half-written."""
+    tmp = out.with_name(f".{out.name}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    replace_dir(tmp, out)
+
+
+def manifest_header(cfg: Any, policy_version: int) -> dict[str, Any]:
+    """The fields every bundle's manifest starts with (the format, when, which task and policy)."""
+    return {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "task": cfg.env.task,
+        "algorithm": cfg.learner.algorithm,
+        "policy_version": int(policy_version),
+    }
+
+
+def write_manifest(tmp: Path, manifest: dict[str, Any], files: list[str], environ: Mapping[str, str] | None) -> None:
+    """Hash ``files``, write the manifest, and refuse the bundle if anything in it looks like a
+    credential of this host's environment."""
+    import torch
+
+    manifest["torch"] = torch.__version__
+    manifest["files"] = {name: sha256_file(tmp / name) for name in files}
+    (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+    assert_no_secrets(tmp, environ)
 
 
 def replace_dir(tmp: Path, final: Path) -> None:

@@ -9,11 +9,8 @@ as uint8), then runs the policy: the pilot needs neither the learner nor the env
 from __future__ import annotations
 
 import argparse
-import datetime
-import json
 import logging
 import math
-import shutil
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -161,10 +158,7 @@ def export_bundle(
     torch.set_num_threads(1)
     layout, action = task_layout(cfg)
     out = Path(out)
-    tmp = out.with_name(f".{out.name}.tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    try:
+    with B.staging(out) as tmp:
         # --- config, credentials stripped ---
         clean, redacted = B.scrub_config(cfg.to_dict())
         if redacted:
@@ -187,12 +181,7 @@ def export_bundle(
         control_rate = dc.control_rate_hz or 1.0 / cfg.nav.control_period_s
         files = [B.POLICY_TS, B.CONFIG] + ([] if onnx_skipped else [B.POLICY_ONNX])
         manifest = {
-            "format": B.FORMAT,
-            "format_version": B.FORMAT_VERSION,
-            "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-            "task": cfg.env.task,
-            "algorithm": cfg.learner.algorithm,
-            "policy_version": int(policy_version),
+            **B.manifest_header(cfg, policy_version),
             "observation": {
                 "channels": list(layout.channels),
                 "height": layout.height,
@@ -223,15 +212,8 @@ def export_bundle(
                 "note": "frames at the layout's size (no resize in the graph)",
             },
             "onnx_skipped": onnx_skipped,
-            "torch": torch.__version__,
-            "files": {name: B.sha256_file(tmp / name) for name in files},
         }
-        (tmp / B.MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
-        B.assert_no_secrets(tmp, environ)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    B.replace_dir(tmp, out)
+        B.write_manifest(tmp, manifest, files, environ)
     return manifest
 
 

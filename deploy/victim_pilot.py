@@ -33,11 +33,8 @@ dH estimate and the viewpoint index taken at each position.
 from __future__ import annotations
 
 import dataclasses
-import datetime
-import json
 import logging
 import math
-import shutil
 import time
 import warnings
 from collections.abc import Callable
@@ -103,10 +100,7 @@ def export_victim_bundle(
     shape = (NUM_PLANES, vc.horizon, vc.viewpoints)
     torch.set_num_threads(1)
     out = Path(out)
-    tmp = out.with_name(f".{out.name}.tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    try:
+    with B.staging(out) as tmp:
         clean, redacted = B.scrub_config(cfg.to_dict())
         (tmp / B.CONFIG).write_text(from_dict(clean).to_yaml())
         policy = policy.eval()
@@ -123,12 +117,7 @@ def export_victim_bundle(
         files = [B.POLICY_TS, SEGMENTATION, B.CONFIG]
         dc = cfg.deploy
         manifest = {
-            "format": B.FORMAT,
-            "format_version": B.FORMAT_VERSION,
-            "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-            "task": cfg.env.task,
-            "algorithm": cfg.learner.algorithm,
-            "policy_version": int(policy_version),
+            **B.manifest_header(cfg, policy_version),
             "observation": {
                 "kind": "victim_state",
                 "shape": list(shape),
@@ -161,15 +150,8 @@ def export_victim_bundle(
             },
             "onnx": None,
             "onnx_skipped": "victim search bundles carry TorchScript only",
-            "torch": torch.__version__,
-            "files": {name: B.sha256_file(tmp / name) for name in files},
         }
-        (tmp / B.MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
-        B.assert_no_secrets(tmp, environ)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    B.replace_dir(tmp, out)
+        B.write_manifest(tmp, manifest, files, environ)
     return manifest
 
 
