@@ -83,6 +83,14 @@ def _routes(cfg: Config) -> gym.Env:
     return RoutesEnv(cfg)
 
 
+def _active_objects(cfg: Config) -> gym.Env:
+    """Active object exploration (envs/active_objects); its settings are cfg.active. Needs
+    ``lookout prepare --task active_objects`` (homes, detectors, view tables) first."""
+    from lookout.envs.active_objects.env import ActiveObjectsEnv
+
+    return ActiveObjectsEnv(cfg)
+
+
 TASKS: dict[str, EnvFactory] = {
     "seek": _seek,
     "line_tracking": _line_tracking,
@@ -91,6 +99,7 @@ TASKS: dict[str, EnvFactory] = {
     "vision_line": _vision("vision_line"),
     "vision_obstacle": _vision("vision_obstacle"),
     "routes": _routes,
+    "active_objects": _active_objects,
 }
 #: the tasks on the simulated robot (nav or routes section): the sim twin serves one of them
 ROBOT_TASKS = tuple(t for t, sections in TASK_SECTIONS.items() if "nav" in sections or "routes" in sections)
@@ -272,6 +281,15 @@ def _prepare_tunnels(cfg: Config) -> str:
 
 #: task -> what it needs built once per machine before actors start
 PREPARE: dict[str, Callable[[Config], str]] = {"victim_search": _prepare_victim}
+def _prepare_active_objects(cfg: Config) -> str:
+    """The 7 homes' views, detectors V_1 / V_2 and frozen PointNet++ features per split, and the
+    view tables the env reads (envs/active_objects/pipeline.py), cached under active.cache_dir."""
+    from lookout.envs.active_objects.pipeline import prepare
+
+    return prepare(cfg)
+
+
+PREPARE["active_objects"] = _prepare_active_objects
 #: not a trainable task: the tunnel sequences of the interestingness eval (envs/tunnels.py)
 PREPARE["tunnels"] = _prepare_tunnels
 

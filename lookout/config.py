@@ -485,11 +485,39 @@ class SecurityConfig:
     max_priority: float = doc(1e3, "learner: batches holding an initial priority above this are rejected (range)")
 
 
+@dataclass
+class ActiveConfig:
+    """Task active_objects (envs/active_objects, docs/active-objects.md): where to move and point the depth camera for 100 steps so a detector fine-tuned on what was collected detects better."""
+
+    dataset_seed: int = doc(0, "seed of the 7 generated homes (and everything lookout prepare builds from them)")
+    cache_dir: str = doc("", "homes, detectors, features and view tables ('' = ~/.cache/lookout/active_objects)")
+    split: int = doc(1, "Table I split 1-4: which 4 homes pre-train the detector, which 2 train the policy, which 1 tests")
+    home: int = doc(0, "the home episodes run in (0 = the split's training homes, alternating by reset seed)")
+    grid_step: float = doc(0.5, "metres between free-floor grid nodes")
+    points_per_view: int = doc(1024, "points per view after farthest-point sampling")
+    window: int = doc(4, "k: point-cloud frames in the sliding window (tokens of the transformer)")
+    episode_steps: int = doc(100, "steps per collection episode")
+    reward: str = doc(
+        "proposed",
+        "proposed (eqs. 3-6), semantic_curiosity (Chaplot et al. 2020) or divergency_3d (stand-in for R3ED's 3D divergency)",
+    )
+    lambda_k: float = doc(0.1, "eq. 3 weight of the number of detectable objects")
+    lambda_e: float = doc(1.0, "eq. 4 weight of the class-entropy increase")
+    lambda_p: float = doc(1.0, "eq. 5 weight of the V_1 / V_2 agreement penalty")
+    score_threshold: float = doc(0.3, "detections below this class score are dropped before matching (eq. 5)")
+    d_model: int = doc(128, "transformer width")
+    heads: int = doc(4, "attention heads")
+    layers: int = doc(2, "transformer encoder layers")
+    context: bool = doc(True, "window + transformer; off: the current view only (ablation w/o context)")
+    dueling: bool = doc(True, "factored dueling head (eq. 2); off: a plain 72-way head (ablation w/o dueling)")
+
+
 #: learner.algorithm "auto" -> the algorithm of the task (any task not named here: double_dqn)
 TASK_ALGORITHM: dict[str, str] = {
     "victim_search": "guided_q",
     "vision_line": "tabular_q",
     "vision_obstacle": "tabular_q",
+    "active_objects": "active_dueling",
 }
 
 
@@ -502,6 +530,7 @@ TASK_SECTIONS: dict[str, tuple[str, ...]] = {
     "vision_obstacle": ("nav", "vision"),
     "victim_search": ("victim",),
     "routes": ("routes", "sdm"),
+    "active_objects": ("active",),
 }
 #: learner.algorithm -> the sections of its own settings (every algorithm also reads learner)
 ALGORITHM_SECTIONS: dict[str, tuple[str, ...]] = {
@@ -553,6 +582,9 @@ class Config:
     guided: GuidedConfig = field(default_factory=GuidedConfig, metadata={"doc": "algorithm guided_q"})
     routes: RoutesConfig = field(
         default_factory=RoutesConfig, metadata={"doc": "task routes (view-sequence navigation)"}
+    )
+    active: ActiveConfig = field(
+        default_factory=ActiveConfig, metadata={"doc": "task active_objects (active object exploration)"}
     )
     sdm: SdmConfig = field(
         default_factory=SdmConfig,
