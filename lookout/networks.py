@@ -139,6 +139,156 @@ class GainQNetwork(nn.Module):
         return self.q_head(torch.cat([f, *ctx], dim=1))[:, 0, 0]
 
 
+class FactoredDuelingTransformer(nn.Module):
+    """Active object exploration (envs/active_objects): a sliding window of per-view tokens ->
+    72 Q-values ``a = a_p * 8 + a_a`` (9 position actions: 8 moves + stay, x 8 camera yaws).
+
+    Observation uint8 (B, 1, k, T), one row per window slot, oldest first, newest last. Columns
+    (:data:`COLS` gives the offsets): F quantised view features (``z = (q - 128) / 32``), pose x
+    and y (0..255 over the home's extent), the yaw one-hot (8 columns, 0 / 255), a slot-valid
+    byte (early in an episode the window is not full) and the 9 position-feasibility bytes of that
+    view's node (stay is always feasible). So T = F + 20.
+
+    Encoder (eq. 1): token = Linear(features) + Linear(pose, yaw, feasibility) + a learned
+    embedding of the slot's age (0 = newest, so a window that is not full yet sees the same
+    embeddings as a shorter one), then ``nn.TransformerEncoder`` with the invalid slots masked
+    out; the newest token's output is the state. ``context=False`` (ablation w/o context): the
+    newest token alone through an MLP, no window. Head (eq. 2, ``dueling=True``):
+    ``Q = V + (A_p - mean A_p) + (A_a - mean A_a)``, three FC branches; the mean over A_p runs over
+    the feasible positions of the newest view (the paper's N_p counts the feasible set).
+    ``dueling=False`` (ablation w/o dueling): a plain 72-way head on the same encoder.
+
+    Infeasible moves: the env executes them as stay, so Q(s, (a_p, a_a)) of an infeasible a_p is
+    Q(s, (stay, a_a)) minus :data:`INFEASIBLE_MARGIN`. Not a large negative constant: actors form
+    priorities from Q(s, a) of the action they took, epsilon-greedy picks infeasible actions, and
+    the loss gathers them; aliasing keeps those values true (the clamped move's value), while the
+    margin keeps greedy from ever choosing an infeasible index. No data-dependent Python control
+    flow: traces and scripts (deploy/export.py) like the other networks.
+    """
+
+    __constants__ = ["YAWS", "POSITIONS", "FEATURE_ZERO", "FEATURE_STEP", "INFEASIBLE_MARGIN"]
+    YAWS = 8
+    POSITIONS = 9  # 8 moves + stay (the last)
+    EXTRA_COLS = 20  # x, y, 8 yaw one-hot, valid, 9 feasibility
+    FEATURE_ZERO = 128.0
+    FEATURE_STEP = 1.0 / 32.0  # z in [-4, 3.97] at 1/32 resolution
+    INFEASIBLE_MARGIN = 1e-3
+
+    @staticmethod
+    def cols(feature_dim: int) -> dict[str, int]:
+        """Column offsets of one token row for ``feature_dim`` features."""
+        f = int(feature_dim)
+        return {"features": 0, "x": f, "y": f + 1, "yaw": f + 2, "valid": f + 10, "feasible": f + 11, "width": f + 20}
+
+    def __init__(
+        self,
+        obs_shape: tuple[int, ...],
+        num_actions: int = 72,
+        feature_dim: int | None = None,
+        window: int | None = None,
+        d_model: int = 128,
+        heads: int = 4,
+        layers: int = 2,
+        context: bool = True,
+        dueling: bool = True,
+    ):
+        super().__init__()
+        if len(obs_shape) != 3 or obs_shape[0] != 1:
+            raise ValueError(f"FactoredDuelingTransformer needs a (1, k, T) token frame, got {tuple(obs_shape)}")
+        _, k, t = (int(x) for x in obs_shape)
+        f = t - self.EXTRA_COLS
+        if f < 1:
+            raise ValueError(f"token width {t} leaves no feature columns (needs F + {self.EXTRA_COLS})")
+        if feature_dim is not None and feature_dim != f:
+            raise ValueError(f"feature_dim {feature_dim} does not match the token width {t} (F = {f})")
+        if window is not None and window != k:
+            raise ValueError(f"window {window} does not match the observation's {k} slots")
+        if num_actions != self.POSITIONS * self.YAWS:
+            raise ValueError(
+                f"FactoredDuelingTransformer has {self.POSITIONS * self.YAWS} joint actions, got {num_actions}"
+            )
+        if d_model % heads:
+            raise ValueError(f"d_model {d_model} is not a multiple of heads {heads}")
+        self.feature_dim, self.window, self.d_model = f, k, int(d_model)
+        self.context, self.dueling = bool(context), bool(dueling)
+        c = self.cols(f)
+        self.c_pose, self.c_valid, self.c_feasible = c["x"], c["valid"], c["feasible"]
+        self.feature_in = nn.Linear(f, d_model)
+        self.pose_in = nn.Linear(2 + self.YAWS + self.POSITIONS, d_model)
+        self.slot = nn.Parameter(torch.randn(k, d_model) * 0.02)  # row i: a token i steps older than the newest
+        layer = nn.TransformerEncoderLayer(d_model, heads, dim_feedforward=2 * d_model, dropout=0.0, batch_first=True)
+        # nested tensors off: the fast path would change the padded rows' outputs between train and eval
+        self.encoder = nn.TransformerEncoder(layer, max(int(layers), 1), enable_nested_tensor=False)
+        self.mlp = nn.Sequential(nn.Linear(d_model, d_model), nn.ReLU(), nn.Linear(d_model, d_model), nn.ReLU())
+        self.value = nn.Sequential(nn.Linear(d_model, d_model), nn.ReLU(), nn.Linear(d_model, 1))
+        self.adv_p = nn.Sequential(nn.Linear(d_model, d_model), nn.ReLU(), nn.Linear(d_model, self.POSITIONS))
+        self.adv_a = nn.Sequential(nn.Linear(d_model, d_model), nn.ReLU(), nn.Linear(d_model, self.YAWS))
+        self.plain = nn.Sequential(nn.Linear(d_model, d_model), nn.ReLU(), nn.Linear(d_model, num_actions))
+        ages = torch.arange(k - 1, -1, -1)  # the slot age of each row, oldest row first
+        self.register_buffer("ages", ages, persistent=False)
+
+    @classmethod
+    def from_config(cls, cfg: Config, obs_shape: tuple[int, ...], num_actions: int) -> FactoredDuelingTransformer:
+        a = cfg.active
+        return cls(
+            obs_shape,
+            num_actions,
+            window=a.window,
+            d_model=a.d_model,
+            heads=a.heads,
+            layers=a.layers,
+            context=a.context,
+            dueling=a.dueling,
+        )
+
+    def decode(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """uint8 (B, 1, k, T) -> (features z (B, k, F), pose (B, k, 19) in [0, 1], valid (B, k) bool,
+        feasible positions of the newest view (B, 9) bool, stay always True)."""
+        x = obs[:, 0].to(torch.float32)
+        feats = (x[:, :, : self.feature_dim] - self.FEATURE_ZERO) * self.FEATURE_STEP
+        pose = x[:, :, self.c_pose : self.c_valid] / 255.0
+        pose = torch.cat([pose, x[:, :, self.c_feasible : self.c_feasible + self.POSITIONS] / 255.0], dim=2)
+        valid = x[:, :, self.c_valid] > 127.0
+        feasible = x[:, -1, self.c_feasible : self.c_feasible + self.POSITIONS] > 127.0
+        stay = torch.zeros_like(feasible)
+        stay[:, self.POSITIONS - 1] = True
+        return feats, pose, valid, feasible | stay
+
+    def encode(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(state (B, d_model) of the newest token, feasible positions (B, 9))."""
+        feats, pose, valid, feasible = self.decode(obs)
+        tokens = self.feature_in(feats) + self.pose_in(pose)
+        if self.context:
+            tokens = tokens + self.slot[self.ages].unsqueeze(0)
+            # the newest slot always attends to itself: a row of masked keys only would give NaN
+            pad = torch.cat([~valid[:, :-1], torch.zeros_like(valid[:, -1:])], dim=1)
+            h = self.encoder(tokens, src_key_padding_mask=pad)[:, -1]
+        else:
+            h = self.mlp(tokens[:, -1])
+        return h, feasible
+
+    def factored(self, h: torch.Tensor, feasible: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Eq. 2's branches: (V (B, 1), A_p centred over the feasible positions (B, 9), A_a centred (B, 8))."""
+        fz = feasible.to(h.dtype)
+        ap = self.adv_p(h)
+        ap = ap - (ap * fz).sum(dim=1, keepdim=True) / fz.sum(dim=1, keepdim=True)
+        aa = self.adv_a(h)
+        return self.value(h), ap, aa - aa.mean(dim=1, keepdim=True)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        h, feasible = self.encode(obs)
+        b = h.shape[0]
+        if self.dueling:
+            v, ap, aa = self.factored(h, feasible)
+            q = (v.unsqueeze(2) + ap.unsqueeze(2) + aa.unsqueeze(1)).reshape(b, -1)
+        else:
+            q = self.plain(h)
+        q = q.reshape(b, self.POSITIONS, self.YAWS)
+        stay = q[:, self.POSITIONS - 1 :].expand_as(q) - self.INFEASIBLE_MARGIN
+        q = torch.where(feasible.unsqueeze(2), q, stay)
+        return q.reshape(b, self.POSITIONS * self.YAWS)
+
+
 #: algorithm -> acting network class
 POLICY_OF: dict[str, type[nn.Module]] = {
     "dqn": QNetwork,
@@ -147,6 +297,7 @@ POLICY_OF: dict[str, type[nn.Module]] = {
     "trimmed": TwinQ,
     "tabular_q": TabularQ,
     "guided_q": GainQNetwork,
+    "active_dueling": FactoredDuelingTransformer,
 }
 
 

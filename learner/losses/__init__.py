@@ -17,6 +17,7 @@ ALGORITHMS: dict[str, str] = {
     "trimmed": "lookout.learner.losses.trimmed:TrimmedQ",
     "tabular_q": "lookout.learner.losses.tabular_q:TabularQLearning",
     "guided_q": "lookout.learner.losses.guided:GuidedQ",
+    "active_dueling": "lookout.learner.losses.active:ActiveDuelingDQN",
 }
 
 
