@@ -38,6 +38,14 @@ BENCHES: dict[str, tuple[str, str]] = {
         "lookout.experiments.bench_throughput:main",
         "env steps/s: machine limits, lookout over Zenoh, TorchRL's async collector",
     ),
+    "ingest": (
+        "lookout.experiments.bench_ingest:main",
+        "one learner's ingest ceiling: K synthetic actors replay recorded batches at rising rates; ceiling per K, py-spy bound",
+    ),
+    "learn": (
+        "lookout.experiments.bench_learn:main",
+        "greedy return vs wall seconds from launch: lookout train, a TorchRL-native DQN (2-3 update ratios), serial",
+    ),
 }
 
 #: lookout eval <name> -> (entry point, help)
