@@ -1,0 +1,122 @@
+"""The heuristic baselines of §IV-B as policies ``(state, rng) -> joint action`` over the env's
+:class:`~lookout.envs.active_objects.env.EnvState`:
+
+- ``random``: uniform over the 72 joint actions (the env executes an infeasible move as stay).
+- ``unidirectional``: keep the current move direction until the next node along it is blocked,
+  then turn to a feasible direction other than the blocked one (uniformly among them); the
+  camera looks along the motion (direction d and yaw d share the 45-degree convention).
+- ``max_distance``: head for the node farthest (in grid hops, BFS) from every node visited so far,
+  along a shortest path; a new target once it is reached or visited; with everything visited, the
+  node farthest from the current one. Camera along the motion.
+
+A robot with no feasible move at all stays and turns its camera one step, so it still collects.
+Use :func:`bind` to run one with :meth:`ActiveObjectsEnv.run_episode`.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable, Iterable
+
+import numpy as np
+
+from lookout.envs.active_objects.env import STAY, EnvState
+from lookout.envs.active_objects.views import MOVES, NUM_ACTIONS, YAWS, joint_action
+
+Heuristic = Callable[[EnvState, np.random.Generator], int]
+
+
+def bfs(neighbors: np.ndarray, sources: Iterable[int]) -> np.ndarray:
+    """Hops from the nearest source to every node over the move graph (-1 = unreachable)."""
+    dist = np.full(len(neighbors), -1, np.int64)
+    queue: deque[int] = deque()
+    for s in sources:
+        if dist[s] < 0:
+            dist[s] = 0
+            queue.append(int(s))
+    while queue:
+        u = queue.popleft()
+        for w in neighbors[u]:
+            if w >= 0 and dist[w] < 0:
+                dist[w] = dist[u] + 1
+                queue.append(int(w))
+    return dist
+
+
+def feasible_moves(state: EnvState) -> np.ndarray:
+    return np.flatnonzero(state.home.neighbors[state.node] >= 0)
+
+
+def _turn_in_place(state: EnvState) -> int:
+    return joint_action(STAY, (state.yaw + 1) % YAWS)
+
+
+def _move(d: int) -> int:
+    return joint_action(int(d), int(d))  # camera along the motion
+
+
+def random_policy(state: EnvState, rng: np.random.Generator) -> int:
+    return int(rng.integers(NUM_ACTIONS))
+
+
+def unidirectional(state: EnvState, rng: np.random.Generator) -> int:
+    moves = feasible_moves(state)
+    if len(moves) == 0:
+        return _turn_in_place(state)
+    d = state.last_move
+    if d >= 0 and state.home.neighbors[state.node, d] >= 0:
+        return _move(d)
+    others = moves[moves != d] if d >= 0 else moves
+    return _move(int(rng.choice(others if len(others) else moves)))
+
+
+class MaxDistance:
+    """``max_distance``: keeps its target between calls; a new episode (step 0) forgets it."""
+
+    def __init__(self) -> None:
+        self.target = -1
+
+    def __call__(self, state: EnvState, rng: np.random.Generator) -> int:
+        nb = state.home.neighbors
+        if state.step == 0 or self.target in state.visited or self.target >= nb.shape[0]:
+            self.target = self._new_target(state, rng)
+        if self.target < 0 or self.target == state.node:
+            return _turn_in_place(state)
+        to_target = bfs(nb, [self.target])
+        here = to_target[state.node]
+        steps = [d for d in range(MOVES) if nb[state.node, d] >= 0 and to_target[nb[state.node, d]] == here - 1]
+        if not steps:  # unreachable target (another component of the graph)
+            self.target = -1
+            return _turn_in_place(state)
+        return _move(int(rng.choice(steps)))
+
+    @staticmethod
+    def _new_target(state: EnvState, rng: np.random.Generator) -> int:
+        nb = state.home.neighbors
+        reach = bfs(nb, [state.node])
+        dist = bfs(nb, state.visited)
+        dist[reach < 0] = -1
+        if dist.max() <= 0:  # everything reachable visited: go as far as possible from here
+            dist = reach
+        if dist.max() <= 0:
+            return -1
+        return int(rng.choice(np.flatnonzero(dist == dist.max())))
+
+
+def make_heuristic(name: str) -> Heuristic:
+    """A fresh heuristic policy by name (``HEURISTICS``)."""
+    if name == "random":
+        return random_policy
+    if name == "unidirectional":
+        return unidirectional
+    if name == "max_distance":
+        return MaxDistance()
+    raise ValueError(f"unknown heuristic {name!r}; known: {', '.join(HEURISTICS)}")
+
+
+HEURISTICS = ("random", "unidirectional", "max_distance")
+
+
+def bind(policy: Heuristic, rng: np.random.Generator) -> Callable[[np.ndarray, EnvState], int]:
+    """``act(obs, state)`` for :meth:`ActiveObjectsEnv.run_episode` from a heuristic and its rng."""
+    return lambda obs, state: policy(state, rng)
