@@ -1,0 +1,142 @@
+"""The detector stand-in (proposals, PointNet classifier, detections), PointNet++ features and the
+per-split pipeline, on tiny synthetic homes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from lookout.envs.active_objects import detector as det
+from lookout.envs.active_objects.views import MOVES, YAWS, HomeViews
+
+torch.set_num_threads(1)
+
+# distinct sizes per class, so a tiny network can tell them apart
+SIZES = {0: (2.0, 1.6, 0.5), 2: (0.5, 0.5, 0.9), 3: (1.2, 0.8, 0.75), 6: (0.9, 0.35, 1.8)}
+
+
+def _surface(box, n, rng):
+    c, d = np.asarray(box[:3]), np.asarray(box[3:])
+    u = rng.uniform(-0.5, 0.5, (n, 3))
+    face = rng.integers(0, 5, n)  # no bottom face
+    ax = np.where(face == 4, 2, face % 2)
+    u[np.arange(n), ax] = np.where(face == 4, 0.5, np.where(face < 2, -0.5, 0.5))
+    return (c + u * d).astype(np.float32)
+
+
+def make_home(seed=0, home=1, nodes=4, n=384, classes=(0, 2, 3, 6), room=(6.0, 5.0, 2.5)) -> HomeViews:
+    """A walled room with one box per class; a view = the points within 45 degrees of its yaw."""
+    rng = np.random.default_rng(seed * 100 + home)
+    w, depth, h = room
+    placed: list[tuple] = []
+    for c in classes:
+        dx, dy, dz = SIZES[c]
+        for _ in range(500):
+            cx, cy = rng.uniform(dx / 2 + 0.3, w - dx / 2 - 0.3), rng.uniform(dy / 2 + 0.3, depth - dy / 2 - 0.3)
+            if all(abs(cx - p[0]) > (dx + p[3]) / 2 + 0.5 or abs(cy - p[1]) > (dy + p[4]) / 2 + 0.5 for p in placed):
+                break
+        placed.append((cx, cy, dz / 2, dx, dy, dz))
+    boxes = np.asarray(placed, np.float32)
+    xy = rng.uniform([0.5, 0.5], [w - 0.5, depth - 0.5], (nodes, 2)).astype(np.float32)
+    neigh = np.full((nodes, MOVES), -1, np.int32)
+    pts, inst = [], []
+    for g in range(nodes):
+        for yaw in range(YAWS):
+            cand = [_surface(b, 300, rng) for b in boxes]
+            cid = [np.full(300, m) for m in range(len(boxes))]
+            t, z = rng.uniform(0, 1, 300), rng.uniform(0, h, 300)
+            walls = [np.c_[t * w, np.zeros(300), z], np.c_[t * w, np.full(300, depth), z]]
+            walls += [np.c_[np.zeros(300), t * depth, z], np.c_[np.full(300, w), t * depth, z]]
+            floor = np.c_[rng.uniform(0, w, 800), rng.uniform(0, depth, 800), np.zeros(800)]
+            cand += [floor.astype(np.float32)] + [x.astype(np.float32) for x in walls]
+            cid += [np.full(800 + 1200, -1)]
+            p, i = np.concatenate(cand), np.concatenate(cid)
+            rel = p[:, :2] - xy[g]
+            ang = np.abs((np.arctan2(rel[:, 1], rel[:, 0]) - yaw * np.pi / 4 + np.pi) % (2 * np.pi) - np.pi)
+            ok = np.flatnonzero((ang < np.pi / 4) & (np.hypot(*rel.T) < 4.5))
+            pick = rng.choice(ok, n, replace=len(ok) < n)
+            pts.append(p[pick])
+            inst.append(i[pick])
+    points = np.stack(pts).astype(np.float32)
+    ids = np.stack(inst).astype(np.int16)
+    vis = np.stack([np.bincount(i[i >= 0], minlength=len(boxes)) for i in ids]).astype(np.int32)
+    return HomeViews(seed, home, 0.5, xy, neigh, boxes, np.asarray(classes, np.int64), points, ids, vis).validate()
+
+
+def test_proposals_separate_distant_boxes_and_merge_one_box():
+    rng = np.random.default_rng(0)
+    a, b = (1.0, 1.0, 0.4, 0.8, 0.8, 0.8), (3.0, 1.0, 0.4, 0.8, 0.8, 0.8)
+    floor = np.c_[rng.uniform(0, 4, 200), rng.uniform(0, 2, 200), np.zeros(200)]
+    ceiling = np.c_[rng.uniform(0, 4, 50), rng.uniform(0, 2, 50), np.full(50, 2.5)]
+    pts = np.concatenate([_surface(a, 300, rng), _surface(b, 300, rng), floor, ceiling]).astype(np.float32)
+    lab = det.proposal_labels(pts)
+    la, lb, rest = lab[:300], lab[300:600], lab[600:]
+    assert (rest == -1).all(), "floor and ceiling points are no proposal"
+    above = pts[:600, 2] >= 0.05  # the boxes' bottom edges go with the floor
+    la, lb = la[above[:300]], lb[above[300:]]
+    assert len(np.unique(la)) == 1 and la[0] >= 0, "one box's points are one proposal"
+    assert len(np.unique(lb)) == 1 and lb[0] >= 0
+    assert la[0] != lb[0], "two boxes 1.2 m apart are two proposals"
+    # a big wall plane at x = 0 (6 m wide, 2 m tall) is removed
+    t = rng.uniform(0, 1, (300, 2))
+    wall = np.c_[np.zeros(300), t[:, 0] * 6, 0.1 + t[:, 1] * 2.0].astype(np.float32)
+    lab2 = det.proposal_labels(np.concatenate([pts, wall]))
+    assert (lab2[-300:] == -1).all()
+    assert (lab2[:600] == lab[:600]).all()
+    with pytest.raises(ValueError, match="points"):
+        det.proposal_labels(np.zeros((10, 2)))
+
+
+def test_labels_follow_the_majority_object():
+    h = make_home(nodes=2)
+    d = det.Detector()
+    b = d._batch(d._refs([h]), train=True)
+    assert len(b) > 0
+    for k in range(len(b)):
+        if b.label[k] != det.BACKGROUND:
+            o = b.obj[k]
+            assert h.classes[o] == b.label[k] and h.visible[b.view[k], o] >= 40
+            # the residual target decodes back to the object's box
+            box = det._apply_residual(b.target[k : k + 1], b.prop_box[k : k + 1], d.cfg.size_floor)[0]
+            np.testing.assert_allclose(box, h.boxes[o], atol=1e-4)
+    assert (b.label != det.BACKGROUND).sum() >= 4
+
+
+def test_detector_fits_a_tiny_set_and_round_trips():
+    homes = [make_home(home=k, nodes=3) for k in (1, 2)]
+    d = det.Detector(det.DetectorConfig(seed=1))
+    out = d.fit(homes, epochs=100)
+    # not 1.0: a fragment of an object with under MIN_POINTS points in its view is background, the
+    # same-looking fragment of a detectable one is not
+    assert out["train_acc"] >= 0.8, out
+    dets = d.detect_views([(homes[0], v) for v in range(homes[0].num_views)])
+    assert len(dets) == homes[0].num_views
+    for v in range(4):
+        one = d.detect(homes[0].points[v])
+        np.testing.assert_allclose(one.scores, dets[v].scores, atol=1e-5)
+        assert one.probs.shape == (len(one), 11) and (one.scores >= d.cfg.min_score).all()
+    # the views' detections find the objects: mAP@0.25 on the training views is high
+    from lookout.envs.active_objects.map_eval import eval_arrays
+
+    m, _ = eval_arrays(
+        {v: (x.boxes, x.classes, x.scores) for v, x in enumerate(dets)},
+        {v: homes[0].gt(v) for v in range(homes[0].num_views)},
+        0.25,
+    )
+    assert m >= 0.6, m
+    d2 = det.Detector.from_state_dict(d.state_dict())
+    np.testing.assert_allclose(d2.detect(homes[0].points[0]).scores, dets[0].scores, atol=1e-6)
+    # fine-tuning changes a copy only
+    before = [p.clone() for p in d.net.parameters()]
+    c = d.copy()
+    c.finetune([(homes[1], 0), (homes[1], 1)], epochs=2)
+    assert all(torch.equal(a, p) for a, p in zip(before, d.net.parameters(), strict=True))
+    with pytest.raises(ValueError, match="out of range"):
+        c.finetune([(homes[1], 999)], epochs=1)
+
+
+def test_nms_per_class():
+    boxes = np.array([[0, 0, 0, 1, 1, 1], [0.05, 0, 0, 1, 1, 1], [3, 0, 0, 1, 1, 1]], float)
+    keep = det._nms(boxes, np.array([0.5, 0.9, 0.2]), 0.25)
+    assert keep.tolist() == [1, 2]
