@@ -264,7 +264,13 @@ def _sleep_until(t: float) -> None:
 
 
 def run_lookout(
-    out: Path, seed: int, budget_s: float, every_s: float, sets: Sequence[str], late_s: float = 120.0
+    out: Path,
+    seed: int,
+    budget_s: float,
+    every_s: float,
+    sets: Sequence[str],
+    late_s: float = 120.0,
+    query_s: float = 2.0,
 ) -> dict[str, Any]:
     """``lookout train`` for ``budget_s`` wall seconds; snapshots from ``weights_latest`` (module
     docstring); SIGINT at the budget (the learner drains, checkpoints and writes its summary)."""
@@ -313,25 +319,27 @@ def run_lookout(
                 last.append(codec.decode(item[1], LearnerStats, max_bytes=cfg.transport.max_stats_bytes))
             return last[-1] if last else None
 
-        def weights() -> WeightsUpdate | None:
-            got: list[bytes] = []
+        def weights() -> tuple[float, WeightsUpdate] | None:
+            """(wall time of the reply, the weights), or None while no learner answers."""
+            got: list[tuple[float, bytes]] = []
             done = threading.Event()
 
             def on_reply(_key: str, data: bytes) -> None:
-                got.append(data)
+                got.append((time.time() - launched, data))
                 done.set()
 
-            bus.request(keys.weights_latest(RUN_NAME), on_reply, timeout_s=5.0)
-            done.wait(5.0)
+            # with no learner yet the query just gets no reply; a loopback reply of ~1 MB takes ms
+            bus.request(keys.weights_latest(RUN_NAME), on_reply, timeout_s=query_s)
+            done.wait(query_s)
             if not got:
                 return None
-            return codec.decode(got[0], WeightsUpdate, max_bytes=cfg.transport.max_weights_bytes)
+            return got[0][0], codec.decode(got[0][1], WeightsUpdate, max_bytes=cfg.transport.max_weights_bytes)
 
         def snapshot(tick: float) -> bool:
-            w = weights()
-            if w is None:
+            reply = weights()
+            if reply is None:
                 return False
-            wall = time.time() - launched
+            wall, w = reply
             s = stats()
             name = snapshot_name(int(round(tick)))
             torch.save({k: torch.from_numpy(v.copy()) for k, v in w.tensors.items()}, out / name)
