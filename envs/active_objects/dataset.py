@@ -18,6 +18,7 @@ import logging
 import math
 import os
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -44,7 +45,7 @@ NEAR, FAR = 0.05, 6.0
 MAX_RANGE = 5.0
 IMAGE_WIDTH, IMAGE_HEIGHT = 128, 96
 #: farthest-point sampling runs on at most this many times points_per_view random valid pixels
-FPS_POOL = 4
+FPS_POOL = 2
 #: cells of the footprint map (m)
 FOOTPRINT_RES = 0.05
 #: bump when the homes or the rendering change, so cached files of the old kind are rebuilt
@@ -77,11 +78,14 @@ def _check_params(seed: int, home: int, points_per_view: int, grid_step: float, 
 
 def camera_rays(width: int, height: int) -> np.ndarray:
     """(H*W, 3) per-pixel ray directions in the camera frame (right, up, forward), scaled so the
-    forward component is 1: a pixel at eye depth z is at ``z * ray``."""
+    forward component is 1: a pixel at eye depth z is at ``z * ray``. The tiny renderer samples
+    pixel (row i, column j) at NDC (2j/W - 1, 1 - 2(i+1)/H), not at the pixel centre: with these
+    rays the back-projected points fall on the surfaces to within a millimetre (measured against
+    the furniture boxes), pixel centres would be off by up to half a pixel."""
     tx = math.tan(math.radians(CAMERA_HFOV_DEG) / 2)
     ty = tx * height / width
-    xn = (2 * (np.arange(width) + 0.5) / width - 1) * tx
-    yn = (1 - 2 * (np.arange(height) + 0.5) / height) * ty
+    xn = (2 * np.arange(width) / width - 1) * tx
+    yn = (1 - 2 * (np.arange(height) + 1.0) / height) * ty
     gx, gy = np.meshgrid(xn, yn, indexing="xy")
     return np.stack([gx.ravel(), gy.ravel(), np.ones(gx.size)], axis=1)
 
@@ -252,7 +256,7 @@ def load_or_build(
                 if _matches(hv, seed, home, points_per_view, grid_step):
                     return hv
                 log.warning("%s holds other parameters; rebuilding", path)
-            except (ValueError, KeyError, OSError) as e:
+            except (ValueError, KeyError, OSError, EOFError, zipfile.BadZipFile) as e:
                 log.warning("%s is not a valid home file (%s); rebuilding", path, e)
         log.info("building the views of home %d (dataset seed %d; cached at %s)", home, seed, path)
         t0 = time.perf_counter()

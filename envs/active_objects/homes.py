@@ -40,7 +40,7 @@ _LAYOUT_TRIES = 200
 ROOM_WIDTH = (7.0, 8.0)  # range of the room's extent along x (m)
 ROOM_DEPTH = (5.5, 6.5)
 #: a layout is kept with at least this many free grid nodes (0.5 m) in one connected piece
-MIN_NODES = 75
+MIN_NODES = 80
 
 
 @dataclasses.dataclass(frozen=True)
@@ -564,11 +564,13 @@ _INVENTORY: tuple[tuple[str, int, int], ...] = (
     ("table", 1, 1),
     ("desk", 1, 1),
     ("bookshelf", 1, 2),
-    ("cabinet", 1, 2),
-    ("chair", 2, 4),
+    ("cabinet", 2, 3),
+    ("chair", 3, 5),
     ("lamp", 1, 2),
-    ("plant", 1, 3),
+    ("plant", 2, 3),
 )
+#: class -> the classes its pieces like to stand beside (nightstands by the bed, a lamp by the sofa)
+_BESIDE = {"cabinet": ("bed",), "lamp": ("sofa", "bed"), "plant": ("sofa", "bookshelf", "cabinet")}
 _BATH = ("bathtub", "toilet")
 _AGAINST_WALL = ("bathtub", "toilet", "bed", "sofa", "desk", "bookshelf", "cabinet")
 
@@ -621,18 +623,27 @@ def _try_layout(seed: int, home: int, style: dict[str, dict[str, float]], rng: n
         return not any(_overlaps(f, _foot(p.box), GAP) for p in placed)
 
     inventory = [(n, int(rng.integers(lo, hi + 1))) for n, lo, hi in _INVENTORY]
-    table = None
+    by_name: dict[str, list[Furniture]] = {}
     for name, count in inventory:
-        for _ in range(count):
+        for k in range(count):
             region = bath if name in _BATH else main
-            if name == "chair" and table is not None and rng.random() < 0.85:
-                piece = _chair_at_table(name, style, rng, table, lambda b: free(b, main))
-            else:
+            piece = None
+            if name == "chair" and k == 0 and by_name.get("desk"):
+                desk = by_name["desk"][0]
+                front = ((0, 3, 2, 1)[desk.rot] + 2) % 4
+                piece = _chair_at_table(name, style, rng, desk, lambda b: free(b, main), (front,))
+            elif name == "chair" and by_name.get("table") and rng.random() < 0.9:
+                piece = _chair_at_table(name, style, rng, by_name["table"][0], lambda b: free(b, main))
+            elif name in _BESIDE and rng.random() < 0.7:
+                anchors = [a for c in _BESIDE[name] for a in by_name.get(c, [])]
+                if anchors:
+                    anchor = anchors[int(rng.integers(len(anchors)))]
+                    piece = _beside(name, style, rng, anchor, lambda b: free(b, main))
+            if piece is None:
                 piece = _place_piece(name, style, rng, region, free)
             if piece is not None:
                 placed.append(piece)
-                if name == "table":
-                    table = piece
+                by_name.setdefault(name, []).append(piece)
     if len(placed) < MIN_OBJECTS or len({p.cls for p in placed}) < MIN_CLASSES:
         return None
     spec = HomeSpec(seed, home, width, depth, WALL_HEIGHT, tuple(walls), tuple(placed), style, door)
@@ -692,11 +703,13 @@ def _chair_at_table(
     rng: np.random.Generator,
     table: Furniture,
     free: Callable[[tuple[float, ...]], bool],
+    sides: tuple[int, ...] = (0, 1, 2, 3),
 ) -> Furniture | None:
+    """A chair on one of ``sides`` (0: +y, 1: +x, 2: -y, 3: -x) of ``table``, facing it."""
     w, d, h, parts = make_piece(name, style[name], rng)
     tx, ty, _, tdx, tdy, _ = table.box
     for _ in range(8):
-        side = int(rng.integers(4))  # the chair stands on this side of the table, facing it
+        side = sides[int(rng.integers(len(sides)))]
         if side == 0:  # north of the table, facing -y: back to +y
             rot, x, y = 0, tx + _u(rng, -tdx / 4, tdx / 4), ty + tdy / 2 + d / 2 + 0.08
         elif side == 1:  # east, facing -x: back to +x
@@ -706,6 +719,27 @@ def _chair_at_table(
         else:
             rot, x, y = 1, tx - tdx / 2 - d / 2 - 0.08, ty + _u(rng, -tdy / 4, tdy / 4)
         piece = place(C[name], w, d, h, parts, x, y, rot)
+        if free(piece.box):
+            return piece
+    return None
+
+
+def _beside(
+    name: str,
+    style: dict[str, dict[str, float]],
+    rng: np.random.Generator,
+    anchor: Furniture,
+    free: Callable[[tuple[float, ...]], bool],
+) -> Furniture | None:
+    """A piece to the left or right of ``anchor``, turned like it, backs in line."""
+    w, d, h, parts = make_piece(name, style[name], rng)
+    ax, ay, _, adx, ady, _ = anchor.box
+    aw, ad = (ady, adx) if anchor.rot % 2 else (adx, ady)
+    c, s = round(math.cos(anchor.rot * math.pi / 2)), round(math.sin(anchor.rot * math.pi / 2))
+    first = 1 if rng.random() < 0.5 else -1
+    for side in (first, -first):
+        lx, ly = side * (aw / 2 + w / 2 + GAP + 0.02), ad / 2 - d / 2
+        piece = place(C[name], w, d, h, parts, ax + c * lx - s * ly, ay + s * lx + c * ly, anchor.rot)
         if free(piece.box):
             return piece
     return None
