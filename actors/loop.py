@@ -1,11 +1,15 @@
 """The actor process: step E environments, act epsilon-greedily with a local copy of the
 network, form n-step transitions, publish them, apply weights when they arrive.
 
-Reads:  keys.weights (WeightsUpdate), keys.weights_latest (query at start), keys.control (stop)
+Reads:  keys.weights (WeightsUpdate), keys.weights_latest (query at start), keys.control (stop),
+        keys.credit (Credit, learner.rate_limit=hold)
 Writes: keys.transitions(run, K) (TransitionBatch), keys.actor_stats(run, K) (ActorStats)
 
-The actor never waits for the learner once running: weights are applied when present, and
-batches wait in a bounded backlog when no learner subscribes.
+With learner.rate_limit=none the actor never waits for the learner once running: weights are
+applied when present, and batches wait in a bounded backlog when no learner subscribes. With
+hold it steps its envs only while the learner's newest Credit lets it publish its next batch; while
+it waits it still applies weights, sends stats and obeys control, so a learner that restarts (and
+hears its stats) releases it.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ from lookout.actors.publisher import BatchPublisher
 from lookout.config import Config
 from lookout.envs.registry import make_env
 from lookout.lifecycle import Every, StopFlag
-from lookout.messages import ActorStats, Control, WeightsUpdate
+from lookout.messages import ActorStats, Control, Credit, WeightsUpdate
 from lookout.networks import build_policy
 from lookout.transport import Bus, Inbox, Latest
 
@@ -83,6 +87,13 @@ class Actor:
         self.control_rejected = 0
         bus.subscribe(keys.control(run), self.control_in)
         bus.request(keys.weights_latest(run), self.weights_in)  # current weights for a (re)started actor
+        self.holding = cfg.learner.rate_limit == "hold"
+        self.credit_in = Latest()
+        if self.holding:
+            bus.subscribe(keys.credit(run), self.credit_in)
+        self.credit_seq = 0  # batches with seq below this may be published (hold)
+        self.credit_rejected = 0
+        self.credit_wait_s = 0.0
 
         # --- counters ---
         self.env_steps = self.episodes = self.weights_rejected = 0
@@ -109,6 +120,29 @@ class Actor:
         except Exception as e:  # undecodable, out of bounds, or not this policy's tensors: dropped, counted
             self.weights_rejected += 1
             log.warning("actor %d rejected a weights update: %s", self.id, e)
+
+    def take_credit(self) -> None:
+        """The newest Credit's grant for this incarnation replaces the one before (a restarted
+        learner may grant less than the one it replaces); no row for it means no grant yet."""
+        item = self.credit_in.take()
+        if item is None:
+            return
+        try:
+            msg = codec.decode(item[1], Credit, max_bytes=self.cfg.transport.max_stats_bytes)
+        except codec.DecodeError as e:
+            self.credit_rejected += 1
+            log.warning("actor %d ignored a bad credit message: %s", self.id, e)
+            return
+        g = msg.grants
+        mine = g[(g[:, 0] == self.id) & (g[:, 1] == self.incarnation)]
+        self.credit_seq = int(mine[0, 2]) if len(mine) else self.out.seq
+
+    def may_step(self) -> bool:
+        """rate_limit=hold: the batch being filled may go out (its seq is below the grant)."""
+        if not self.holding:
+            return True
+        self.take_credit()
+        return self.out.seq < self.credit_seq
 
     def new_frame_id(self) -> int:
         self.next_frame_id += 1
@@ -164,6 +198,7 @@ class Actor:
                     transitions_published=self.out.transitions_published,
                     batches_published=self.out.seq,
                     transitions_dropped=self.out.transitions_dropped,
+                    credit_wait_s=self.credit_wait_s,
                     policy_version=self.policy_version,
                     weights_rejected=self.weights_rejected,
                     steps_per_s=rate,
@@ -203,6 +238,15 @@ class Actor:
     def step(self) -> None:
         # --- weights ---
         self.apply_weights()
+
+        # --- credit (rate_limit=hold): wait a little, still reporting and obeying control ---
+        if not self.may_step():
+            t = time.monotonic()
+            self.stop.wait(0.005)
+            self.credit_wait_s += time.monotonic() - t
+            self.out.flush()
+            self.serve()
+            return
 
         # --- act ---
         actions, q = self.act()
@@ -250,7 +294,10 @@ class Actor:
             self.publish_batch()
         self.out.flush()
 
-        # --- stats and control ---
+        self.serve()
+
+    def serve(self) -> None:
+        """Stats when due, and control messages."""
         if self.stats_due():
             self.publish_stats()
         for _, data in self.control_in.drain():

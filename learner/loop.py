@@ -3,7 +3,8 @@ bounded sample-to-insert ratio, broadcast weights every K updates, checkpoint, r
 
 Reads:  keys.transitions(run, *) (TransitionBatch), keys.actor_stats(run, *) (ActorStats)
 Writes: keys.weights (WeightsUpdate), keys.learner_stats (LearnerStats), keys.control (stop at
-        the end of the run); serves keys.weights_latest (the current WeightsUpdate)
+        the end of the run), keys.credit (Credit, learner.rate_limit=hold); serves
+        keys.weights_latest (the current WeightsUpdate)
 Files:  run_dir/metrics.jsonl, run_dir/recording*.rrd, run_dir/checkpoints/, run_dir/summary.json
 """
 
@@ -14,6 +15,7 @@ import dataclasses
 import json
 import logging
 import os
+import random
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -29,7 +31,7 @@ from lookout.learner.losses import make_algorithm
 from lookout.learner.recording import Metrics, Recording
 from lookout.learner.replay import Replay
 from lookout.lifecycle import RUN_ENDED_FILE, Every, StopFlag
-from lookout.messages import ActorStats, Control, LearnerStats, TransitionBatch, WeightsUpdate
+from lookout.messages import ActorStats, Control, Credit, LearnerStats, TransitionBatch, WeightsUpdate
 from lookout.transport import Bus, Inbox
 
 log = logging.getLogger(__name__)
@@ -52,6 +54,7 @@ class ActorRecord:
     final: bool = False
     batches_accepted: int = 0
     rejected: int = 0  # transitions of this incarnation's batches that decoded and were then rejected
+    credit_wait_s: float = 0.0  # seconds it reports having waited for credit
 
 
 @dataclasses.dataclass
@@ -98,6 +101,11 @@ class Learner:
         self.weights_pub = bus.publisher(keys.weights(run))
         self.stats_pub = bus.publisher(keys.learner_stats(run))
         self.control_pub = bus.publisher(keys.control(run))
+        self.holding = cfg.learner.rate_limit == "hold"
+        self.incarnation = random.SystemRandom().getrandbits(62)
+        self.credit_pub = bus.publisher(keys.credit(run)) if self.holding else None
+        self.credit_due = Every(cfg.learner.credit_interval_s, start_due=True)
+        self._last_grants: list[tuple[int, int, int]] = []
         self._weights_bytes: bytes | None = None
         bus.serve(keys.weights_latest(run), lambda: self._weights_bytes)
 
@@ -209,6 +217,7 @@ class Learner:
         rec = self.actors.setdefault(k, ActorRecord(s.actor_id, s.incarnation))
         rec.published, rec.env_steps, rec.policy_version = s.transitions_published, s.env_steps, s.policy_version
         rec.batches = s.batches_published
+        rec.credit_wait_s = s.credit_wait_s
         rec.final = rec.final or s.final
         self.last_seen[k] = time.monotonic()
         returns = s.episode_returns.tolist()
@@ -242,6 +251,35 @@ class Learner:
         if len(self.replay) < max(lc.learning_starts, lc.batch_size):
             return False
         return self.c.samples + lc.batch_size <= lc.samples_per_insert * self.c.transitions_accepted
+
+    # --- credit (learner.rate_limit=hold: the Reverb SampleToInsertRatio idea) ---
+    def grants(self) -> list[tuple[int, int, int]]:
+        """(actor_id, incarnation, seq) for every live incarnation: it may publish batches with seq
+        below that. Inserts are held to samples / samples_per_insert plus an error buffer; until the
+        replay can be sampled, to what learning needs to start. The room left is split evenly and
+        counted from the batches each one reports sending, so batches lost with a crashed learner
+        never hold an actor back."""
+        lc, live = self.cfg.learner, self.live()
+        if not live:
+            return []
+        per_batch = self.cfg.actor.publish_batch
+        buffer = lc.rate_error_buffer or 4 * per_batch * len(live)
+        start = max(lc.learning_starts, lc.batch_size)
+        if len(self.replay) < start:
+            allowed = self.c.transitions_accepted + (start - len(self.replay)) + buffer
+        else:
+            allowed = self.c.samples / lc.samples_per_insert + buffer
+        each = int(max(0.0, allowed - self.c.transitions_accepted) // (per_batch * len(live)))
+        return sorted((r.actor_id, r.incarnation, max(r.next_seq, r.batches) + each) for r in live)
+
+    def publish_credit(self) -> None:
+        rows = self.grants()
+        if rows == self._last_grants and not self.credit_due():
+            return
+        self._last_grants = rows
+        grants = np.array(rows, dtype=np.int64).reshape(-1, 3)
+        assert self.credit_pub is not None
+        self.credit_pub.put(codec.encode(Credit(learner_incarnation=self.incarnation, grants=grants)))
 
     def learn(self) -> None:
         sample = self.replay.sample()
@@ -415,6 +453,10 @@ class Learner:
         elif not received:
             time.sleep(0.002)
 
+        # --- credit: how far each actor may run ahead ---
+        if self.holding:
+            self.publish_credit()
+
         # --- checkpoint and stats ---
         if self.checkpoint_due():
             self.save_checkpoint()
@@ -505,6 +547,9 @@ class Learner:
             "wall_seconds": round(self.wall_seconds(), 3),
             "learner_seconds": round(time.monotonic() - self.t_start, 3),
             "final_return_mean": float(np.mean(self.recent_returns)) if self.recent_returns else None,
+            "samples_per_insert": round(self.c.samples / max(self.c.transitions_accepted, 1), 4),
+            "rate_limit": self.cfg.learner.rate_limit,
+            "credit_wait_s": round(sum(r.credit_wait_s for r in self.actors.values()), 3),
             "replay_size": len(self.replay),
             "replay_priority_sum": self.replay.priority_sum(),
             "stop_reason": self.stop.reason,

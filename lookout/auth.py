@@ -7,7 +7,7 @@ certificate signed by the CA is refused during the handshake), and the router en
 access-control rules of :func:`acl_config` per key expression and identity, deny by default:
 
 - anyone authenticated may subscribe, query and put ``robot/*/estop``;
-- the learner alone may put weights, learner stats and control, and serve ``weights_latest``;
+- the learner alone may put weights, learner stats, control and credit, and serve ``weights_latest``;
 - ``actor-K`` only ``transitions/K`` and ``stats/actor/K``;
 - on the robot, only ``pilot`` may put ``cmd/*``, only ``operator`` ``bridge/control``
   (activate, rearm); the bridge and the sim twin their state and status, cameras their frames.
@@ -72,7 +72,7 @@ def actor_identity(actor_id: int | str) -> str:
 
 def _may_put(identity: str) -> list[str]:
     if identity == "learner":
-        return [keys.weights("*"), keys.learner_stats("*"), keys.control("*")]
+        return [keys.weights("*"), keys.learner_stats("*"), keys.control("*"), keys.credit("*")]
     if identity.startswith("actor-"):
         k = identity[len("actor-") :]
         return [keys.transitions("*", k), keys.actor_stats("*", k)]

@@ -174,7 +174,19 @@ class LearnerConfig:
     priority_beta: float = doc(0.4, "importance-sampling exponent beta")
     learning_starts: int = doc(500, "transitions in replay before the first update")
     samples_per_insert: float = doc(
-        8.0, "upper bound on sampled / inserted transitions; the learner waits for data beyond it"
+        8.0,
+        "sampled / inserted transitions: an upper bound (the learner waits for data beyond it); with rate_limit=hold also the ratio actors are held to",
+    )
+    rate_limit: str = doc(
+        "none",
+        "none: actors never wait (the ratio falls when the learner is short of CPU); hold: actors wait for credit so the ratio stays at samples_per_insert (Reverb's SampleToInsertRatio)",
+    )
+    rate_error_buffer: int = doc(
+        0,
+        "rate_limit=hold: transitions actors may run ahead of samples / samples_per_insert (0 = 4 batches per live actor)",
+    )
+    credit_interval_s: float = doc(
+        0.05, "rate_limit=hold: seconds between credit messages when the grants have not changed"
     )
     target_update_interval: int = doc(200, "updates between hard target-network copies")
     publish_interval: int = doc(20, "updates between weight broadcasts")
@@ -491,7 +503,9 @@ class ActiveConfig:
 
     dataset_seed: int = doc(0, "seed of the 7 generated homes (and everything lookout prepare builds from them)")
     cache_dir: str = doc("", "homes, detectors, features and view tables ('' = ~/.cache/lookout/active_objects)")
-    split: int = doc(1, "Table I split 1-4: which 4 homes pre-train the detector, which 2 train the policy, which 1 tests")
+    split: int = doc(
+        1, "Table I split 1-4: which 4 homes pre-train the detector, which 2 train the policy, which 1 tests"
+    )
     home: int = doc(0, "the home episodes run in (0 = the split's training homes, alternating by reset seed)")
     grid_step: float = doc(0.5, "metres between free-floor grid nodes")
     points_per_view: int = doc(1024, "points per view after farthest-point sampling")
@@ -658,6 +672,8 @@ class Config:
             (self.learner.replay_capacity >= self.learner.batch_size, "learner.replay_capacity must be >= batch_size"),
             (self.learner.samples_per_insert > 0, "learner.samples_per_insert must be > 0"),
             (self.learner.publish_interval >= 1, "learner.publish_interval must be >= 1"),
+            (self.learner.rate_limit in ("none", "hold"), "learner.rate_limit must be 'none' or 'hold'"),
+            (self.learner.rate_error_buffer >= 0, "learner.rate_error_buffer must be >= 0"),
             (self.trimmed.candidates >= 1, "trimmed.candidates must be >= 1"),
             (self.env.width >= 8 and self.env.height >= 8, "env.width and env.height must be >= 8"),
             (0.0 <= self.nav.corridor_min_corner_deg <= 90.0, "nav.corridor_min_corner_deg must be in [0, 90]"),

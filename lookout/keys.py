@@ -53,6 +53,11 @@ def learner_stats(run: str) -> str:
     return f"lookout/{_check(run, 'run')}/stats/learner"
 
 
+def credit(run: str) -> str:
+    """Credit, learner -> actors: how far each actor may publish (learner.rate_limit=hold)."""
+    return f"lookout/{_check(run, 'run')}/credit"
+
+
 def control(run: str) -> str:
     """Control (e.g. stop), learner or supervisor -> every process of the run."""
     return f"lookout/{_check(run, 'run')}/control"

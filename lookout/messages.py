@@ -189,6 +189,9 @@ class ActorStats(Message):
     steps_per_s: float = scalar(float, "env steps per second since the last stats")
     return_mean: float = scalar(float, "mean return of episodes finished since the last stats", optional=True)
     final: bool = scalar(bool, "last message of this incarnation")
+    credit_wait_s: float = scalar(
+        float, "seconds this incarnation waited for credit (learner.rate_limit=hold)", default=0.0, low=0
+    )
     episode_returns: np.ndarray = array("float32", ("R",), "returns of episodes finished since the last stats")
     frame: np.ndarray = array("uint8", ("H", "W", 3), "a camera thumbnail for the recording", optional=True)
 
@@ -229,6 +232,18 @@ class Control(Message):
     KIND = "control"
     command: str = scalar(str, "'stop'")
     reason: str = scalar(str, "why")
+
+
+@message
+class Credit(Message):
+    """How far each actor incarnation may publish while the learner holds the sample-to-insert
+    ratio (learner.rate_limit=hold). The newest Credit replaces every earlier one."""
+
+    KIND = "credit"
+    learner_incarnation: int = scalar(int, "random id of the learner process that granted it")
+    grants: np.ndarray = array(
+        "int64", ("G", 3), "rows (actor_id, incarnation, seq): that incarnation may publish batches with seq < this"
+    )
 
 
 # --- robot topics (robot/<id>/...) ---
