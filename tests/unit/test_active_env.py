@@ -200,6 +200,10 @@ def test_home_choice_by_seed_and_loading(monkeypatch):
     assert calls == [(3, 2)] and e.reset(seed=1)[1]["home"] == 2
     with pytest.raises(ValueError, match="split"):
         active_env.ActiveObjectsEnv(_cfg(split=5))
+    # the registry's path, which every process takes: make_env / env_spec on the task name
+    from lookout.envs.registry import env_spec
+
+    assert env_spec(_cfg(split=1)) == ((1, 3, F_DIM + FactoredDuelingTransformer.EXTRA_COLS), 72)
 
 
 # --- the observation ---
