@@ -395,6 +395,12 @@ def _drop_replay_checkpoints(run_dir: Path) -> None:
     shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)
 
 
+def _task(sets: Sequence[str]) -> str:
+    from lookout.config import load
+
+    return load(None, list(sets)).env.task
+
+
 def _run_child(name: str, argv: list[str], out: Path, budget_s: float, late_s: float) -> None:
     from lookout.procs import Child
 
@@ -429,6 +435,8 @@ def run_torchrl(
         "--checkpoint-every-s",
         str(every_s),
         *[x for s in sets for x in ("--set", s)],
+        "--task",  # after --set: the peer's own --task default would win over a --set env.task
+        _task(sets),
     ]
     _run_child(f"torchrl_utd{utd}", argv, out, budget_s, late_s)
     s = json.loads((out / "summary.json").read_text())
@@ -451,6 +459,8 @@ def run_serial_process(
         "--checkpoint-every-s",
         str(every_s),
         *[x for s in sets for x in ("--set", s)],
+        "--task",
+        _task(sets),
     ]
     _run_child("serial", argv, out, budget_s, late_s)
     s = json.loads((out / "summary.json").read_text())
@@ -620,6 +630,8 @@ def main(argv: Sequence[str]) -> int:
         seeds = int_list(a.seeds, "--seeds")
         names = system_names([s.strip() for s in a.systems.split(",") if s.strip()], int_list(a.utd, "--utd"))
         due_ticks(a.budget_s, a.checkpoint_every_s)
+        if min(int_list(a.utd, "--utd")) < 1:
+            raise ValueError(f"--utd: updates per batch must be >= 1, got {a.utd}")
         if a.episodes < 1:
             raise ValueError(f"--episodes must be >= 1, got {a.episodes}")
     except ValueError as e:
