@@ -635,6 +635,12 @@ _RECEIVE_PHASES: list[tuple[str, str, str]] = [
     ("check_batch", "loop.py", "check"),
     ("insert", "replay.py", "replay insert"),
 ]
+#: within Replay.insert
+_INSERT_PHASES: list[tuple[str, str, str]] = [
+    ("_write_frames", "replay.py", "replay insert: frame ring"),
+    ("_extend", "replay.py", "replay insert: TorchRL extend"),
+]
+ZENOH_THREAD = "zenoh receive (callback thread)"
 
 
 def _parse_frame(text: str) -> tuple[str, str]:
@@ -650,10 +656,16 @@ def classify(frames: Sequence[str]) -> str:
     parsed = [_parse_frame(f) for f in frames]
     for i, (fn, file) in enumerate(parsed):
         if fn == "receive_transitions" and file == "loop.py":
-            for fn2, file2 in parsed[i + 1 :]:
+            for j, (fn2, file2) in enumerate(parsed[i + 1 :], start=i + 1):
                 for name, base, phase in _RECEIVE_PHASES:
                     if fn2 == name and file2 == base:
-                        return phase
+                        if name != "insert":
+                            return phase
+                        for fn3, file3 in parsed[j + 1 :]:
+                            for name3, base3, phase3 in _INSERT_PHASES:
+                                if fn3 == name3 and file3 == base3:
+                                    return phase3
+                        return "replay insert: frame ids, rest"
             return "receive bookkeeping"
         for name, base, phase in _PHASES:
             if fn == name and file == base:
@@ -682,7 +694,9 @@ def attribute(raw: str) -> dict[str, Any]:
         if frames and frames[0].startswith("thread "):
             thread, frames = frames[0], frames[1:]
         phase = classify(frames)
-        if "MainThread" not in thread and phase != "zenoh receive (callback thread)":
+        if "pyo3-closure" in thread:  # the threads Zenoh runs Python callbacks on
+            phase = ZENOH_THREAD
+        elif "MainThread" not in thread and phase != ZENOH_THREAD:
             phase = "other thread" if phase == "other" else f"{phase} [other thread]"
         phases[phase] += n
         threads[thread] += n
@@ -694,13 +708,23 @@ def attribute(raw: str) -> dict[str, Any]:
     }
 
 
-def thread_cpu(pid: int) -> dict[int, float]:
+def thread_cpu(pid: int) -> dict[int, tuple[str, float]]:
+    """CPU seconds per OS thread of ``pid``, with the thread's name (Zenoh's Rust runtime names
+    its threads, so its receive work shows here even where py-spy sees no Python frame)."""
     import psutil
 
     try:
-        return {t.id: t.user_time + t.system_time for t in psutil.Process(pid).threads()}
+        threads = psutil.Process(pid).threads()
     except psutil.NoSuchProcess:
         return {}
+    out = {}
+    for t in threads:
+        try:
+            name = Path(f"/proc/{pid}/task/{t.id}/comm").read_text().strip()
+        except OSError:
+            name = "?"
+        out[t.id] = ("main" if t.id == pid else name, t.user_time + t.system_time)
+    return out
 
 
 def profile(pid: int, seconds: float, out: Path) -> dict[str, Any]:
@@ -711,11 +735,12 @@ def profile(pid: int, seconds: float, out: Path) -> dict[str, Any]:
     cmd = ["py-spy", "record", "-d", str(int(round(seconds))), "-r", "100", "-f", "raw", "--threads", "-o", str(out)]
     r = subprocess.run([*cmd, "--pid", str(pid), "--nonblocking"], capture_output=True, text=True, timeout=seconds + 60)
     c1, dt = thread_cpu(pid), time.monotonic() - t0
-    cpu = sorted(((c1[t] - c0.get(t, 0.0)) / dt for t in c1), reverse=True)
+    shares = {f"{name} ({tid})": (cpu - c0.get(tid, (name, 0.0))[1]) / dt for tid, (name, cpu) in c1.items()}
     result: dict[str, Any] = {
         "command": " ".join(cmd) + " --pid PID --nonblocking",
-        "thread_cpu_share": [round(x, 3) for x in cpu if x > 0.005],
-        "process_cpu_share": round(sum(cpu), 3),
+        # CPU seconds per second of each busy thread over the recording (1.0 = one core)
+        "thread_cpu_share": {k: round(v, 3) for k, v in sorted(shares.items(), key=lambda kv: -kv[1]) if v > 0.005},
+        "process_cpu_share": round(sum(shares.values()), 3),
     }
     if r.returncode != 0 or not out.exists():
         result["error"] = f"py-spy exited {r.returncode}: {r.stderr[-800:]}"

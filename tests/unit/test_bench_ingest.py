@@ -199,10 +199,12 @@ def test_judge_needs_the_rate_and_a_steady_latency():
 
 RAW = """\
 thread (11): MainThread;<module> (cli.py:5);main (loop.py:520);Learner.run (loop.py:480);Learner.step (loop.py:400);Learner.receive (loop.py:210);Learner.backstop (loop.py:220);Learner.receive_transitions (loop.py:150);decode (codec.py:300) 30
-thread (11): MainThread;Learner.run (loop.py:480);Learner.step (loop.py:400);Learner.receive (loop.py:210);Learner.backstop (loop.py:220);Learner.receive_transitions (loop.py:152);Replay.insert (replay.py:100);TensorDictPrioritizedReplayBuffer.extend (replay_buffers.py:10) 20
+thread (11): MainThread;Learner.run (loop.py:480);Learner.step (loop.py:400);Learner.receive (loop.py:210);Learner.backstop (loop.py:220);Learner.receive_transitions (loop.py:152);Replay.insert (learner/replay.py:100);Replay._extend (learner/replay.py:77);TensorDictPrioritizedReplayBuffer.extend (replay_buffers.py:10) 15
+thread (11): MainThread;Learner.run (loop.py:480);Learner.step (loop.py:400);Learner.receive (loop.py:210);Learner.backstop (loop.py:220);Learner.receive_transitions (learner/loop.py:152);Replay.insert (learner/replay.py:100);Replay._write_frames (learner/replay.py:69) 5
 thread (11): MainThread;Learner.run (loop.py:480);Learner.step (loop.py:402);Learner.learn (loop.py:240);DoubleDQN.update (dqn.py:50) 40
 thread (11): MainThread;Learner.run (loop.py:480);Learner.step (loop.py:410);sleep (<built-in>) 5
-thread (12): Dummy-1;ZenohBus.subscribe.<locals>.cb (transport.py:130);Inbox.__call__ (transport.py:240) 5
+thread (12): Dummy-1;ZenohBus.subscribe.<locals>.cb (lookout/transport.py:130);Inbox.__call__ (lookout/transport.py:240) 3
+thread (13): Thread-1 (pyo3-closure);Thread._bootstrap (threading.py:1002);Thread.run (threading.py:982) 2
 """
 
 
@@ -211,8 +213,27 @@ def test_attribute_sorts_stacks_into_phases():
     assert out["samples"] == 100
     fr = out["fractions"]
     assert fr["decode"] == pytest.approx(0.30)
-    assert fr["replay insert"] == pytest.approx(0.20)
+    assert fr["replay insert: TorchRL extend"] == pytest.approx(0.15)
+    assert fr["replay insert: frame ring"] == pytest.approx(0.05)
     assert fr["learn (sample + update + priorities)"] == pytest.approx(0.40)
     assert fr["zenoh receive (callback thread)"] == pytest.approx(0.05)
     assert fr["idle (sleep)"] == pytest.approx(0.05)
     assert sum(fr.values()) == pytest.approx(1.0)
+
+
+def test_synthetic_actor_stats_encode_and_pass_the_learners_checks():
+    from lookout.messages import ActorStats
+
+    s = bi.actor_stats(
+        actor_id=3,
+        incarnation=11,
+        pid=1,
+        env_steps=640,
+        transitions_published=640,
+        batches_published=20,
+        policy_version=-1,
+        final=False,
+        episode_returns=np.zeros(0, np.float32),
+    )
+    back = codec.decode(codec.encode(s), ActorStats, max_bytes=1 << 20)
+    assert (back.transitions_published, back.batches_published, back.episodes, back.final) == (640, 20, 0, False)
