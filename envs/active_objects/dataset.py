@@ -46,6 +46,8 @@ MAX_RANGE = 5.0
 IMAGE_WIDTH, IMAGE_HEIGHT = 128, 96
 #: farthest-point sampling runs on at most this many times points_per_view random valid pixels
 FPS_POOL = 2
+#: views farthest-point sampled together (one numpy pass over the batch)
+FPS_BATCH = 32
 #: cells of the footprint map (m)
 FOOTPRINT_RES = 0.05
 #: bump when the homes or the rendering change, so cached files of the old kind are rebuilt
@@ -101,27 +103,35 @@ def camera_basis(yaw: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def fps(points: np.ndarray, k: int) -> np.ndarray:
     """Indices of ``k`` farthest-point samples of ``points`` (P, 3), starting from index 0; P >= k."""
-    n = len(points)
+    return fps_batch(np.asarray(points)[None], k)[0]
+
+
+def fps_batch(points: np.ndarray, k: int) -> np.ndarray:
+    """(B, k) farthest-point sample indices of each of B clouds ``points`` (B, P, 3), each starting
+    from its index 0. One pass serves the whole batch, which amortises numpy's per-call overhead
+    (the loop over k is the cost); a cloud padded with copies of its point 0 samples as unpadded
+    while it has k distinct points, since copies sit at distance 0 once point 0 is taken."""
+    b, n = points.shape[:2]
     if k > n:
         raise ValueError(f"cannot pick {k} of {n} points")
-    # coordinates split and float32 with preallocated buffers: about 5x faster than (P, 3) float64
-    x, y, z = np.ascontiguousarray(np.asarray(points).T, dtype=np.float32)
-    out = np.empty(k, np.int64)
-    dist = np.full(n, np.inf, np.float32)
-    a, b = np.empty(n, np.float32), np.empty(n, np.float32)
-    i = 0
+    x, y, z = (np.ascontiguousarray(points[:, :, c], dtype=np.float32) for c in range(3))
+    out = np.empty((b, k), np.int64)
+    dist = np.full((b, n), np.inf, np.float32)
+    t, u = np.empty((b, n), np.float32), np.empty((b, n), np.float32)
+    rows = np.arange(b)
+    i = np.zeros(b, np.int64)
     for s in range(k):
-        out[s] = i
-        np.subtract(x, x[i], out=a)
-        np.multiply(a, a, out=a)
-        np.subtract(y, y[i], out=b)
-        np.multiply(b, b, out=b)
-        np.add(a, b, out=a)
-        np.subtract(z, z[i], out=b)
-        np.multiply(b, b, out=b)
-        np.add(a, b, out=a)
-        np.minimum(dist, a, out=dist)
-        i = int(dist.argmax())
+        out[:, s] = i
+        np.subtract(x, x[rows, i][:, None], out=t)
+        np.multiply(t, t, out=t)
+        np.subtract(y, y[rows, i][:, None], out=u)
+        np.multiply(u, u, out=u)
+        np.add(t, u, out=t)
+        np.subtract(z, z[rows, i][:, None], out=u)
+        np.multiply(u, u, out=u)
+        np.add(t, u, out=t)
+        np.minimum(dist, t, out=dist)
+        i = dist.argmax(axis=1)
     return out
 
 
@@ -177,6 +187,7 @@ def build_home_views(
         lookup = np.full(max(bodies) + 2, -1, np.int64)  # body id + 1 -> object index (seg -1: nothing)
         for body, obj in bodies.items():
             lookup[body + 1] = obj
+        pools: list[tuple[int, np.ndarray, np.ndarray]] = []  # (view, world points, object ids)
         for node, (x, y) in enumerate(nodes):
             eye = np.array([x, y, CAMERA_HEIGHT], np.float64)
             for yaw in range(YAWS):
@@ -189,16 +200,19 @@ def build_home_views(
                 z = FAR * NEAR / (FAR - (FAR - NEAR) * zb)
                 cam = rays * z[:, None]
                 segm = np.asarray(seg, np.int64).reshape(-1)
-                ok = (segm >= 0) & (zb < 1.0) & (np.linalg.norm(cam, axis=1) <= MAX_RANGE)
+                ok = (segm >= 0) & (zb < 1.0) & (np.einsum("ij,ij->i", cam, cam) <= MAX_RANGE**2)
+                v = node * YAWS + yaw
+                if not ok.any():
+                    raise RuntimeError(f"home {home} seed {seed}: view {v} (node {node}, yaw {yaw}) sees nothing")
                 world = eye + cam[ok] @ np.stack([right, up, fwd])
                 ids = lookup[segm[ok] + 1]
-                v = node * YAWS + yaw
-                pick = _sample(world, n_pts, np.random.default_rng([seed, home, 3, v]))
-                if pick is None:
-                    raise RuntimeError(f"home {home} seed {seed}: view {v} (node {node}, yaw {yaw}) sees nothing")
-                points[v] = world[pick]
-                inst[v] = ids[pick]
-                visible[v] = np.bincount(ids[pick][ids[pick] >= 0], minlength=m)[:m]
+                pool = _pool(len(world), n_pts, np.random.default_rng([seed, home, 3, v]))
+                pools.append((v, world[pool], ids[pool]))
+                if len(pools) == FPS_BATCH or v == g * YAWS - 1:
+                    for v_, pts, ids_ in _sample(pools, n_pts):
+                        points[v_], inst[v_] = pts, ids_
+                        visible[v_] = np.bincount(ids_[ids_ >= 0], minlength=m)
+                    pools = []
     finally:
         p.disconnect(client)
     foot, origin = footprint_map(spec)
@@ -218,16 +232,28 @@ def build_home_views(
     ).validate()
 
 
-def _sample(world: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray | None:
-    """Indices of n points of ``world``: farthest-point sampling over a random pool of at most
-    FPS_POOL * n (the pool keeps it fast); points repeated when fewer than n are valid."""
-    p = len(world)
-    if p == 0:
-        return None
+def _pool(p: int, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices into p valid pixels that farthest-point sampling runs on: a random FPS_POOL * n of
+    them (sorted), all when fewer; repeated up to n when fewer than n."""
     if p <= n:
         return np.resize(np.arange(p), n)
-    pool = np.sort(rng.choice(p, size=min(p, FPS_POOL * n), replace=False))
-    return pool[fps(world[pool], n)]
+    return np.sort(rng.choice(p, size=min(p, FPS_POOL * n), replace=False))
+
+
+def _sample(pools: list[tuple[int, np.ndarray, np.ndarray]], n: int) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """(view, n points, n ids) per pool: FPS over the batch, each pool padded with copies of its
+    point 0 to the longest. A pool of exactly n (few valid pixels, repeated) is kept whole."""
+    width = max(len(pts) for _, pts, _ in pools)
+    batch = np.empty((len(pools), width, 3), np.float64)
+    for r, (_, pts, _) in enumerate(pools):
+        batch[r, : len(pts)] = pts
+        batch[r, len(pts) :] = pts[0]
+    pick = fps_batch(batch, n) if width > n else np.tile(np.arange(n), (len(pools), 1))
+    out = []
+    for r, (v, pts, ids) in enumerate(pools):
+        sel = pick[r] if len(pts) > n else np.arange(n)
+        out.append((v, pts[sel].astype(np.float32), ids[sel].astype(np.int16)))
+    return out
 
 
 def _matches(hv: HomeViews, seed: int, home: int, points_per_view: int, grid_step: float) -> bool:

@@ -173,3 +173,26 @@ def test_load_or_build_caches_and_rebuilds_bad_files(hv, tmp_path, monkeypatch):
     assert "s0_h1_n128_g0.5" in path.name
     assert dataset.default_cache_dir(tmp_path) == tmp_path
     assert dataset.default_cache_dir("").name == "active_objects"
+
+
+def test_fps_batch_matches_single_and_ignores_padding():
+    rng = np.random.default_rng(0)
+    a, b = rng.random((300, 3)), rng.random((200, 3))
+    padded = np.concatenate([b, np.repeat(b[:1], 100, axis=0)])
+    got = dataset.fps_batch(np.stack([a, padded]), 64)
+    np.testing.assert_array_equal(got[0], dataset.fps(a, 64))
+    np.testing.assert_array_equal(got[1], dataset.fps(b, 64))
+    assert len(set(got[1].tolist())) == 64 and got[1].max() < 200
+    # farthest-point: the first picks are the two ends of a line
+    line = np.c_[np.linspace(0, 1, 50), np.zeros(50), np.zeros(50)]
+    assert dataset.fps(line, 2).tolist() == [0, 49]
+    with pytest.raises(ValueError, match="cannot pick"):
+        dataset.fps(line, 51)
+
+
+def test_few_valid_pixels_are_repeated_to_the_point_count():
+    pts = np.arange(30, dtype=np.float64).reshape(10, 3)
+    idx = dataset._pool(10, 16, np.random.default_rng(0))
+    assert len(idx) == 16 and set(idx.tolist()) == set(range(10))
+    ((v, out, ids),) = dataset._sample([(7, pts[idx], np.arange(10)[idx])], 16)
+    assert v == 7 and out.shape == (16, 3) and out.dtype == np.float32 and ids.dtype == np.int16
