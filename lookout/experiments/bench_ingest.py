@@ -23,12 +23,15 @@ can receive, validate, insert and train at before it falls behind, and what boun
   with when accepted >= 95 % of the target and latency p99 does not grow over the window
   (:func:`judge`); the ceiling is the highest level kept up with below the first that is not
   (:func:`ceiling`), and the search of that K stops at the first failure.
-- **Bound.** At the ceiling, ``py-spy record`` samples the learner for ``--profile-s`` seconds;
-  :func:`attribute` sorts its stacks into decode / check / replay insert / learn / zenoh receive /
-  ... and reports fractions of the samples, with the learner's per-thread CPU over the same time.
+- **Bound.** ``py-spy record`` samples the learner for ``--profile-s`` seconds at the first level it
+  fell behind at (saturated: what bounds it) and, after it caught up, at the ceiling;
+  :func:`attribute` sorts the stacks into decode / check / replay insert (TorchRL extend, frame
+  ring, ids) / learn / Zenoh callback threads / ... and reports fractions of the samples, with each
+  learner thread's CPU (named as the OS names it: Zenoh's Rust threads show there) over the same time.
 
-JSON (``--json F``): ``rows`` (one per K and rate), ``ceiling`` per K, ``profile`` per K,
-``lost_after_drain`` per K, the settings and the recording's size. Method and the scaling plan:
+JSON (``--json F``): ``rows`` (one per K and rate), per K ``ceiling`` (``ceiling_lower_bound``:
+every level was kept up with, so the real ceiling is higher), ``profile`` (``past_ceiling``,
+``at_ceiling``), ``drain`` and ``lost_after_drain``, the settings and the recording's size. Method and the scaling plan:
 docs/ingest-ceiling.md.
 """
 
@@ -537,7 +540,7 @@ class Cluster:
         path = self.workdir / "run" / "summary.json"
         return json.loads(path.read_text()) if path.exists() else None
 
-    def drain(self, timeout: float = 60.0) -> dict[str, int]:
+    def drain(self, timeout: float = 180.0) -> dict[str, Any]:
         """Rate 0, then wait until the learner has taken all the generators published (or the
         timeout): published, accepted and rejected transitions at that point."""
         self.set_rate(0.0)
@@ -551,11 +554,13 @@ class Cluster:
             _, s = self.watch.fresh()
             if s.transitions_accepted + s.transitions_rejected >= published or time.monotonic() > deadline:
                 break
+        taken = s.transitions_accepted + s.transitions_rejected
         return {
             "published": published,
             "accepted": s.transitions_accepted,
             "rejected": s.transitions_rejected,
-            "lost": published - s.transitions_accepted - s.transitions_rejected,
+            "lost": published - taken,
+            "drained": taken >= published,  # False: the timeout came first (lost counts what was still queued)
         }
 
 
@@ -784,8 +789,10 @@ def search(
         if profile_s > 0 and failed is not None:  # still running at the level it fell behind at: saturated
             out["profile"]["past_ceiling"] = _profile_at(cluster, failed["target_per_s"], 0.0, profile_s, log)
         if profile_s > 0:
-            if failed is not None:
-                cluster.drain()  # catch up before the next level
+            if failed is not None and not cluster.drain()["drained"]:
+                log(f"K={k:3d} the learner did not catch up within the drain timeout: no profile at the ceiling")
+                profile_s = 0.0
+        if profile_s > 0:
             at = out["ceiling_per_s"] or min(rates)
             out["profile"]["at_ceiling"] = _profile_at(cluster, at, warmup_s, profile_s, log)
         out["drain"] = cluster.drain()
@@ -879,7 +886,9 @@ def main(argv: Sequence[str]) -> int:
             },
             "rows": [],
             "ceiling": {},
+            "ceiling_lower_bound": {},
             "profile": {},
+            "drain": {},
             "lost_after_drain": {},
         }
         for k in args.k:
@@ -896,11 +905,14 @@ def main(argv: Sequence[str]) -> int:
             )
             result["rows"] += res["rows"]
             result["ceiling"][str(k)] = res["ceiling_per_s"]
+            result["ceiling_lower_bound"][str(k)] = all(r["kept_up"] for r in res["rows"])
             result["profile"][str(k)] = res.get("profile")
+            result["drain"][str(k)] = res["drain"]
             result["lost_after_drain"][str(k)] = res["drain"]["lost"]
         print("\n  K  ceiling transitions/s")
         for k, c in result["ceiling"].items():
-            print(f"{k:>3s}  {c if c is not None else 'below ' + str(min(args.rates))}")
+            text = f"below {min(args.rates)}" if c is None else f"{c:.0f}"
+            print(f"{k:>3s}  {'>= ' if result['ceiling_lower_bound'][k] else ''}{text}")
         if args.json:
             Path(args.json).write_text(json.dumps(result, indent=2))
     finally:
