@@ -51,7 +51,7 @@ FPS_BATCH = 32
 #: cells of the footprint map (m)
 FOOTPRINT_RES = 0.05
 #: bump when the homes or the rendering change, so cached files of the old kind are rebuilt
-VERSION = 1
+VERSION = 3
 
 
 def default_cache_dir(cache_dir: str | Path | None = None) -> Path:

@@ -1,7 +1,7 @@
 """Procedural homes for active object exploration: a stand-in for the seven real scenes of R3ED.
 
-:func:`generate_home` draws one home from ``(seed, home)``: a room of about 6.5 x 5.5 m with walls,
-often an inner wall with a doorway closing off a bathroom corner, and 12-18 pieces of furniture of
+:func:`generate_home` draws one home from ``(seed, home)``: a room of 7-8 x 5.5-6.5 m with walls,
+often an inner wall with a doorway closing off a bathroom, and 13-20 pieces of furniture of
 the 11 classes of :data:`~lookout.envs.active_objects.views.CLASSES`, each made of a few boxes,
 cylinders and spheres. Every home draws its own furniture *style* (per-class proportions, sizes,
 heights, part layout) from its own random stream, so a detector trained on the other homes meets
@@ -188,9 +188,9 @@ def _draw_style(rng: np.random.Generator) -> dict[str, dict[str, float]]:
             "gap": u(0.08, 0.16),
         },
         "lamp": {
-            "h": u(1.1, 1.8),
-            "shade_r": u(0.13, 0.26),
-            "shade_h": u(0.15, 0.38),
+            "h": u(0.9, 1.6),
+            "shade_r": u(0.15, 0.3),
+            "shade_h": u(0.2, 0.4),
             "pole_r": u(0.012, 0.03),
             "base_r": u(0.1, 0.18),
             "box_shade": b(0.35),
@@ -198,7 +198,7 @@ def _draw_style(rng: np.random.Generator) -> dict[str, dict[str, float]]:
         "plant": {
             "pot_r": u(0.1, 0.24),
             "pot_h": u(0.18, 0.45),
-            "ball_r": u(0.18, 0.42),
+            "ball_r": u(0.15, 0.35),
             "stem": u(0.0, 0.6),
             "square_pot": b(0.35),
             "balls": float(rng.integers(1, 4)),
