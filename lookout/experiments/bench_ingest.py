@@ -336,8 +336,8 @@ def synthetic_actor_main(argv: Sequence[str]) -> int:
                 stats()
                 next_stats = now + GENERATOR_STATS_S
             wait = pacer.wait_s(now)
-            if wait is None or wait > 0:
-                time.sleep(min(0.02 if wait is None else wait, 0.02))
+            if wait is None or wait > 0:  # sleep to whatever comes first: the batch, control, stats
+                time.sleep(max(0.0, min(next_control, next_stats, now + (wait if wait is not None else 1.0)) - now))
                 continue
             b = stamper.next(time.time())
             pub.put(codec.encode(b))
@@ -771,6 +771,13 @@ def search(
     rows: list[dict] = []
     out: dict[str, Any] = {"k": k}
     with Cluster(workdir, k, recording, overrides) as cluster:
+        # the learner's first inserts allocate its replay and frame ring and its first updates
+        # warm torch up: at half the lowest level, then caught up, before any level is measured
+        cluster.set_rate(min(rates) / 2)
+        _wait_for(
+            lambda: (s := cluster.watch.latest()) is not None and s[1].updates > 0, 120, "the learner's first updates"
+        )
+        cluster.drain()
         for rate in sorted(rates):
             row = measure(cluster, rate, warmup_s, window_s)
             rows.append(row)
