@@ -283,7 +283,11 @@ class Learner:
 
     def learn(self) -> None:
         sample = self.replay.sample()
-        metrics, td_error = self.algo.update(sample)
+        if self.algo.device.type != "cpu":
+            metrics, td_error = self.algo.update(sample.to(self.algo.device, non_blocking=True))
+            td_error = td_error.cpu()
+        else:
+            metrics, td_error = self.algo.update(sample)
         self.replay.update_priority(sample, td_error)
         self.c.updates += 1
         self.c.samples += self.cfg.learner.batch_size

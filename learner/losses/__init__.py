@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import importlib
 
+import torch
+
 from lookout.config import Config, algorithm_of
 
 ALGORITHMS: dict[str, str] = {
@@ -28,4 +30,15 @@ def make_algorithm(cfg: Config, obs_shape: tuple[int, ...], num_actions: int):
     except KeyError:
         raise ValueError(f"unknown algorithm {algorithm!r}; known: {', '.join(sorted(ALGORITHMS))}") from None
     module, _, cls = target.partition(":")
-    return getattr(importlib.import_module(module), cls)(cfg, obs_shape, num_actions)
+    algo = getattr(importlib.import_module(module), cls)(cfg, obs_shape, num_actions)
+    return algo.to(resolve_device(cfg.learner.device))
+
+
+def resolve_device(name: str) -> torch.device:
+    """learner.device: 'auto' is the first CUDA GPU torch sees, else the CPU."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"learner.device={name!r}, but torch sees no CUDA GPU here (use auto or cpu)")
+    return device

@@ -19,6 +19,12 @@ from torch import nn
 from lookout.config import Config
 
 
+def adam(params, lr: float) -> torch.optim.Adam:
+    """Adam with the fused kernel: one pass over all parameters instead of a dozen small ops per
+    tensor (about 12 % of a seek update on one core, ``lookout bench learner``)."""
+    return torch.optim.Adam(params, lr=lr, fused=True)
+
+
 class Algorithm:
     name: str = "base"
     policy: nn.Module
@@ -28,6 +34,17 @@ class Algorithm:
         self.obs_shape = obs_shape
         self.num_actions = num_actions
         self.updates = 0
+        self.device = torch.device("cpu")
+
+    def to(self, device: torch.device) -> Algorithm:
+        """Move every network this algorithm holds (policy, targets, twins) to ``device``; the
+        optimizers keep their parameters (``Module.to`` moves them in place)."""
+        self.device = device
+        if device.type != "cpu":
+            for value in vars(self).values():
+                if isinstance(value, nn.Module):
+                    value.to(device)
+        return self
 
     def update(self, batch: TensorDictBase) -> tuple[dict[str, float], torch.Tensor]:
         raise NotImplementedError
@@ -37,7 +54,7 @@ class Algorithm:
         hard-copy ``self.policy`` into ``self.target`` every ``learner.target_update_interval``."""
         self.optim.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.cfg.learner.max_grad_norm)
+        torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.cfg.learner.max_grad_norm, foreach=True)
         self.optim.step()
         self.updates += 1
         if self.updates % self.cfg.learner.target_update_interval == 0:

@@ -8,7 +8,7 @@ import copy
 import torch
 
 from lookout.config import Config
-from lookout.learner.losses.base import Algorithm, unpack, weighted_huber
+from lookout.learner.losses.base import Algorithm, adam, unpack, weighted_huber
 from lookout.networks import build_policy
 
 
@@ -28,7 +28,7 @@ class DoubleDQN(Algorithm):
         super().__init__(cfg, obs_shape, num_actions)
         self.policy = build_policy(cfg, obs_shape, num_actions)
         self.target = copy.deepcopy(self.policy).requires_grad_(False)
-        self.optim = torch.optim.Adam(self.policy.parameters(), lr=cfg.learner.lr)
+        self.optim = adam(self.policy.parameters(), cfg.learner.lr)
 
     def update(self, batch) -> tuple[dict[str, float], torch.Tensor]:
         obs, action, reward, next_obs, not_terminal, discount, weight = unpack(batch)

@@ -25,7 +25,7 @@ import torch
 from torch import nn
 
 from lookout.config import Config
-from lookout.learner.losses.base import Algorithm, unpack
+from lookout.learner.losses.base import Algorithm, adam, unpack
 from lookout.learner.losses.trimmed import trimmed_target
 from lookout.networks import build_policy
 
@@ -51,7 +51,7 @@ class GuidedQ(Algorithm):
         if self.gc.gain_net_path:
             self.policy.g.load_state_dict(torch.load(self.gc.gain_net_path, weights_only=True))
         self.target = copy.deepcopy(self.policy).requires_grad_(False)
-        self.optim = torch.optim.Adam(self.policy.parameters(), lr=cfg.learner.lr)
+        self.optim = adam(self.policy.parameters(), cfg.learner.lr)
         self.candidates = min(max(int(cfg.trimmed.candidates), 1), num_actions)
 
     def _set_gain_frozen(self) -> bool:
@@ -65,8 +65,8 @@ class GuidedQ(Algorithm):
         B = obs.shape[0]
         guide = batch.get("guide", None)
         has = batch.get("has_guide", None)
-        guide = torch.zeros(B, self.num_actions) if guide is None else guide.float()
-        has = torch.zeros(B, dtype=torch.bool) if has is None else has.bool().view(-1)
+        guide = torch.zeros(B, self.num_actions, device=obs.device) if guide is None else guide.float()
+        has = torch.zeros(B, dtype=torch.bool, device=obs.device) if has is None else has.bool().view(-1)
         frozen = self._set_gain_frozen()
         q_all = self.policy(obs)
         loss, err = guided_loss(q_all, guide, has, weight)

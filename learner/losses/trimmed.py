@@ -27,7 +27,7 @@ from typing import Any
 import torch
 
 from lookout.config import Config
-from lookout.learner.losses.base import Algorithm, unpack, weighted_huber
+from lookout.learner.losses.base import Algorithm, adam, unpack, weighted_huber
 from lookout.networks import build_policy
 
 
@@ -60,7 +60,7 @@ class TrimmedQ(Algorithm):
         self.policy = build_policy(cfg, obs_shape, num_actions)  # TwinQ
         self.use_target = bool(cfg.trimmed.use_target)
         self.target = copy.deepcopy(self.policy).requires_grad_(False) if self.use_target else None
-        self.optims = [torch.optim.Adam(net.parameters(), lr=cfg.learner.lr) for net in self.nets(self.policy)]
+        self.optims = [adam(net.parameters(), cfg.learner.lr) for net in self.nets(self.policy)]
         self.gen = torch.Generator().manual_seed(cfg.run.seed)
 
     @staticmethod
@@ -90,7 +90,7 @@ class TrimmedQ(Algorithm):
         optim = self.optims[p]
         optim.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(online[p].parameters(), self.cfg.learner.max_grad_norm)
+        torch.nn.utils.clip_grad_norm_(online[p].parameters(), self.cfg.learner.max_grad_norm, foreach=True)
         optim.step()
         self.updates += 1
         if self.use_target and self.updates % self.cfg.learner.target_update_interval == 0:
