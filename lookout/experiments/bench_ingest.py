@@ -732,13 +732,20 @@ def thread_cpu(pid: int) -> dict[int, tuple[str, float]]:
     return out
 
 
-def profile(pid: int, seconds: float, out: Path) -> dict[str, Any]:
-    """py-spy record on ``pid`` for ``seconds``, attributed; with each thread's CPU share."""
+SPY_RATE = 100  # py-spy samples per second
+
+
+def profile(pid: int, seconds: float, out: Path, gil: bool = False) -> dict[str, Any]:
+    """py-spy record on ``pid`` for ``seconds``, attributed; with each thread's CPU share. With
+    ``gil``, py-spy samples only the thread holding the GIL, so the samples taken over the ones
+    asked for is the share of time the GIL was held, and the phases say by what."""
     if shutil.which("py-spy") is None:
         return {"error": "py-spy not installed (pip install py-spy)"}
+    secs = max(1, int(round(seconds)))
     c0, t0 = thread_cpu(pid), time.monotonic()
-    cmd = ["py-spy", "record", "-d", str(int(round(seconds))), "-r", "100", "-f", "raw", "--threads", "-o", str(out)]
-    r = subprocess.run([*cmd, "--pid", str(pid), "--nonblocking"], capture_output=True, text=True, timeout=seconds + 60)
+    cmd = ["py-spy", "record", "-d", str(secs), "-r", str(SPY_RATE), "-f", "raw", "--threads", "-o", str(out)]
+    cmd += ["--gil"] if gil else []
+    r = subprocess.run([*cmd, "--pid", str(pid), "--nonblocking"], capture_output=True, text=True, timeout=secs + 60)
     c1, dt = thread_cpu(pid), time.monotonic() - t0
     shares = {f"{name} ({tid})": (cpu - c0.get(tid, (name, 0.0))[1]) / dt for tid, (name, cpu) in c1.items()}
     result: dict[str, Any] = {
@@ -750,7 +757,10 @@ def profile(pid: int, seconds: float, out: Path) -> dict[str, Any]:
     if r.returncode != 0 or not out.exists():
         result["error"] = f"py-spy exited {r.returncode}: {r.stderr[-800:]}"
         return result
-    return result | attribute(out.read_text())
+    result |= attribute(out.read_text())
+    if gil:
+        result["gil_held_share"] = round(result["samples"] / (secs * SPY_RATE), 3)
+    return result
 
 
 # --- the search ---
@@ -794,7 +804,7 @@ def search(
         failed = rows[-1] if rows and not rows[-1]["kept_up"] else None
         out["profile"] = {}
         if profile_s > 0 and failed is not None:  # still running at the level it fell behind at: saturated
-            out["profile"]["past_ceiling"] = _profile_at(cluster, failed["target_per_s"], 0.0, profile_s, log)
+            out["profile"]["past_ceiling"] = _profile_at(cluster, failed["target_per_s"], 0.0, profile_s, log, gil=True)
         if profile_s > 0:
             if failed is not None and not cluster.drain()["drained"]:
                 log(f"K={k:3d} the learner did not catch up within the drain timeout: no profile at the ceiling")
@@ -808,16 +818,24 @@ def search(
     return out
 
 
-def _profile_at(cluster: Cluster, rate: float, warmup_s: float, seconds: float, log: Callable[[str], None]) -> dict:
+def _profile_at(
+    cluster: Cluster, rate: float, warmup_s: float, seconds: float, log: Callable[[str], None], gil: bool = False
+) -> dict:
     cluster.set_rate(rate)
     time.sleep(warmup_s)
-    path = cluster.workdir / f"pyspy-{int(rate)}.txt"
-    out = {"target_per_s": rate} | profile(cluster.learner.pid, seconds, path)
+    out = {"target_per_s": rate} | profile(cluster.learner.pid, seconds, cluster.workdir / f"pyspy-{int(rate)}.txt")
     fr = out.get("fractions", {})
     log(
         f"K={cluster.k:3d} py-spy at {rate:.0f}/s (learner CPU {out.get('process_cpu_share', 0):.2f}): "
         + (", ".join(f"{p} {f:.0%}" for p, f in list(fr.items())[:7]) or out.get("error", ""))
     )
+    if gil:
+        g = profile(cluster.learner.pid, seconds, cluster.workdir / f"pyspy-gil-{int(rate)}.txt", gil=True)
+        out["gil"] = g
+        log(
+            f"K={cluster.k:3d} GIL held {g.get('gil_held_share', 0):.0%} of the time, by: "
+            + (", ".join(f"{p} {f:.0%}" for p, f in list(g.get("fractions", {}).items())[:5]) or g.get("error", ""))
+        )
     return out
 
 
@@ -851,7 +869,12 @@ def main(argv: Sequence[str]) -> int:
     )
     p.add_argument("--window-s", type=float, default=8.0, help="measurement window per level")
     p.add_argument("--warmup-s", type=float, default=3.0, help="settling time after each rate change")
-    p.add_argument("--profile-s", type=float, default=5.0, help="py-spy at each K's ceiling (0 = no profile)")
+    p.add_argument(
+        "--profile-s",
+        type=float,
+        default=5.0,
+        help="py-spy seconds on the learner past and at each K's ceiling (0 = no profile)",
+    )
     p.add_argument("--record-batches", type=int, default=RECORD_BATCHES, help="batches of the real actor recorded")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE", help="learner config override")
     p.add_argument("--json", help="write the result here")
