@@ -45,14 +45,15 @@ N_EXTRA = 8  # hand features per proposal beside the pooled points
 
 @dataclasses.dataclass(frozen=True)
 class DetectorConfig:
-    voxel: float = 0.15  # metres per voxel of the connected-components grid
+    voxel: float = 0.12  # metres per voxel of the connected-components grid
     floor_z: float = 0.05
     ceiling_z: float = 2.2
     wall_bin: float = 0.06  # slab thickness of the wall-plane test
-    wall_span: float = 1.5  # a wall slab spans at least this much horizontally ...
-    wall_height: float = 1.3  # ... and vertically
+    wall_span: float = 1.2  # a wall slab spans at least this much horizontally ...
+    wall_height: float = 0.7  # ... and vertically
     wall_points: int = 40  # ... and holds at least this many points
     wall_cell: float = 0.2  # cells of the slab's connected-patch test
+    wall_behind: float = 0.02  # at most this fraction of the view's points beyond a wall
     min_points: int = 12  # smaller components are not proposals
     sample: int = 32  # points per proposal fed to the PointNet
     size_floor: float = 0.2  # metres: the residual's scale per axis is max(extent, size_floor)
@@ -76,6 +77,7 @@ class DetectorConfig:
             self.wall_height,
             self.wall_points,
             self.wall_cell,
+            self.wall_behind,
             self.min_points,
         )
 
@@ -94,10 +96,13 @@ class Detections:
 # --- proposals -------------------------------------------------------------------------------------
 
 
-def _wall_mask(p: np.ndarray, cfg: DetectorConfig) -> np.ndarray:
-    """Points of p (n, 3) on large vertical planes at constant x or y: within a thin slab, a
-    connected patch of occupied (u, z) cells spanning at least wall_span x wall_height (a wall
-    seen edge-on through the slab, or furniture faces that happen to share it, span one axis only)."""
+def _wall_mask(p: np.ndarray, allp: np.ndarray, cfg: DetectorConfig) -> np.ndarray:
+    """Points of p (n, 3) (the view's points above the floor) on walls: vertical planes at constant x
+    or y where, within a thin slab, a connected patch of occupied (u, z) cells spans at least
+    wall_span x wall_height, and (almost) none of the view's points allp lie beyond the slab on one
+    side: a camera sees nothing behind a wall, while a furniture face has the rest of the piece (and
+    the wall) behind it. A wall seen edge-on, or faces of different pieces that share the slab, do
+    not form one wide and tall patch."""
     wall = np.zeros(len(p), bool)
     for axis in (0, 1):
         other = 1 - axis
@@ -107,6 +112,10 @@ def _wall_mask(p: np.ndarray, cfg: DetectorConfig) -> np.ndarray:
         # a plane may straddle a bin edge: test each bin together with its upper neighbour
         pair = counts[:-1] + counts[1:] if len(counts) > 1 else counts
         for k in np.flatnonzero(pair >= cfg.wall_points):
+            lo, hi = (b0 + k) * cfg.wall_bin, (b0 + k + 2) * cfg.wall_bin
+            beyond = min(int((allp[:, axis] < lo - cfg.wall_bin).sum()), int((allp[:, axis] > hi + cfg.wall_bin).sum()))
+            if beyond > cfg.wall_behind * len(allp):
+                continue
             sel = np.flatnonzero((b - b0 == k) | (b - b0 == k + 1))
             q = p[sel][:, [other, 2]]
             if np.ptp(q[:, 0]) < cfg.wall_span or np.ptp(q[:, 1]) < cfg.wall_height:
@@ -137,7 +146,7 @@ def proposal_labels(points: np.ndarray, cfg: DetectorConfig | None = None) -> np
     keep = np.flatnonzero((points[:, 2] >= cfg.floor_z) & (points[:, 2] <= cfg.ceiling_z))
     if len(keep) < cfg.min_points:
         return out
-    keep = keep[~_wall_mask(points[keep], cfg)]
+    keep = keep[~_wall_mask(points[keep], points, cfg)]
     if len(keep) < cfg.min_points:
         return out
     p = points[keep]
@@ -427,7 +436,7 @@ class Detector:
         self.last_fit = out
         return out
 
-    def fit(self, homes_or_views, epochs: int = 10) -> dict:
+    def fit(self, homes_or_views, epochs: int = 30) -> dict:
         """Train from scratch on whole homes (HomeViews) and/or (HomeViews, view) pairs."""
         refs = self._refs(homes_or_views)
         torch.manual_seed(self.cfg.seed)
