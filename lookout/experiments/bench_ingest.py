@@ -21,8 +21,10 @@ can receive, validate, insert and train at before it falls behind, and what boun
   learner's LearnerStats: accepted transitions/s, updates/s, publish-to-insert latency p50/p99,
   rejected, and from the generators' ActorStats what they actually published. A level is kept up
   with when accepted >= 95 % of the target and latency p99 does not grow over the window
-  (:func:`judge`); the ceiling is the highest level kept up with below the first that is not
-  (:func:`ceiling`), and the search of that K stops at the first failure.
+  (:func:`judge`). The ladder of that K stops at its first failure; ``--refine`` bisections
+  between the last level kept up with and the first that was not follow, each after the learner
+  caught up (:func:`next_probe`). The ceiling is the highest level kept up with below the lowest
+  that was not (:func:`ceiling`).
 - **Bound.** ``py-spy record`` samples the learner for ``--profile-s`` seconds at the first level it
   fell behind at (saturated: what bounds it) and, after it caught up, at the ceiling;
   :func:`attribute` sorts the stacks into decode / check / replay insert (TorchRL extend, frame
@@ -216,8 +218,9 @@ def judge(target_per_s: float, accepted_per_s: float, p99_series: Sequence[float
 
 
 def ceiling(rows: Sequence[dict]) -> float | None:
-    """The highest target rate kept up with, counting only the levels below the first one that
-    was not (a level after a failure ran on a backlog). None when even the lowest failed."""
+    """The highest target rate kept up with, counting only the levels below the lowest one that
+    was not (the learner is taken to be monotone in the rate: a level above a failure that
+    passes is noise, or ran into what the failure left). None when even the lowest failed."""
     best = None
     for r in sorted(rows, key=lambda r: r["target_per_s"]):
         if not r["kept_up"]:
@@ -766,6 +769,17 @@ def profile(pid: int, seconds: float, out: Path, gil: bool = False) -> dict[str,
 # --- the search ---
 
 
+def next_probe(rows: Sequence[dict]) -> float | None:
+    """Bisection between the highest level kept up with and the lowest one that was not: the rate
+    to try next, or None when there is no such bracket (nothing kept up, or nothing failed)."""
+    lo = ceiling(rows)
+    failed = [r["target_per_s"] for r in rows if not r["kept_up"]]
+    if lo is None or not failed:
+        return None
+    hi = min(f for f in failed if f > lo)
+    return (lo + hi) / 2
+
+
 def search(
     k: int,
     rates: Sequence[float],
@@ -776,10 +790,26 @@ def search(
     profile_s: float,
     overrides: Sequence[str] = (),
     log: Callable[[str], None] = print,
+    refine: int = 0,
 ) -> dict[str, Any]:
-    """Step the rate up for one K until the learner falls behind; profile it at the ceiling."""
+    """Step the rate up for one K until the learner falls behind, bisect ``refine`` times between
+    the last level kept up with and the first that was not (each after a drain); profile it past
+    and at the ceiling."""
     rows: list[dict] = []
     out: dict[str, Any] = {"k": k}
+
+    def level(rate: float, after_drain: bool) -> dict:
+        row = measure(cluster, rate, warmup_s, window_s) | {"after_drain": after_drain}
+        rows.append(row)
+        log(
+            f"K={k:3d} target {rate:8.0f}/s  published {row['published_per_s']:8.0f}/s  accepted "
+            f"{row['accepted_per_s']:8.0f}/s  updates {row['updates_per_s']:5.1f}/s  p50/p99 "
+            f"{_ms(row['latency_ms_p50'])}/{_ms(row['latency_ms_p99'])} ms  rejected {row['rejected']}  "
+            f"cpu learner {row['learner_cpu']:.2f} gens {row['generators_cpu']:.2f}  "
+            f"{'kept up' if row['kept_up'] else 'FELL BEHIND'}{' (generators short)' if row['generator_short'] else ''}"
+        )
+        return row
+
     with Cluster(workdir, k, recording, overrides) as cluster:
         # the learner's first inserts allocate its replay and frame ring and its first updates
         # warm torch up: at half the lowest level, then caught up, before any level is measured
@@ -789,27 +819,26 @@ def search(
         )
         cluster.drain()
         for rate in sorted(rates):
-            row = measure(cluster, rate, warmup_s, window_s)
-            rows.append(row)
-            log(
-                f"K={k:3d} target {rate:8.0f}/s  published {row['published_per_s']:8.0f}/s  accepted "
-                f"{row['accepted_per_s']:8.0f}/s  updates {row['updates_per_s']:5.1f}/s  p50/p99 "
-                f"{_ms(row['latency_ms_p50'])}/{_ms(row['latency_ms_p99'])} ms  rejected {row['rejected']}  "
-                f"cpu learner {row['learner_cpu']:.2f} gens {row['generators_cpu']:.2f}  "
-                f"{'kept up' if row['kept_up'] else 'FELL BEHIND'}{' (generators short)' if row['generator_short'] else ''}"
-            )
-            if not row["kept_up"]:
+            if not level(rate, after_drain=False)["kept_up"]:
                 break
-        out["ceiling_per_s"] = ceiling(rows)
         failed = rows[-1] if rows and not rows[-1]["kept_up"] else None
         out["profile"] = {}
         if profile_s > 0 and failed is not None:  # still running at the level it fell behind at: saturated
             out["profile"]["past_ceiling"] = _profile_at(cluster, failed["target_per_s"], 0.0, profile_s, log, gil=True)
-        if profile_s > 0:
-            if failed is not None and not cluster.drain()["drained"]:
-                log(f"K={k:3d} the learner did not catch up within the drain timeout: no profile at the ceiling")
-                profile_s = 0.0
-        if profile_s > 0:
+        drained = True
+        for _ in range(refine):
+            probe = next_probe(rows)
+            if probe is None:
+                break
+            if not (drained := cluster.drain()["drained"]):
+                log(f"K={k:3d} the learner did not catch up within the drain timeout: no further levels")
+                break
+            level(probe, after_drain=True)
+        out["ceiling_per_s"] = ceiling(rows)
+        if profile_s > 0 and drained and not (rows[-1]["kept_up"] or cluster.drain()["drained"]):
+            log(f"K={k:3d} the learner did not catch up within the drain timeout: no profile at the ceiling")
+            drained = False
+        if profile_s > 0 and drained:
             at = out["ceiling_per_s"] or min(rates)
             out["profile"]["at_ceiling"] = _profile_at(cluster, at, warmup_s, profile_s, log)
         out["drain"] = cluster.drain()
@@ -870,6 +899,9 @@ def main(argv: Sequence[str]) -> int:
     p.add_argument("--window-s", type=float, default=8.0, help="measurement window per level")
     p.add_argument("--warmup-s", type=float, default=3.0, help="settling time after each rate change")
     p.add_argument(
+        "--refine", type=int, default=2, help="bisections between the last level kept up with and the first not"
+    )
+    p.add_argument(
         "--profile-s",
         type=float,
         default=5.0,
@@ -881,8 +913,8 @@ def main(argv: Sequence[str]) -> int:
     p.add_argument("--workdir", help="folder for the recording, logs and py-spy output (kept; default: a temp folder)")
     p.add_argument("--keep", action="store_true", help="keep the temp folder")
     args = p.parse_args(argv)
-    if args.window_s <= 0 or args.warmup_s < 0 or args.profile_s < 0 or args.record_batches < 1:
-        p.error("--window-s must be > 0, --warmup-s and --profile-s >= 0, --record-batches >= 1")
+    if args.window_s <= 0 or args.warmup_s < 0 or args.profile_s < 0 or args.record_batches < 1 or args.refine < 0:
+        p.error("--window-s must be > 0, --warmup-s, --profile-s and --refine >= 0, --record-batches >= 1")
     if args.workdir:
         root = Path(args.workdir)
         root.mkdir(parents=True, exist_ok=True)
@@ -910,6 +942,7 @@ def main(argv: Sequence[str]) -> int:
                 "window_s": args.window_s,
                 "warmup_s": args.warmup_s,
                 "profile_s": args.profile_s,
+                "refine": args.refine,
                 "learner_overrides": args.set,
                 "keep_up": KEEP_UP,
                 "cpus": os.cpu_count(),
@@ -932,6 +965,7 @@ def main(argv: Sequence[str]) -> int:
                 args.profile_s,
                 args.set,
                 lambda s: print(s, flush=True),
+                refine=args.refine,
             )
             result["rows"] += res["rows"]
             result["ceiling"][str(k)] = res["ceiling_per_s"]

@@ -182,6 +182,16 @@ def test_ceiling_is_the_highest_level_before_the_first_failure():
     assert bi.ceiling([]) is None
 
 
+def test_bisection_probes_between_the_last_pass_and_the_first_failure():
+    ladder = [row(2000, True), row(4000, True), row(8000, True), row(16000, False)]
+    assert bi.next_probe(ladder) == 12000
+    assert bi.next_probe(ladder + [row(12000, False)]) == 10000
+    assert bi.next_probe(ladder + [row(12000, True)]) == 14000
+    assert bi.ceiling(ladder + [row(12000, False), row(10000, True)]) == 10000
+    assert bi.next_probe([row(2000, True), row(4000, True)]) is None  # nothing failed: a lower bound
+    assert bi.next_probe([row(2000, False)]) is None  # nothing kept up: nothing to bisect
+
+
 def test_judge_needs_the_rate_and_a_steady_latency():
     steady = [5.0, 6.0, 5.0, 7.0, 6.0, 5.0]
     assert bi.judge(1000, 960, steady)
