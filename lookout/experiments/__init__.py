@@ -34,6 +34,10 @@ BENCHES: dict[str, tuple[str, str]] = {
         "lookout.experiments.bench_qbias:main",
         "deep Q(s0) vs Monte-Carlo return of DQN / DDQN / CDQ / trimmed, real processes",
     ),
+    "learner": (
+        "lookout.experiments.bench_learner:main",
+        "updates/s of one learner on one core (batch 64, seek) and where an update's time goes",
+    ),
     "throughput": (
         "lookout.experiments.bench_throughput:main",
         "env steps/s: machine limits, lookout over Zenoh, TorchRL's async collector",

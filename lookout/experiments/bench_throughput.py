@@ -10,7 +10,10 @@ Modes, each with N worker processes of ``actor.envs_per_actor`` envs and
   its configured sample-to-insert ratio;
 - ``torchrl``: ``MultiAsyncCollector`` over the same env factory and network, feeding the same
   prioritized replay and the same loss in the main process at the same ratio and weight-sync
-  period.
+  period;
+- ``lookout_held``: ``lookout`` with ``learner.rate_limit=hold`` at the samples per insert the
+  ``torchrl`` mode measured in the same round (else ``learner.samples_per_insert``): the two
+  systems compared at equal learning work per transition.
 
 Rounds alternate the modes (A B C D A B C D ...) and the figures are medians over rounds. A
 scaling run measures ``lookout`` with 1, 2 and 4 actors. The JSON holds ``env_steps_per_s``,
@@ -37,8 +40,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
-MODES = ("limit_env", "limit_policy", "lookout", "torchrl")
+MODES = ("limit_env", "limit_policy", "lookout", "torchrl", "lookout_held")
 
 
 # --- resource sampling ---
@@ -287,25 +291,27 @@ def _Stamp():
     return _stamp_transform_cls()()
 
 
+class _EpsGreedy(torch.nn.Module):
+    """Epsilon-greedy over the acting network (module level: the collector's spawned workers unpickle it)."""
+
+    def __init__(self, q: torch.nn.Module, n_actions: int, epsilon: float):
+        super().__init__()
+        self.q, self.n_actions, self.epsilon = q, n_actions, epsilon
+
+    def forward(self, obs):
+        with torch.no_grad():
+            greedy = self.q(obs).argmax(-1)
+        explore = torch.rand(greedy.shape) < self.epsilon
+        return torch.where(explore, torch.randint(0, self.n_actions, greedy.shape), greedy)
+
+
 def _torchrl_policy(cfg, obs_shape, n_actions, epsilon: float):
-    import torch
     from tensordict.nn import TensorDictModule
-    from torch import nn
 
     from lookout.networks import build_policy
 
-    class EpsGreedy(nn.Module):
-        def __init__(self):
-            super().__init__()
-            self.q = build_policy(cfg, obs_shape, n_actions)
-
-        def forward(self, obs):
-            with torch.no_grad():
-                greedy = self.q(obs).argmax(-1)
-            explore = torch.rand(greedy.shape) < epsilon
-            return torch.where(explore, torch.randint(0, n_actions, greedy.shape), greedy)
-
-    return TensorDictModule(EpsGreedy(), in_keys=["observation"], out_keys=["action"])
+    q = build_policy(cfg, obs_shape, n_actions)
+    return TensorDictModule(_EpsGreedy(q, n_actions, epsilon), in_keys=["observation"], out_keys=["action"])
 
 
 def run_torchrl(cfg, n: int, warmup: float, seconds: float) -> dict[str, Any]:
@@ -454,6 +460,12 @@ def main(argv: Sequence[str]) -> int:
                 out = run_lookout(cfg, args.workers, args.warmup, args.seconds, args.set)
             elif m == "torchrl":
                 out = run_torchrl(cfg, args.workers, args.warmup, args.seconds)
+            elif m == "lookout_held":
+                peer = rounds.get("torchrl", [])[r:]
+                ratio = (peer[0].get("samples_per_insert") if peer else None) or cfg.learner.samples_per_insert
+                held = ["learner.rate_limit=hold", f"learner.samples_per_insert={ratio:.3f}"]
+                out = run_lookout(cfg, args.workers, args.warmup, args.seconds, [*args.set, *held])
+                out["held_ratio"] = ratio
             else:
                 raise SystemExit(f"unknown mode {m!r}")
             rounds[m].append(out)
@@ -481,6 +493,10 @@ def main(argv: Sequence[str]) -> int:
     eps = result["env_steps_per_s"]
     result["ratio_lookout_torchrl"] = (
         eps["lookout"] / eps["torchrl"] if eps.get("lookout") and eps.get("torchrl") else None
+    )
+    ups = result["updates_per_s"]
+    result["updates_ratio_lookout_held_torchrl"] = (
+        ups["lookout_held"] / ups["torchrl"] if ups.get("lookout_held") and ups.get("torchrl") else None
     )
     result["ratio_lookout_limit_policy"] = (
         eps["lookout"] / eps["limit_policy"] if eps.get("lookout") and eps.get("limit_policy") else None
