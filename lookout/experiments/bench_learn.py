@@ -59,7 +59,9 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-SYSTEMS = ("lookout", "torchrl", "serial")
+SYSTEMS = ("lookout", "lookout_held", "torchrl", "serial")
+#: config beyond --set per system: lookout_held is lookout with the sample-to-insert ratio held
+SYSTEM_SETS: dict[str, tuple[str, ...]] = {"lookout_held": ("learner.rate_limit=hold",)}
 RUN_NAME = "benchlearn"
 _SNAPSHOT = re.compile(r"^t(\d{4,})\.pt$")
 
@@ -183,11 +185,17 @@ def summarize(runs: dict[str, dict[str, dict]], threshold: float) -> dict[str, A
         }
     peers = {k: v for k, v in medians.items() if k.startswith("torchrl_")}
     best = best_config(peers) if peers else None
-    ratio = None
-    if best is not None and "lookout" in medians:
-        a, b = medians["lookout"]["time_to_threshold"], medians[best]["time_to_threshold"]
-        ratio = a / b if a is not None and b is not None else None
-    return {"medians": medians, "best_torchrl": best, "ratio_lookout_best_peer": ratio}
+    ratios: dict[str, float | None] = {}
+    for ours in ("lookout", "lookout_held"):
+        if best is not None and ours in medians:
+            a, b = medians[ours]["time_to_threshold"], medians[best]["time_to_threshold"]
+            ratios[ours] = a / b if a is not None and b is not None else None
+    return {
+        "medians": medians,
+        "best_torchrl": best,
+        "ratio_lookout_best_peer": ratios.get("lookout"),
+        "ratio_lookout_held_best_peer": ratios.get("lookout_held"),
+    }
 
 
 # --- levels and evaluation ---
@@ -657,8 +665,8 @@ def main(argv: Sequence[str]) -> int:
             if hog is not None:
                 hog.__enter__()
             try:
-                if name == "lookout":
-                    info = run_lookout(out, seed, a.budget_s, a.checkpoint_every_s, sets)
+                if name in ("lookout", "lookout_held"):
+                    info = run_lookout(out, seed, a.budget_s, a.checkpoint_every_s, [*sets, *SYSTEM_SETS.get(name, ())])
                 elif name == "serial":
                     info = run_serial_process(out, seed, a.budget_s, a.checkpoint_every_s, sets)
                 else:
@@ -701,7 +709,10 @@ def main(argv: Sequence[str]) -> int:
         t = "never" if m["time_to_threshold"] is None else f"{m['time_to_threshold']:.1f} s"
         f = "-" if m["final_return"] is None else f"{m['final_return']:.2f}"
         print(f"{name:14s}  {t:>24s}  {f:>19s}  {m['seeds_reaching_threshold']}/{m['seeds']}")
-    print(f"best torchrl {result['best_torchrl']}  ratio lookout/best peer {result['ratio_lookout_best_peer']}")
+    print(
+        f"best torchrl {result['best_torchrl']}  ratio lookout/best peer {result['ratio_lookout_best_peer']}"
+        f"  lookout_held/best peer {result['ratio_lookout_held_best_peer']}"
+    )
     if a.json:
         Path(a.json).write_text(json.dumps(result, indent=2))
     if a.png:
