@@ -58,6 +58,10 @@ EVALS: dict[str, tuple[str, str]] = {
         "lookout.experiments.eval_interestingness:main",
         "Wang et al. visual memory (Ali et al.'s memorability half): AUC-OP, P/R/F1, mem % of 8 methods on rendered tunnels",
     ),
+    "seek-episodes": (
+        "lookout.experiments.eval_seek_episodes:main",
+        "which seek episodes a greedy policy loses against the expert and a scan-then-centre policy, and why",
+    ),
     "policy": (
         "lookout.experiments.eval_policy:main",
         "greedy return of a checkpoint vs a uniformly random policy on held-out seeds",
