@@ -45,6 +45,7 @@ def _seek(cfg: Config) -> gym.Env:
         episode_steps=e.episode_steps or 24,
         pan_step_deg=cfg.seek.pan_step_deg,
         distractors=cfg.seek.distractors,
+        last_action=cfg.seek.last_action,
     )
 
 

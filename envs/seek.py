@@ -6,6 +6,12 @@ pans right by ``pan_step_deg``; the observation is the RGB image rendered by Tin
 (uint8, channels first). Reward is 1 for every step the target's bearing is within
 ``centre_tol_deg`` of the optical axis, else 0. Episodes are truncated after ``episode_steps``.
 The target may start behind the camera, so a good policy searches, then centres and holds.
+
+With ``last_action`` (the default) a fourth channel holds the pan unit's last command (0 left,
+127 stay, 255 right), as a real pan unit reports its motion. Without it every out-of-view image
+looks alike, so a memoryless policy cannot keep a search direction: trained greedy policies
+reversed between two views for the rest of the episode in 9 of 30 held-out episodes
+(``lookout eval seek-episodes``, docs/learning-speed.md).
 """
 
 from __future__ import annotations
@@ -37,13 +43,16 @@ class SeekEnv(gym.Env):
         pan_step_deg: float = 15.0,
         distractors: int = 2,
         centre_tol_deg: float = 10.0,
+        last_action: bool = True,
     ):
         self.width, self.height, self.fov_deg = width, height, fov_deg
         self.episode_steps = episode_steps
         self.pan_step = math.radians(pan_step_deg)
         self.centre_tol = math.radians(centre_tol_deg)
         self.n_distractors = distractors
-        self.observation_space = gym.spaces.Box(0, 255, (3, height, width), np.uint8)
+        self.last_action = last_action
+        self._last = 1  # stay
+        self.observation_space = gym.spaces.Box(0, 255, (4 if last_action else 3, height, width), np.uint8)
         self.action_space = gym.spaces.Discrete(len(ACTIONS))
         self._client = p.connect(p.DIRECT)
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self._client)
@@ -93,7 +102,14 @@ class SeekEnv(gym.Env):
             )
 
     def render(self) -> np.ndarray:
-        """The camera image, (3, H, W) uint8."""
+        """The observation: the camera image (3, H, W) uint8, and the last-command channel when on."""
+        img = self._camera()
+        if not self.last_action:
+            return img
+        motion = np.full((1, self.height, self.width), self._last * 127 + (self._last == 2), np.uint8)
+        return np.concatenate([img, motion])
+
+    def _camera(self) -> np.ndarray:
         eye = (0.0, 0.0, 0.4)
         look = (math.cos(self.pan), math.sin(self.pan), 0.4)
         view = p.computeViewMatrix(eye, look, (0, 0, 1))
@@ -117,6 +133,7 @@ class SeekEnv(gym.Env):
         self._build()
         self.pan = float(self._rng.uniform(-math.pi, math.pi))
         self.t = 0
+        self._last = 1
         return self.render(), {"bearing_error": self.bearing_error()}
 
     def bearing_error(self) -> float:
@@ -130,6 +147,7 @@ class SeekEnv(gym.Env):
         if not 0 <= a < len(ACTIONS):
             raise ValueError(f"seek action must be in [0, {len(ACTIONS)}), got {a}")
         self.pan = _wrap(self.pan + (1 - a) * self.pan_step)
+        self._last = a
         self.t += 1
         reward = 1.0 if abs(self.bearing_error()) < self.centre_tol else 0.0
         truncated = self.t >= self.episode_steps

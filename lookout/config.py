@@ -89,6 +89,10 @@ class SeekConfig:
 
     pan_step_deg: float = doc(15.0, "pan change per turn action")
     distractors: int = doc(2, "coloured decoy objects in the scene")
+    last_action: bool = doc(
+        True,
+        "a 4th observation channel with the pan unit's last command (proprioception): without it out-of-view views look alike and a memoryless policy cannot hold a search direction",
+    )
 
 
 @dataclass

@@ -13,6 +13,8 @@ import numpy as np
 import pytest
 
 from lookout import codec, keys
+from lookout.config import load
+from lookout.envs.registry import env_spec
 from lookout.messages import ActorStats, LearnerStats, TransitionBatch, WeightsUpdate
 from lookout.procs import start_router
 from lookout.transport import Inbox, Latest, ZenohBus
@@ -23,6 +25,7 @@ pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]  # a 24 000-step run a
 
 RUN = "spine"
 MAX = 1 << 26
+SEEK_OBS = env_spec(load(None, ["env.task=seek"], environ={}))[0]  # what the learner pins: (C, H, W)
 MIN_UPDATES = 1500  # of the shared run: 75 weight broadcasts; the actors' throttle makes them >= 15 s
 
 
@@ -75,6 +78,7 @@ def hostile_messages() -> list[bytes]:
     references to frames never sent."""
     rng = np.random.default_rng(1)
     b = 8
+    c, h, w = SEEK_OBS
 
     def batch(**over):
         f = dict(
@@ -83,7 +87,7 @@ def hostile_messages() -> list[bytes]:
             seq=0,
             policy_version=0,
             sent_at=0.0,
-            frames=np.zeros((b + 1, 3, 24, 48), np.uint8),
+            frames=np.zeros((b + 1, c, h, w), np.uint8),
             frame_ids=np.arange(b + 1),
             obs_id=np.arange(b),
             action=np.zeros(b, np.int64),
@@ -100,12 +104,12 @@ def hostile_messages() -> list[bytes]:
     good = batch()
     out = [rng.bytes(int(n)) for n in rng.integers(1, 5000, 5)]
     out += [codec.MAGIC + struct.pack("<H", 42) + good[5:] for _ in range(5)]
-    out += [batch(seq=i, frames=np.zeros((b + 1, 3, 20, 40), np.uint8)) for i in range(5)]
+    out += [batch(seq=i, frames=np.zeros((b + 1, c, h - 4, w - 8), np.uint8)) for i in range(5)]
     out += [batch(seq=i, reward=np.full(b, np.nan, np.float32)) for i in range(5)]
     out += [batch(seq=i, action=np.full(b, 17, np.int64)) for i in range(5)]
     # well-formed, but naming frames the learner never received
     out += [
-        batch(seq=i, incarnation=2, frames=np.zeros((0, 3, 24, 48), np.uint8), frame_ids=np.zeros(0, np.int64))
+        batch(seq=i, incarnation=2, frames=np.zeros((0, c, h, w), np.uint8), frame_ids=np.zeros(0, np.int64))
         for i in range(5)
     ]
     return out
