@@ -140,3 +140,38 @@ def test_nms_per_class():
     boxes = np.array([[0, 0, 0, 1, 1, 1], [0.05, 0, 0, 1, 1, 1], [3, 0, 0, 1, 1, 1]], float)
     keep = det._nms(boxes, np.array([0.5, 0.9, 0.2]), 0.25)
     assert keep.tolist() == [1, 2]
+
+
+# --- PointNet++ ----------------------------------------------------------------------------------
+
+
+def test_fps_and_ball_query_hand_case():
+    from lookout.envs.active_objects import pointnet2 as pn
+
+    x = torch.tensor([[[0.0, 0, 0], [0.1, 0, 0], [5, 0, 0], [0, 3, 0], [5.1, 0, 0]]])
+    assert pn._fps(x, 3)[0].tolist() == [0, 4, 3]  # farthest from 0 is 4, then the farthest from both
+    idx = pn._ball(x, x[:, [0, 2]], 0.5, 3)[0]
+    assert idx[0].tolist() == [0, 1, 0]  # 0 and 1 within 0.5 m of point 0, padded with the first
+    assert idx[1].tolist() == [2, 4, 2]
+
+
+def test_pointnet2_pretrain_and_encode_tiny():
+    from lookout.envs.active_objects import pointnet2 as pn
+
+    homes = [make_home(home=k, nodes=2) for k in (1, 2)]
+    cfg = pn.PointNet2Config(points=128, centres1=16, k1=8, centres2=4, k2=4, epochs=2, batch=16)
+    net, info = pn.pretrain(homes, cfg)
+    assert info["views"] == 32 and np.isfinite(info["bit_acc"])
+    f = pn.encode(net, homes[0])
+    assert f.shape == (homes[0].num_views, cfg.feature_dim) and f.dtype == np.float32 and np.isfinite(f).all()
+    # frozen and reproducible, also after a round trip through the state dict
+    assert not any(p.requires_grad for p in net.parameters())
+    np.testing.assert_allclose(pn.encode(pn.from_state_dict(pn.state_dict(net)), homes[0]), f, atol=1e-6)
+    # the robot frame: a point 1 m ahead of node 0 along yaw 2 (90 degrees) is at x = 1, y = 0
+    h = homes[0]
+    p = h.points.copy()
+    p[2, 0] = [h.nodes[0, 0], h.nodes[0, 1] + 1.0, 0.5]
+    h2 = HomeViews(h.seed, h.home, h.grid_step, h.nodes, h.neighbors, h.boxes, h.classes, p, h.inst, h.visible)
+    np.testing.assert_allclose(pn.ego_points(h2, 2)[0], [1.0, 0.0, 0.5], atol=1e-5)
+    with pytest.raises(ValueError, match="points"):
+        pn.view_inputs(h, [0], pn.PointNet2Config(points=10_000))
