@@ -363,10 +363,14 @@ ViewRef = tuple[HomeViews, int]
 class Detector:
     def __init__(self, cfg: DetectorConfig | None = None):
         self.cfg = cfg or DetectorConfig()
-        torch.manual_seed(self.cfg.seed)
-        self.net = ProposalNet(self.cfg.hidden, self.cfg.feat)
+        self.net = self._new_net()
         self._rng = np.random.default_rng(self.cfg.seed)
         self.last_fit: dict = {}
+
+    def _new_net(self) -> ProposalNet:
+        with torch.random.fork_rng(devices=[]):  # seeded, leaving the caller's torch RNG alone
+            torch.manual_seed(self.cfg.seed)
+            return ProposalNet(self.cfg.hidden, self.cfg.feat)
 
     # -- training -----------------------------------------------------------------------------------
 
@@ -439,8 +443,8 @@ class Detector:
     def fit(self, homes_or_views, epochs: int = 30) -> dict:
         """Train from scratch on whole homes (HomeViews) and/or (HomeViews, view) pairs."""
         refs = self._refs(homes_or_views)
-        torch.manual_seed(self.cfg.seed)
-        self.net = ProposalNet(self.cfg.hidden, self.cfg.feat)
+        self.net = self._new_net()
+        self._rng = np.random.default_rng(self.cfg.seed)
         out = self._train(self._batch(refs, train=True), epochs, self.cfg.lr)
         log.info("detector fit: %d views, %s", len(refs), out)
         return out
@@ -450,9 +454,12 @@ class Detector:
         refs = self._refs(views)
         return self._train(self._batch(refs, train=True), epochs, lr if lr is not None else self.cfg.lr / 3)
 
-    def copy(self) -> Detector:
+    def copy(self, seed: int | None = None) -> Detector:
+        """An independent copy; ``seed`` reseeds its training draws (proposal points, batches, noise)."""
         d = Detector(self.cfg)
         d.net = copy.deepcopy(self.net)
+        if seed is not None:
+            d._rng = np.random.default_rng([self.cfg.seed, int(seed)])
         return d
 
     # -- inference ----------------------------------------------------------------------------------

@@ -222,8 +222,9 @@ def pretrain(homes: Sequence[HomeViews], cfg: PointNet2Config | None = None) -> 
     y = torch.from_numpy(np.concatenate([presence(h, [v]) for h, v in refs]))
     groups = group(pts, cfg)
     t_group = time.perf_counter() - t0
-    torch.manual_seed(cfg.seed)
-    net = PointNet2(cfg)
+    with torch.random.fork_rng(devices=[]):  # seeded, leaving the caller's torch RNG alone
+        torch.manual_seed(cfg.seed)
+        net = PointNet2(cfg)
     # the detector's hand-written AdamW: torch.optim imports torch._dynamo (~3 s) on first use
     from .detector import Adam, one_cycle
 

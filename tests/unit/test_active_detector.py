@@ -175,3 +175,82 @@ def test_pointnet2_pretrain_and_encode_tiny():
     np.testing.assert_allclose(pn.ego_points(h2, 2)[0], [1.0, 0.0, 0.5], atol=1e-5)
     with pytest.raises(ValueError, match="points"):
         pn.view_inputs(h, [0], pn.PointNet2Config(points=10_000))
+
+
+# --- the per-split pipeline ----------------------------------------------------------------------
+
+
+@pytest.fixture
+def tiny_pipeline(monkeypatch, tmp_path):
+    from lookout.config import ActiveConfig
+    from lookout.envs.active_objects import pipeline
+    from lookout.envs.active_objects import pointnet2 as pn
+
+    homes = {k: make_home(seed=3, home=k, nodes=2) for k in range(1, 8)}
+    calls = []
+
+    def load_or_build(seed, home, cache_dir=None, points_per_view=1024, grid_step=0.5):
+        calls.append(home)
+        return homes[home]
+
+    def load_or_build_all(seed, cache_dir=None, **kw):
+        return [load_or_build(seed, h, cache_dir, **kw) for h in range(1, 8)]
+
+    monkeypatch.setattr(pipeline.dataset, "load_or_build", load_or_build)
+    monkeypatch.setattr(pipeline.dataset, "load_or_build_all", load_or_build_all)
+    monkeypatch.setattr(
+        pipeline, "ENCODER", pn.PointNet2Config(points=128, centres1=16, k1=8, centres2=4, k2=4, epochs=1, batch=16)
+    )
+    monkeypatch.setattr(pipeline, "FIT_EPOCHS", 5)
+    monkeypatch.setattr(pipeline, "_MEMO", {})
+    cfg = ActiveConfig(dataset_seed=3, cache_dir=str(tmp_path), points_per_view=384)
+    return pipeline, cfg, homes, tmp_path
+
+
+def test_pipeline_builds_valid_tables_and_caches(tiny_pipeline):
+    pipeline, cfg, homes, tmp = tiny_pipeline
+    art = pipeline.prepare_split(cfg, 1)
+    assert sorted(art.tables) == [5, 6, 7] and art.test == 7
+    assert {"V1_fit_s", "V2_fit_s", "encoder_s"} <= set(art.info)
+    hv, table = pipeline.load_home_and_table(cfg, 1, 7)
+    assert hv is homes[7]
+    table.validate()
+    nv = hv.num_views
+    assert table.features.shape == (nv, pipeline.ENCODER.feature_dim)
+    np.testing.assert_array_equal(table.n_detectable, [len(hv.detectable(v)) for v in range(nv)])
+    # the stored V_1 detections are what the cached V_1 detects
+    v1 = pipeline.detector(cfg, 1, 1)
+    d = v1.detect_views([(hv, 3)])[0]
+    b, c, s = table.detections(1, 3)
+    np.testing.assert_allclose(s, d.scores, atol=1e-5)
+    np.testing.assert_array_equal(c, d.classes)
+    # object_probs: a distribution for detectable objects held by a proposal, zeros elsewhere
+    sums = table.object_probs.sum(axis=2)
+    for v in range(nv):
+        for o in range(len(hv.boxes)):
+            if o not in hv.detectable(v):
+                assert sums[v, o] == 0
+    assert np.allclose(sums[sums > 0], 1.0, atol=1e-4) and (sums > 0).any()
+    # a second prepare loads everything from the cache
+    again = pipeline.prepare_split(cfg, 1)
+    assert again.info == {"proposals_s": again.info["proposals_s"]}
+    assert "split 1" in pipeline.prepare(type("Cfg", (), {"active": cfg})())
+    # a corrupt table is rebuilt, never a crash
+    art.tables[7].write_bytes(b"not an npz")
+    hv2, t2 = pipeline.load_home_and_table(cfg, 1, 7)
+    np.testing.assert_allclose(t2.features, table.features, atol=1e-6)
+    with pytest.raises(ValueError, match="split"):
+        pipeline.prepare_split(cfg, 9)
+
+
+def test_finetune_and_eval(tiny_pipeline):
+    pipeline, cfg, homes, _ = tiny_pipeline
+    out = pipeline.finetune_and_eval(cfg, 1, [0, 1, 2, 2, 5], epochs=3, seed=1)
+    assert out["collected_distinct"] == 4
+    for k in ("mAP25", "mAP50", "mAP25_uncollected", "mAP50_uncollected", "pretrain_mAP25", "pretrain_mAP50"):
+        assert 0.0 <= out[k] <= 100.0, (k, out)
+    # nothing collected: V_1 itself
+    none = pipeline.finetune_and_eval(cfg, 1, [], seed=1)
+    assert none["mAP25"] == pytest.approx(none["pretrain_mAP25"])
+    with pytest.raises(ValueError, match="collected"):
+        pipeline.finetune_and_eval(cfg, 1, [10_000])
