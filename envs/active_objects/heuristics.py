@@ -3,8 +3,9 @@
 
 - ``random``: uniform over the 72 joint actions (the env executes an infeasible move as stay).
 - ``unidirectional``: keep the current move direction until the next node along it is blocked,
-  then turn to a feasible direction other than the blocked one (uniformly among them); the
-  camera looks along the motion (direction d and yaw d share the 45-degree convention).
+  then turn to a feasible direction other than the blocked one (uniformly among them, straight
+  back only when nothing else is open); the camera looks along the motion (direction d and yaw d
+  share the 45-degree convention).
 - ``max_distance``: head for the node farthest (in grid hops, BFS) from every node visited so far,
   along a shortest path; a new target once it is reached or visited; with everything visited, the
   node farthest from the current one. Camera along the motion.
@@ -66,8 +67,14 @@ def unidirectional(state: EnvState, rng: np.random.Generator) -> int:
     d = state.last_move
     if d >= 0 and state.home.neighbors[state.node, d] >= 0:
         return _move(d)
-    others = moves[moves != d] if d >= 0 else moves
-    return _move(int(rng.choice(others if len(others) else moves)))
+    if d < 0:
+        return _move(int(rng.choice(moves)))
+    # a new direction: not the blocked one, and not straight back while another is open (turning
+    # back at once would pace one corridor to and fro over the same views)
+    for pool in (moves[(moves != d) & (moves != (d + 4) % MOVES)], moves[moves != d], moves):
+        if len(pool):
+            return _move(int(rng.choice(pool)))
+    raise AssertionError("unreachable: moves is not empty")
 
 
 class MaxDistance:
