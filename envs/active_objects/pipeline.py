@@ -200,6 +200,8 @@ def build_table(home: HomeViews, v1: Detector, v2: Detector, encoder: pn2.PointN
         lab, inst = labels[v].astype(np.int64), home.inst[v].astype(np.int64)
         ok = (lab >= 0) & (inst >= 0)
         n_prop = int(lab.max()) + 1
+        if n_prop == 0:
+            continue
         counts = np.bincount(lab[ok] * m + inst[ok], minlength=n_prop * m).reshape(n_prop, m)
         for o in objs:
             if counts[:, o].max() > 0:

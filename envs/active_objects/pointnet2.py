@@ -48,7 +48,7 @@ class PointNet2Config:
     mlp1: tuple[int, ...] = (32, 32, 64)
     mlp2: tuple[int, ...] = (64, 64, 128)
     mlp3: tuple[int, ...] = (128, 256)
-    epochs: int = 4
+    epochs: int = 6
     batch: int = 32
     lr: float = 3e-3
     max_views: int = 2000  # pretraining views drawn from the pre-train homes (all when fewer)
