@@ -317,12 +317,34 @@ def _memo_key(active_cfg, split: int, *rest) -> tuple:
 
 
 def _artifacts(active_cfg, split: int) -> SplitArtifacts:
+    """The split's files; when all are there, without loading anything (an env process needs one
+    home and its table, not the seven homes): files that turn out unreadable are rebuilt where
+    they are read."""
     key = _memo_key(active_cfg, split, "artifacts")
     art = _MEMO.get(key)
-    if art is None or not all(x.exists() for x in (art.detector1, art.detector2, *art.tables.values())):
+    if art is not None and all(x.exists() for x in (art.detector1, art.detector2, art.encoder, *art.tables.values())):
+        return art  # type: ignore[return-value]
+    p = _paths(active_cfg, split)
+    tables = {h: p["table"](h) for h in p["homes"]}
+    if all(x.exists() for x in (p["detector1"], p["detector2"], p["encoder"], *tables.values())):
+        pre, train, test = _check_split(split)
+        art = SplitArtifacts(
+            int(active_cfg.dataset_seed),
+            split,
+            pre,
+            train,
+            test,
+            p["dir"],
+            p["detector1"],
+            p["detector2"],
+            p["encoder"],
+            tables,
+            {"cached": True},
+        )
+    else:
         art = prepare_split(active_cfg, split)
-        _MEMO[key] = art
-    return art  # type: ignore[return-value]
+    _MEMO[key] = art
+    return art
 
 
 def detector(active_cfg, split: int, which: int) -> Detector:

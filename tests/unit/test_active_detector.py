@@ -239,6 +239,10 @@ def test_pipeline_builds_valid_tables_and_caches(tiny_pipeline):
     art.tables[7].write_bytes(b"not an npz")
     hv2, t2 = pipeline.load_home_and_table(cfg, 1, 7)
     np.testing.assert_allclose(t2.features, table.features, atol=1e-6)
+    # so is a corrupt detector, and (trained with the same seeds) it comes back the same
+    art.detector1.write_bytes(b"garbage")
+    again = pipeline.detector(cfg, 1, 1)
+    np.testing.assert_allclose(again.detect_views([(hv, 3)])[0].scores, d.scores, atol=1e-5)
     with pytest.raises(ValueError, match="split"):
         pipeline.prepare_split(cfg, 9)
 
