@@ -66,6 +66,23 @@ class SplitArtifacts:
     info: dict  # what was built now (and how long it took) or loaded
 
 
+def _split_artifacts(active_cfg, split: int, p: dict, tables: dict[int, Path], info: dict) -> SplitArtifacts:
+    pre, train, test = _check_split(split)
+    return SplitArtifacts(
+        int(active_cfg.dataset_seed),
+        split,
+        pre,
+        train,
+        test,
+        p["dir"],
+        p["detector1"],
+        p["detector2"],
+        p["encoder"],
+        tables,
+        info,
+    )
+
+
 def _check_split(split: int) -> tuple[tuple[int, ...], tuple[int, ...], int]:
     if split not in SPLITS:
         raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
@@ -271,20 +288,7 @@ def prepare_split(active_cfg, split: int) -> SplitArtifacts:
         tables = {}
         for h in p["homes"]:
             tables[h] = _table(p, by_id[h], v1, v2, enc, info)
-    art = SplitArtifacts(
-        int(active_cfg.dataset_seed),
-        split,
-        pre,
-        train,
-        test,
-        p["dir"],
-        p["detector1"],
-        p["detector2"],
-        p["encoder"],
-        tables,
-        info,
-    )
-    return art
+    return _split_artifacts(active_cfg, split, p, tables, info)
 
 
 def _table(p: dict, home: HomeViews, v1: Detector, v2: Detector, enc: pn2.PointNet2, info: dict) -> Path:
@@ -327,20 +331,7 @@ def _artifacts(active_cfg, split: int) -> SplitArtifacts:
     p = _paths(active_cfg, split)
     tables = {h: p["table"](h) for h in p["homes"]}
     if all(x.exists() for x in (p["detector1"], p["detector2"], p["encoder"], *tables.values())):
-        pre, train, test = _check_split(split)
-        art = SplitArtifacts(
-            int(active_cfg.dataset_seed),
-            split,
-            pre,
-            train,
-            test,
-            p["dir"],
-            p["detector1"],
-            p["detector2"],
-            p["encoder"],
-            tables,
-            {"cached": True},
-        )
+        art = _split_artifacts(active_cfg, split, p, tables, {"cached": True})
     else:
         art = prepare_split(active_cfg, split)
     _MEMO[key] = art
