@@ -78,4 +78,8 @@ EVALS: dict[str, tuple[str, str]] = {
         "lookout.experiments.eval_sdm_nav:main",
         "Mendes et al.: view-sequence SDM, connection points and planning vs kNN / no disambiguation / single sequence / odometry",
     ),
+    "active-objects": (
+        "lookout.experiments.eval_active_objects:main",
+        "Table II: mAP@0.25/0.5 after fine-tuning V_1 on 100 steps of views: heuristics, learned rewards, proposed, ablations",
+    ),
 }
