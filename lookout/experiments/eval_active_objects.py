@@ -75,7 +75,27 @@ PAPER_MAP25: dict[str, tuple[float, float, float, float]] = {
 PAPER_MAP50_PROPOSED = (30.03, 29.96, 31.45, 31.74)
 
 
+#: env steps per learned policy: about 25-35 s of serial training each on one loaded core, so a
+#: ``--splits 1 --seeds 1`` run (5 policies) stays within 5 minutes on 2 cores
+TRAIN_STEPS = 2500
+#: eq. 6 weights, chosen on split 1's training homes (train on home 5, greedy on held-out home 6)
+#: and frozen: with the config's lambda_k = 0.1 a new view earns about 0.22 - 0.42 (agreement) < 0
+#: on average while a repeated view earns 0, so the greedy policy learned to stay (1-21 distinct
+#: views of 100); lambda_k = 1 gave 62-70, lambda_k = 3 4-10 (docs/active-objects.md)
+LAMBDAS = (1.0, 1.0, 1.0)
+
+
 # --- pure parts (tested in tests/unit/test_eval_active_objects.py) ---
+
+
+def parse_lambdas(text: str) -> tuple[float, float, float]:
+    try:
+        xs = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise ValueError(f"--lambdas must be three comma-separated numbers, got {text!r}") from None
+    if len(xs) != 3 or not all(np.isfinite(x) and x >= 0 for x in xs):
+        raise ValueError(f"--lambdas must be three finite non-negative numbers, got {text!r}")
+    return xs  # type: ignore[return-value]
 
 
 def parse_splits(text: str) -> list[int]:
@@ -342,7 +362,12 @@ def main(argv: Sequence[str]) -> int:
         p.add_argument("--seeds", type=int, default=3, help="seeds per split (training and start pose)")
         p.add_argument("--json", default="", help="write the results here")
         p.add_argument("--png", default="", help="write the plot here ('' = next to --json)")
-        p.add_argument("--train-steps", type=int, default=2500, help="env steps of each learned policy")
+        p.add_argument("--train-steps", type=int, default=TRAIN_STEPS, help="env steps of each learned policy")
+        p.add_argument(
+            "--lambdas",
+            default=",".join(str(x) for x in LAMBDAS),
+            help="lambda_k,lambda_e,lambda_p of eq. 6 for the proposed reward and its ablations (frozen choice)",
+        )
 
     args, cfg = parse_config("eval active-objects", argv, extra)
     setup_logging("eval")
@@ -354,7 +379,15 @@ def main(argv: Sequence[str]) -> int:
     splits = parse_splits(args.splits)
     if args.seeds < 1 or args.train_steps < 1:
         raise ValueError(f"--seeds and --train-steps must be >= 1, got {args.seeds}, {args.train_steps}")
-    cfg = cfg.replace(**{"env.task": "active_objects", "actor.num_actors": 1, "learner.algorithm": "active_dueling"})
+    lambdas = parse_lambdas(args.lambdas)
+    cfg = cfg.replace(
+        **{
+            "env.task": "active_objects",
+            "actor.num_actors": 1,
+            "learner.algorithm": "active_dueling",
+            **dict(zip(("active.lambda_k", "active.lambda_e", "active.lambda_p"), lambdas, strict=True)),
+        }
+    )
     if cfg.learner.learning_starts >= args.train_steps:
         cfg = cfg.replace(**{"learner.learning_starts": max(1, args.train_steps // 5)})
     t0 = time.monotonic()

@@ -108,3 +108,11 @@ def test_parse_splits():
     for bad in ("", "5", "1,1", "x"):
         with pytest.raises(ValueError):
             E.parse_splits(bad)
+
+
+def test_parse_lambdas():
+    assert E.parse_lambdas("1,0.5,2") == (1.0, 0.5, 2.0)
+    assert E.parse_lambdas(",".join(map(str, E.LAMBDAS))) == E.LAMBDAS
+    for bad in ("1,2", "1,2,x", "1,-1,1", "1,nan,1"):
+        with pytest.raises(ValueError):
+            E.parse_lambdas(bad)
