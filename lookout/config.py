@@ -523,7 +523,10 @@ class ActiveConfig:
         "proposed",
         "proposed (eqs. 3-6), semantic_curiosity (Chaplot et al. 2020) or divergency_3d (stand-in for R3ED's 3D divergency)",
     )
-    lambda_k: float = doc(0.1, "eq. 3 weight of the number of detectable objects")
+    lambda_k: float = doc(
+        1.0,
+        "eq. 3 weight of the number of detectable objects (0.1 taught a policy to stay put: docs/active-objects.md)",
+    )
     lambda_e: float = doc(1.0, "eq. 4 weight of the class-entropy increase")
     lambda_p: float = doc(1.0, "eq. 5 weight of the V_1 / V_2 agreement penalty")
     score_threshold: float = doc(0.3, "detections below this class score are dropped before matching (eq. 5)")
