@@ -80,6 +80,15 @@ def port_is_free(endpoint: str) -> bool:
     return True
 
 
+def wait_for(pred, timeout_s: float, what: str, interval_s: float = 0.05) -> None:
+    """Poll ``pred`` until it is true; TimeoutError naming ``what`` after ``timeout_s`` seconds."""
+    deadline = time.monotonic() + timeout_s
+    while not pred():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"timed out waiting for {what}")
+        time.sleep(interval_s)
+
+
 def wait_for_port(endpoint: str, timeout_s: float) -> None:
     """Block until something accepts TCP connections on ``endpoint`` (it cannot say who: for a
     router we started, :func:`wait_for_endpoint` is the reliable wait)."""

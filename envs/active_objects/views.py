@@ -71,6 +71,20 @@ def _check(cond: bool, what: str) -> None:
         raise ValueError(what)
 
 
+def _save_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
+    """Written beside the target, then moved into place: a reader never sees half a file."""
+    tmp = Path(str(path) + ".tmp.npz")
+    np.savez_compressed(tmp, **arrays, format=np.asarray(FORMAT))
+    tmp.replace(path)
+
+
+def _load_npz(path: str | Path, cls: type) -> dict[str, np.ndarray]:
+    """The arrays of ``cls``'s fields from a file :func:`_save_npz` wrote (format checked)."""
+    with np.load(path, allow_pickle=False) as z:
+        _check(int(z["format"]) == FORMAT, f"{path}: format {int(z['format'])}, expected {FORMAT}")
+        return {f.name: z[f.name] for f in dataclasses.fields(cls)}
+
+
 @dataclasses.dataclass
 class HomeViews:
     seed: int  # dataset seed
@@ -124,16 +138,11 @@ class HomeViews:
         arrays = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         arrays["footprint"] = np.zeros((0, 0), np.uint8) if self.footprint is None else self.footprint
         arrays["footprint_origin"] = np.asarray(self.footprint_origin, np.float64)
-        arrays["format"] = np.asarray(FORMAT)
-        tmp = Path(str(path) + ".tmp.npz")
-        np.savez_compressed(tmp, **arrays)
-        tmp.replace(path)
+        _save_npz(path, arrays)
 
     @classmethod
     def load(cls, path: str | Path) -> HomeViews:
-        with np.load(path, allow_pickle=False) as z:
-            _check(int(z["format"]) == FORMAT, f"{path}: format {int(z['format'])}, expected {FORMAT}")
-            kw = {f.name: z[f.name] for f in dataclasses.fields(cls)}
+        kw = _load_npz(path, cls)
         kw["seed"], kw["home"], kw["grid_step"] = int(kw["seed"]), int(kw["home"]), float(kw["grid_step"])
         kw["footprint"] = kw["footprint"] if kw["footprint"].size else None
         kw["footprint_origin"] = tuple(float(x) for x in kw["footprint_origin"])
@@ -155,7 +164,9 @@ class ViewTable:
     det2_classes: np.ndarray
     det2_scores: np.ndarray
     det2_offsets: np.ndarray
-    object_probs: np.ndarray  # (V, M, NUM_CLASSES) float32 V_1's class distribution per visible object (0 rows if unseen)
+    object_probs: (
+        np.ndarray
+    )  # (V, M, NUM_CLASSES) float32 V_1's class distribution per visible object (0 rows if unseen)
 
     @property
     def n_detectable(self) -> np.ndarray:
@@ -182,14 +193,8 @@ class ViewTable:
         return self
 
     def save(self, path: str | Path) -> None:
-        arrays = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        arrays["format"] = np.asarray(FORMAT)
-        tmp = Path(str(path) + ".tmp.npz")
-        np.savez_compressed(tmp, **arrays)
-        tmp.replace(path)
+        _save_npz(path, {f.name: getattr(self, f.name) for f in dataclasses.fields(self)})
 
     @classmethod
     def load(cls, path: str | Path) -> ViewTable:
-        with np.load(path, allow_pickle=False) as z:
-            _check(int(z["format"]) == FORMAT, f"{path}: format {int(z['format'])}, expected {FORMAT}")
-            return cls(**{f.name: z[f.name] for f in dataclasses.fields(cls)}).validate()
+        return cls(**_load_npz(path, cls)).validate()

@@ -258,14 +258,6 @@ def evaluate_run(cfg, folder: Path, episodes: int, seed: int) -> list[dict[str, 
 # --- the systems ---
 
 
-def _wait_for(pred, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not pred():
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"timed out waiting for {what}")
-        time.sleep(0.05)
-
-
 def _sleep_until(t: float) -> None:
     while (dt := t - time.time()) > 0:
         time.sleep(min(dt, 0.5))

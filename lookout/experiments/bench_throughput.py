@@ -42,6 +42,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from lookout.procs import wait_for
+
 MODES = ("limit_env", "limit_policy", "lookout", "torchrl", "lookout_held")
 
 
@@ -141,7 +143,7 @@ def run_limit(cfg, n: int, use_policy: bool, warmup: float, seconds: float) -> d
     for p in procs:
         p.start()
     try:
-        _wait_for(lambda: all(c.value > 0 for c in counters), 120, "limit workers to start")
+        wait_for(lambda: all(c.value > 0 for c in counters), 120, "limit workers to start")
         time.sleep(warmup)
         res = Resources(os.getpid(), include_root=False).start()
         s0, t0 = sum(c.value for c in counters), time.monotonic()
@@ -155,14 +157,6 @@ def run_limit(cfg, n: int, use_policy: bool, warmup: float, seconds: float) -> d
             if p.is_alive():
                 p.kill()
     return out
-
-
-def _wait_for(pred, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not pred():
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"timed out waiting for {what}")
-        time.sleep(0.05)
 
 
 # --- lookout: the real processes ---
@@ -212,18 +206,18 @@ def run_lookout(cfg, n: int, warmup: float, seconds: float, overrides: list[str]
             return None if item is None else codec.decode(item[1], LearnerStats, max_bytes=1 << 24)
 
         first: list[LearnerStats] = []
-        _wait_for(
+        wait_for(
             lambda: (s := stats()) is not None and s.env_steps > 0 and not first.append(s),
             180,
             "lookout actors to report",
         )
         time.sleep(warmup)
         res = Resources(train.pid).start()
-        _wait_for(lambda: (s := stats()) is not None and not first.append(s), 10, "learner stats")
+        wait_for(lambda: (s := stats()) is not None and not first.append(s), 10, "learner stats")
         a, t0 = first[-1], time.monotonic()
         time.sleep(seconds)
         b: list[LearnerStats] = []
-        _wait_for(lambda: (s := stats()) is not None and not b.append(s), 10, "learner stats")
+        wait_for(lambda: (s := stats()) is not None and not b.append(s), 10, "learner stats")
         z, t1 = b[-1], time.monotonic()
         usage = res.stop()
         accepted = z.transitions_accepted - a.transitions_accepted
