@@ -282,6 +282,8 @@ def _prepare_tunnels(cfg: Config) -> str:
 
 #: task -> what it needs built once per machine before actors start
 PREPARE: dict[str, Callable[[Config], str]] = {"victim_search": _prepare_victim}
+
+
 def _prepare_active_objects(cfg: Config) -> str:
     """The 7 homes' views, detectors V_1 / V_2 and frozen PointNet++ features per split, and the
     view tables the env reads (envs/active_objects/pipeline.py), cached under active.cache_dir."""

@@ -173,6 +173,7 @@ class FactoredDuelingTransformer(nn.Module):
     FEATURE_ZERO = 128.0
     FEATURE_STEP = 1.0 / 32.0  # z in [-4, 3.97] at 1/32 resolution
     INFEASIBLE_MARGIN = 1e-3
+    ages: torch.Tensor  # buffer: the slot age of each window row
 
     @staticmethod
     def cols(feature_dim: int) -> dict[str, int]:

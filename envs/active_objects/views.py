@@ -164,9 +164,8 @@ class ViewTable:
     det2_classes: np.ndarray
     det2_scores: np.ndarray
     det2_offsets: np.ndarray
-    object_probs: (
-        np.ndarray
-    )  # (V, M, NUM_CLASSES) float32 V_1's class distribution per visible object (0 rows if unseen)
+    # (V, M, NUM_CLASSES) float32: V_1's class distribution per visible object (0 rows if unseen)
+    object_probs: np.ndarray
 
     @property
     def n_detectable(self) -> np.ndarray:
