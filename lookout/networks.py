@@ -173,7 +173,6 @@ class FactoredDuelingTransformer(nn.Module):
     FEATURE_ZERO = 128.0
     FEATURE_STEP = 1.0 / 32.0  # z in [-4, 3.97] at 1/32 resolution
     INFEASIBLE_MARGIN = 1e-3
-    ages: torch.Tensor  # buffer: the slot age of each window row
 
     @staticmethod
     def cols(feature_dim: int) -> dict[str, int]:
@@ -260,7 +259,7 @@ class FactoredDuelingTransformer(nn.Module):
         feats, pose, valid, feasible = self.decode(obs)
         tokens = self.feature_in(feats) + self.pose_in(pose)
         if self.context:
-            tokens = tokens + self.slot[self.ages].unsqueeze(0)
+            tokens = tokens + self.slot[self.ages].unsqueeze(0)  # type: ignore[index]  # a registered buffer
             # the newest slot always attends to itself: a row of masked keys only would give NaN
             pad = torch.cat([~valid[:, :-1], torch.zeros_like(valid[:, -1:])], dim=1)
             h = self.encoder(tokens, src_key_padding_mask=pad)[:, -1]
