@@ -224,8 +224,6 @@ class FactoredDuelingTransformer(nn.Module):
         self.adv_p = nn.Sequential(nn.Linear(d_model, d_model), nn.ReLU(), nn.Linear(d_model, self.POSITIONS))
         self.adv_a = nn.Sequential(nn.Linear(d_model, d_model), nn.ReLU(), nn.Linear(d_model, self.YAWS))
         self.plain = nn.Sequential(nn.Linear(d_model, d_model), nn.ReLU(), nn.Linear(d_model, num_actions))
-        ages = torch.arange(k - 1, -1, -1)  # the slot age of each row, oldest row first
-        self.register_buffer("ages", ages, persistent=False)
 
     @classmethod
     def from_config(cls, cfg: Config, obs_shape: tuple[int, ...], num_actions: int) -> FactoredDuelingTransformer:
@@ -259,7 +257,7 @@ class FactoredDuelingTransformer(nn.Module):
         feats, pose, valid, feasible = self.decode(obs)
         tokens = self.feature_in(feats) + self.pose_in(pose)
         if self.context:
-            tokens = tokens + self.slot[self.ages].unsqueeze(0)  # type: ignore[index]  # a registered buffer
+            tokens = tokens + self.slot.flip(0).unsqueeze(0)  # row i of the window is k-1-i steps old
             # the newest slot always attends to itself: a row of masked keys only would give NaN
             pad = torch.cat([~valid[:, :-1], torch.zeros_like(valid[:, -1:])], dim=1)
             h = self.encoder(tokens, src_key_padding_mask=pad)[:, -1]
