@@ -282,13 +282,10 @@ class Learner:
         self.credit_pub.put(codec.encode(Credit(learner_incarnation=self.incarnation, grants=grants)))
 
     def learn(self) -> None:
-        sample = self.replay.sample()
-        if self.algo.device.type != "cpu":
-            metrics, td_error = self.algo.update(sample.to(self.algo.device, non_blocking=True))
-            td_error = td_error.cpu()
-        else:
-            metrics, td_error = self.algo.update(sample)
-        self.replay.update_priority(sample, td_error)
+        sample = self.replay.sample()  # on the host, where the replay is
+        batch = sample if self.algo.device.type == "cpu" else sample.to(self.algo.device, non_blocking=True)
+        metrics, td_error = self.algo.update(batch)
+        self.replay.update_priority(sample, td_error.cpu())  # .cpu() of a CPU tensor is the tensor itself
         self.c.updates += 1
         self.c.samples += self.cfg.learner.batch_size
         self._interval["loss"].append(metrics.get("loss", float("nan")))
