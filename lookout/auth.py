@@ -430,6 +430,23 @@ def compose_mount_files(identities_: Iterable[str]) -> dict[str, list[str]]:
     }
 
 
+#: the identities whose processes run on a robot (lookout deploy's units, and the interest scorer)
+ROBOT_IDENTITIES = ("router", "bridge", "camera", "pilot", "interest")
+_ROBOT_OPTIONAL = ("interest",)  # a secrets dir made before the interest identity existed lacks it
+
+
+def robot_mount_files(identities_: Iterable[str]) -> list[str]:
+    """The files of a secrets dir that ``lookout deploy --secrets`` puts on a robot: the CA
+    certificate, identities.json (the robot's router builds its access rules from it) and the pairs
+    of :data:`ROBOT_IDENTITIES`. Never ``ca.key``, and no operator, learner, actor or supervisor
+    key. ValueError when a required robot identity has no certificate."""
+    have = set(identities_)
+    missing = [i for i in ROBOT_IDENTITIES if i not in have and i not in _ROBOT_OPTIONAL]
+    if missing:
+        raise ValueError(f"the secrets dir has no certificates for {', '.join(missing)} (lookout secrets init DIR)")
+    return ["ca.pem", MANIFEST, *(f for i in ROBOT_IDENTITIES if i in have for f in (f"{i}.pem", f"{i}.key"))]
+
+
 def write_compose_mounts(secrets_dir: str | Path) -> dict[str, list[str]]:
     """(Re)write ``<secrets_dir>/compose/<service>/`` as copies (files 0600, dirs 0700), so each
     service mounts only its own credentials; stale files there are removed."""

@@ -66,13 +66,14 @@ def test_target_dir_install(tmp_path, bundle, capsys):
     assert rc == 0
     printed = capsys.readouterr().out
     # --- files where the robot expects them ---
-    assert B.verify(root / "opt/lookout/bundle")["policy_version"] == 9
-    # the code in its installed layout, so PYTHONPATH=/opt/lookout/src imports lookout.<pkg>
+    assert B.verify(root / "opt/lookout/current/bundle")["policy_version"] == 9
+    assert (root / "opt/lookout/current").is_symlink()  # -> releases/<release>
+    # the code in its installed layout, so PYTHONPATH=/opt/lookout/current/src imports lookout.<pkg>
     for pkg in ("", *install.RUNTIME_PACKAGES, "experiments"):
-        assert (root / "opt/lookout/src/lookout" / pkg / "__init__.py").exists(), pkg
-    assert (root / "opt/lookout/src/lookout/bridge/odrive_cansimple.dbc").exists()
-    assert "torch==2.14.1" in (root / "opt/lookout/requirements.txt").read_text().split()
-    assert not list((root / "opt/lookout/src").rglob("__pycache__"))
+        assert (root / "opt/lookout/current/src/lookout" / pkg / "__init__.py").exists(), pkg
+    assert (root / "opt/lookout/current/src/lookout/bridge/odrive_cansimple.dbc").exists()
+    assert "torch==2.14.1" in (root / "opt/lookout/current/requirements.txt").read_text().split()
+    assert not list((root / "opt/lookout/current/src").rglob("__pycache__"))
     cfg = config_mod.load(root / "etc/lookout/config.yaml", environ={})
     assert cfg.robot.robot_id == "rover7" and cfg.bridge.can_channel == "can1"
     assert cfg.transport.router_endpoint == "tcp/127.0.0.1:7447"  # the robot's own router, not training's
@@ -97,7 +98,7 @@ def test_target_dir_install(tmp_path, bundle, capsys):
         s = units[name]["Service"]
         assert s["Type"] == "notify" and float(s["WatchdogSec"]) == cfg.deploy.watchdog_sec
     pilot = units["lookout-pilot.service"]["Service"]["ExecStart"].split()
-    assert pilot[pilot.index("--bundle") + 1] == "/opt/lookout/bundle"
+    assert pilot[pilot.index("--bundle") + 1] == "/opt/lookout/current/bundle"
     assert pilot[pilot.index("--robot-id") + 1] == "rover7"
     # --- systemctl is printed, never run here ---
     assert "would run on the robot: sh -c 'sudo systemctl daemon-reload" in printed
@@ -111,10 +112,10 @@ def test_dry_run_changes_nothing_and_prints_every_step(tmp_path, bundle, capsys)
     assert install.main(["--bundle", str(bundle), "--host", "robot-host", "--user", "ops", "--dry-run"]) == 0
     out = capsys.readouterr().out
     steps = [line for line in out.splitlines() if line.startswith("[")]
-    # mkdir, bundle, config, code, requirements, units, venv, start
-    assert len(steps) == 1 + 4 + len(install.UNITS) + 2
-    assert "rsync -az --mkpath --delete" in out and "ops@robot-host:/opt/lookout/bundle/" in out
-    assert "ops@robot-host:/etc/systemd/system/lookout-pilot.service" in out
+    # mkdir, bundle, config, code, requirements, units (into the release), venv, switch, start
+    assert len(steps) == 1 + 5 + 3
+    assert "rsync -az --mkpath --delete" in out and "ops@robot-host:/opt/lookout/releases/" in out
+    assert "/units/" in out and "mv -T current.new current" in out
     assert "sudo systemctl enable" in out
 
 
@@ -216,13 +217,14 @@ def test_remote_deploy_runs_each_step_in_order_and_stops_at_a_failure(tmp_path, 
     assert install.main(["--bundle", str(bundle), "--host", "robot-host", "--user", "ops"]) == 0
     calls = log.read_text().splitlines()
     assert calls[0].startswith("ssh -o BatchMode=yes ops@robot-host sudo mkdir -p /opt/lookout")
-    # bundle, config, the code, its requirements, the units
-    assert sum(c.startswith("rsync ") for c in calls) == 4 + len(install.UNITS)
-    assert "pip install" in calls[-2] and "systemctl restart" in calls[-1]
+    # bundle, config, the code, its requirements, the units (into the release), then switch and start
+    assert sum(c.startswith("rsync ") for c in calls) == 5
+    assert "pip install" in calls[-3] and "mv -T current.new current" in calls[-2]
+    assert "systemctl restart" in calls[-1]
     # a failing step stops the deploy with its exit code: nothing is started
     log.unlink()
     shutil.rmtree(tmp_path / "bin")
-    _fake_tools(tmp_path / "bin", log, fail_on="/opt/lookout/src/lookout/")
+    _fake_tools(tmp_path / "bin", log, fail_on="/src/lookout/")
     assert install.main(["--bundle", str(bundle), "--host", "robot-host", "--user", "ops"]) == 7
     assert "failed with exit code 7" in capsys.readouterr().out
-    assert not any("systemctl" in c for c in log.read_text().splitlines())
+    assert not any("systemctl" in c or "mv -T" in c for c in log.read_text().splitlines())
