@@ -295,7 +295,9 @@ def activate_script(cfg: Config, release: str, root: str = "", sudo: bool = True
         [
             "set -e",
             f"cd {q(root + install)}",
-            f"test -s {q(rel)}/bundle/{B.MANIFEST} && test -s {q(rel)}/config.yaml",
+            # separate commands: set -e does not stop at a failure inside an && list
+            f"test -s {q(rel)}/bundle/{B.MANIFEST}",
+            f"test -s {q(rel)}/config.yaml",
             f"ln -sfn {q(rel)} {CURRENT}.new",
             f"mv -T {CURRENT}.new {CURRENT}",
             f"{s}mkdir -p {q(etc)} {q(root + UNIT_DIR)}",
@@ -342,8 +344,9 @@ def plan(bundle: Path, cfg: Config, opts: Options, staging: Path, policy_version
             p.steps.append(Step(f"install {src} -> {dst}", fn=lambda s_=src, d=dst: _copy(s_, d)))
         if p.secrets is not None:
             dst = tdir / SECRETS_PATH.lstrip("/")
+            staged = p.secrets
             p.steps.append(
-                Step(f"install the robot's credentials -> {dst}", fn=lambda d=dst: _install_secrets(p.secrets, d))
+                Step(f"install the robot's credentials -> {dst}", fn=lambda d=dst: _install_secrets(staged, d))
             )
             p.steps.append(
                 Step("own the credentials", ["sh", "-c", f"sudo chown -R {q(user)} {SECRETS_PATH}"], only_print=True)
@@ -354,7 +357,8 @@ def plan(bundle: Path, cfg: Config, opts: Options, staging: Path, policy_version
         return p
     dest = f"{user}@{opts.host}"
     ssh = [*opts.ssh_argv(), dest]
-    rsync = ["rsync", "-az", "--mkpath", "--delete", "-e", shlex.join(opts.ssh_argv())]
+    # no owner / group from this host: what arrives belongs to the ssh user, who runs the units
+    rsync = ["rsync", "-az", "--mkpath", "--delete", "--no-owner", "--no-group", "-e", shlex.join(opts.ssh_argv())]
     if opts.rsync_path:
         rsync.append(f"--rsync-path={opts.rsync_path}")
     inst, sec = q(root + install), q(root + SECRETS_PATH)

@@ -29,14 +29,15 @@ from pathlib import Path
 import pytest
 import torch
 
-from lookout import auth
+from lookout import auth, keys
 from lookout import config as config_mod
 from lookout.config import Config
 from lookout.deploy import bundle as B
 from lookout.deploy import install
 from lookout.deploy.export import export_bundle, task_layout
 from lookout.networks import build_policy
-from lookout.procs import free_port
+from lookout.procs import free_port, start_router
+from lookout.transport import ZenohBus
 
 from helpers import wait_until
 
@@ -314,3 +315,34 @@ def test_credentials_smuggled_past_secrets_are_refused(tmp_path, bundles, secret
     root2 = tmp_path / "robot2"
     assert install.main(["--bundle", str(bundles[1]), "--target-dir", str(root2), "--secrets", str(partial)]) == 2
     assert "bridge" in capsys.readouterr().err and not root2.exists()
+
+
+@pytest.mark.timeout(90)
+def test_the_robots_credentials_are_enough_for_mutual_tls(tmp_path, procs, bundles, secrets):
+    """The shipped subset works: the robot's router starts with it (its pair, the CA certificate and
+    identities.json) and the pilot's command reaches a subscriber presenting the camera's
+    certificate; the operator has no key on the robot."""
+    root = tmp_path / "robot"
+    assert install.main(["--bundle", str(bundles[1]), "--target-dir", str(root), "--secrets", str(secrets)]) == 0
+    sec = root / "etc/lookout/secrets"
+    conf = str(root / "etc/lookout/config.yaml")
+    _, endpoint = start_router(procs, extra=["--config", conf, "--secrets", str(sec)], timeout_s=30)
+    assert endpoint.startswith("tls/127.0.0.1:")
+    key = keys.robot_cmd_drive("rover7")
+    camera = ZenohBus(endpoint, timeout_s=20, creds=auth.Credentials(str(sec), "camera"))
+    pilot = ZenohBus(endpoint, timeout_s=20, creds=auth.Credentials(str(sec), "pilot"))
+    got: list[bytes] = []
+    try:
+        camera.subscribe(key, lambda _k, d: got.append(bytes(d)))
+        pub = pilot.publisher(key)
+
+        def delivered() -> bool:
+            pub.put(b"drive")  # again until the subscription has reached the router
+            return bool(got)
+
+        wait_until(delivered, 20, "the pilot's command through the robot's authenticated router")
+    finally:
+        pilot.close()
+        camera.close()
+    with pytest.raises(FileNotFoundError):
+        auth.tls_client(sec, "operator")
