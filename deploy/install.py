@@ -475,7 +475,7 @@ def main(argv: Sequence[str]) -> int:
         manifest = B.verify(bundle)
         cfg = robot_config(bundle, overrides_from_args(a), a.config, secrets=secrets is not None)
         if secrets is not None:
-            robot_ids = [f for f in auth.robot_mount_files(auth.identities(secrets)) if f.endswith(".pem")]
+            robot_ids = [f[:-4] for f in auth.robot_mount_files(auth.identities(secrets)) if f.endswith(".key")]
         elif not auth.is_loopback(cfg.transport.router_endpoint) and not cfg.security.insecure:
             raise ValueError(
                 f"the robot's router would listen on {cfg.transport.router_endpoint} without authentication "
@@ -511,7 +511,7 @@ def main(argv: Sequence[str]) -> int:
     )
     if secrets is not None:
         print(
-            f"credentials: mutual TLS, the robot's certificates ({', '.join(f[:-4] for f in robot_ids)}) "
+            f"credentials: mutual TLS, the robot's certificates ({', '.join(robot_ids)}) "
             f"from {secrets} -> {SECRETS_PATH} (0700, files 0600, owned by {a.user}); no ca.key, no operator key"
         )
     else:

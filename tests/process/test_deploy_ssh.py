@@ -108,7 +108,10 @@ def sshd(tmp_path, procs) -> dict:
             ]
         )
     )
-    Path("/run/sshd").mkdir(parents=True, exist_ok=True)  # sshd's privilege-separation dir
+    try:
+        Path("/run/sshd").mkdir(parents=True, exist_ok=True)  # a root sshd's privilege-separation dir
+    except PermissionError:
+        pass  # not root: sshd runs unprivileged and does not separate
     child = procs.start("sshd", [SSHD, "-D", "-e", "-f", str(cfg)])
 
     def banner() -> bool:
