@@ -32,6 +32,13 @@ RUN python3 -m venv /opt/venv \
     fi \
  && if [ -n "$PIP_EXTRA_INDEX_URL" ]; then /opt/venv/bin/pip config --site set global.extra-index-url "$PIP_EXTRA_INDEX_URL"; fi
 RUN /opt/venv/bin/pip install --index-url "$TORCH_INDEX_URL" "torch==${TORCH_VERSION}"
+# the run-time dependencies from pyproject alone, so a change of the code rebuilds none of them
+COPY pyproject.toml /tmp/pyproject.toml
+RUN /opt/venv/bin/python -c "import tomllib; print('\n'.join(tomllib.load(open('/tmp/pyproject.toml', 'rb'))['project']['dependencies']))" > /tmp/requirements.txt \
+ && /opt/venv/bin/pip install -r /tmp/requirements.txt
+
+# --- the project itself: a small layer of its own on top ---
+FROM build AS project
 WORKDIR /opt/lookout
 COPY pyproject.toml README.md ./
 COPY lookout ./lookout
@@ -40,18 +47,22 @@ COPY actors ./actors
 COPY learner ./learner
 COPY bridge ./bridge
 COPY deploy ./deploy
-RUN /opt/venv/bin/pip install . && /opt/venv/bin/python -c "import lookout.cli, zenoh, torchrl, pybullet"
+RUN /opt/venv/bin/pip install --no-deps --target /opt/project . && rm -rf /opt/project/bin \
+ && cd / && PYTHONPATH=/opt/project /opt/venv/bin/python -c "import lookout.cli, lookout.actors.loop, zenoh, torchrl, pybullet"
 
-# --- the image: the base + the venv (no compilers, no build stage leftovers) ---
+# --- the image: the base + the venv + the project (no compilers, no build stage leftovers) ---
 FROM ${BASE_IMAGE}
 ENV PYTHONUNBUFFERED=1 PATH=/opt/venv/bin:$PATH
 COPY --from=build /opt/venv /opt/venv
+COPY --from=project /opt/project/ /opt/venv/lib/python3.11/site-packages/
 # runs as an unprivileged user; the run dir is a volume; credentials are mounted per service
 # read-only under /secrets (compose.yaml), never built into the image
 RUN useradd --create-home --uid 1000 lookout && mkdir -p /runs && chown lookout /runs
 USER lookout
+# the rerun viewer would otherwise send usage analytics: nothing in the cluster talks beyond it
+RUN rerun analytics disable >/dev/null
 VOLUME ["/runs"]
 EXPOSE 7447
 
-ENTRYPOINT ["lookout"]
+ENTRYPOINT ["python", "-m", "lookout.cli"]
 CMD ["--help"]

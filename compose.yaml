@@ -2,7 +2,7 @@
 #   lookout secrets init secrets/ --actors 2        # once: credentials (docs/security.md)
 #   docker compose up --build                       # router, learner, 2 actors (project: this folder's name)
 #   LOOKOUT_ACTORS=4 docker compose up -d           # 4 actors (also sizes the epsilon ladder)
-#   docker compose --profile viewer up              # + rerun web viewer on :9090
+#   docker compose --profile viewer up              # + rerun web viewer: http://127.0.0.1:9090
 # Every setting goes through the one config as LOOKOUT_<SECTION>__<FIELD> variables.
 # Zenoh: explicit TCP endpoints only (tcp/router:7447 inside the compose network; the router's port
 # is published so actors on other hosts can join with tcp/<this host>:7447); multicast scouting is
@@ -68,6 +68,9 @@ services:
         condition: service_healthy
     # exits 0 when run.env_steps is reached (summary.json written): not restarted then
     restart: on-failure
+    # a stop (docker stop, or `up --exit-code-from learner` once the actors end) drains, checkpoints
+    # and writes the summary before it exits 0: give it the time
+    stop_grace_period: 60s
     healthcheck:
       test: ["CMD", "python", "-m", "lookout.deploy.health", "fresh", "/runs/${LOOKOUT_RUN_NAME:-cluster}/metrics.jsonl", "--max-age", "30"]
       interval: 10s
@@ -105,15 +108,20 @@ services:
     <<: *lookout
     profiles: ["viewer"]
     entrypoint: ["rerun"]
-    command: ["--serve-web", "--web-viewer-port", "9090", "/runs/${LOOKOUT_RUN_NAME:-cluster}/recording.rrd"]
+    # the page (9090) tells the browser to fetch the data from rerun+http://localhost:9876/proxy:
+    # both ports are published, on the host's loopback only (nothing here authenticates; from
+    # another machine: ssh -L 9090:localhost:9090 -L 9876:localhost:9876 <this host>)
+    command:
+      ["--serve-web", "--web-viewer-port", "9090", "--port", "9876", "/runs/${LOOKOUT_RUN_NAME:-cluster}/recording.rrd"]
     ports:
-      - "9090:9090"
+      - "${LOOKOUT_VIEWER_HOST:-127.0.0.1}:9090:9090"
+      - "${LOOKOUT_VIEWER_HOST:-127.0.0.1}:9876:9876"
     depends_on:
       learner:
         condition: service_healthy
     restart: on-failure
     healthcheck:
-      test: ["CMD", "python", "-m", "lookout.deploy.health", "tcp", "127.0.0.1:9090"]
+      test: ["CMD", "python", "-m", "lookout.deploy.health", "tcp", "127.0.0.1:9090", "127.0.0.1:9876"]
       interval: 10s
       timeout: 3s
       retries: 3

@@ -5,8 +5,10 @@ Reads:  keys.weights (WeightsUpdate), keys.weights_latest (query at start), keys
         keys.credit (Credit, learner.rate_limit=hold)
 Writes: keys.transitions(run, K) (TransitionBatch), keys.actor_stats(run, K) (ActorStats)
 
-With learner.rate_limit=none the actor never waits for the learner once running: weights are
-applied when present, and batches wait in a bounded backlog when no learner subscribes. With
+With learner.rate_limit=none the actor does not wait for the learner while it is there: weights are
+applied when present, and batches wait in a bounded backlog when no learner subscribes; after
+actor.learner_absent_s without the learner's stats or weights it stops stepping until they come
+back (a run without its learner would overshoot env_steps on transitions nobody trains on). With
 hold it steps its envs only while the learner's newest Credit lets it publish its next batch; while
 it waits it still applies weights, sends stats and obeys control, so a learner that restarts (and
 hears its stats) releases it.
@@ -94,6 +96,14 @@ class Actor:
         self.credit_seq = 0  # batches with seq below this may be published (hold)
         self.credit_rejected = 0
         self.credit_wait_s = 0.0
+        # the learner's stats (every run.stats_interval_s) tell that it is there: without it for
+        # actor.learner_absent_s the actor stops stepping, so a run whose learner is gone (stopped,
+        # crash-looping) does not overshoot its env_steps with transitions nobody trains on
+        self.learner_in = Latest()
+        bus.subscribe(keys.learner_stats(run), self.learner_in)
+        self.learner_seen = time.monotonic()
+        self.learner_gone = False
+        self.learner_wait_s = 0.0
 
         # --- counters ---
         self.env_steps = self.episodes = self.weights_rejected = 0
@@ -117,6 +127,7 @@ class Actor:
                 raise codec.DecodeError("version_jump", f"version {msg.version} > {self.policy_version} + {jump}")
             self.policy.load_state_dict({k: torch.from_numpy(v.copy()) for k, v in msg.tensors.items()}, strict=True)
             self.policy_version = msg.version
+            self.learner_seen = time.monotonic()
         except Exception as e:  # undecodable, out of bounds, or not this policy's tensors: dropped, counted
             self.weights_rejected += 1
             log.warning("actor %d rejected a weights update: %s", self.id, e)
@@ -143,6 +154,24 @@ class Actor:
             return True
         self.take_credit()
         return self.out.seq < self.credit_seq
+
+    def learner_absent(self) -> bool:
+        """No stats or weights from the learner for actor.learner_absent_s (logged when it goes
+        and when it is back)."""
+        limit = self.cfg.actor.learner_absent_s
+        if limit <= 0:
+            return False
+        now = time.monotonic()
+        if self.learner_in.take() is not None:
+            self.learner_seen = now
+        gone = now - self.learner_seen > limit
+        if gone != self.learner_gone:
+            self.learner_gone = gone
+            if gone:
+                log.warning("actor %d: no learner for %.1f s; not stepping until it is back", self.id, limit)
+            else:
+                log.info("actor %d: the learner is back (%.0f s waited in all); stepping", self.id, self.learner_wait_s)
+        return gone
 
     def new_frame_id(self) -> int:
         self.next_frame_id += 1
@@ -239,11 +268,16 @@ class Actor:
         # --- weights ---
         self.apply_weights()
 
-        # --- credit (rate_limit=hold): wait a little, still reporting and obeying control ---
-        if not self.may_step():
+        # --- wait, still reporting and obeying control: for a learner that is gone, or for
+        # credit (rate_limit=hold) ---
+        absent = self.learner_absent()
+        if absent or not self.may_step():
             t = time.monotonic()
-            self.stop.wait(0.005)
-            self.credit_wait_s += time.monotonic() - t
+            self.stop.wait(0.005 if not absent else 0.05)
+            if absent:
+                self.learner_wait_s += time.monotonic() - t
+            else:
+                self.credit_wait_s += time.monotonic() - t
             self.out.flush()
             self.serve()
             return
@@ -366,7 +400,8 @@ def main(argv: Sequence[str]) -> int:
             cfg.actor.envs_per_actor,
             np.round(actor.epsilon, 4).tolist(),
         )
-        actor.run()
+        actor.run()  # the final stats are sent
+        stop.stopped_cleanly()
     finally:
         time.sleep(0.2)  # let the final stats leave before the session closes
         bus.close()

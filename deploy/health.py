@@ -1,7 +1,7 @@
 """Container healthchecks (compose ``healthcheck.test``), dependency-free and fast.
 
-``python -m lookout.deploy.health tcp HOST:PORT``: the endpoint accepts TCP connections (the router is up,
-or reachable from this container). ``python -m lookout.deploy.health fresh FILE --max-age S``: FILE was
+``python -m lookout.deploy.health tcp HOST:PORT [HOST:PORT ...]``: every endpoint accepts TCP connections
+(the router is up, or reachable from this container; the viewer's page and data ports). ``python -m lookout.deploy.health fresh FILE --max-age S``: FILE was
 modified in the last S seconds (the learner writes metrics.jsonl every stats interval).
 Exit 0 = healthy, 1 = not, with the reason on stderr.
 """
@@ -37,12 +37,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m lookout.deploy.health")
     sub = p.add_subparsers(dest="check", required=True)
     t = sub.add_parser("tcp")
-    t.add_argument("address", help="HOST:PORT")
+    t.add_argument("address", nargs="+", help="HOST:PORT")
     f = sub.add_parser("fresh")
     f.add_argument("path")
     f.add_argument("--max-age", type=float, default=30.0)
     a = p.parse_args(argv)
-    why = tcp_ok(a.address) if a.check == "tcp" else fresh_ok(a.path, a.max_age)
+    why = "; ".join(filter(None, map(tcp_ok, a.address))) if a.check == "tcp" else fresh_ok(a.path, a.max_age)
     if why:
         print(f"unhealthy: {why}", file=sys.stderr)
         return 1

@@ -574,7 +574,8 @@ def main(argv: Sequence[str]) -> int:
     stop = StopFlag()
     bus = ZenohBus(cfg.transport.router_endpoint, cfg.transport.connect_timeout_s)
     try:
-        Learner(cfg, bus, stop).run()
+        Learner(cfg, bus, stop).run()  # the summary and the last checkpoint are written
+        stop.stopped_cleanly()
     finally:
         time.sleep(0.2)  # let the final stats leave before the session closes
         bus.close()

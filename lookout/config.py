@@ -145,6 +145,10 @@ class ActorConfig:
     n_step: int = doc(3, "n of the n-step returns formed on the actor")
     publish_batch: int = doc(32, "transitions per published batch")
     startup_wait_s: float = doc(60.0, "how long an actor waits at start for the learner to subscribe")
+    learner_absent_s: float = doc(
+        30.0,
+        "stop stepping after this long without a sign of the learner (its stats, weights or credit) until it is back (0 = never)",
+    )
     backlog_batches: int = doc(
         2000, "batches held while no learner subscribes; beyond this the oldest are dropped (counted)"
     )

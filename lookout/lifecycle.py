@@ -31,6 +31,17 @@ class StopFlag:
     def _on_signal(self, signum: int, _frame) -> None:
         self.set(signal.Signals(signum).name)
 
+    @staticmethod
+    def stopped_cleanly() -> None:
+        """The loop has stopped and saved what it owns: from here SIGINT / SIGTERM are ignored.
+        Python's shutdown puts the default action back on signals that have a Python handler
+        (not on ignored ones), so a stop sent while the process closes its sessions and exits
+        (``docker compose up --exit-code-from learner`` stops everything the moment the first
+        actor ends) would otherwise kill a clean exit 0 into 143."""
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
     def set(self, reason: str) -> None:
         if not self._event.is_set():
             self.reason = reason

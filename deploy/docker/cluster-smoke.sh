@@ -3,30 +3,41 @@
 # stopped again), the base image without a registry (deploy/docker/build-base.sh, reused when present),
 # the image, credentials (lookout secrets init), then with Compose (v2 `docker compose` or v1.29
 # `docker-compose`):
-#   1. 2 actors: the learner exits 0 with summary.json, actor ids 0 and 1, published == accepted;
+#   1. 2 actors under `up --exit-code-from learner`: 0, summary.json, actor ids 0 and 1,
+#      published == accepted;
 #   2. 3 actors (--scale actor=3) and a kill -9 of the learner's process: restarted, it resumes
 #      from its checkpoint and ends the run with exit 0, actor ids 0, 1, 2;
-# then `down -v`. Run as root from the repo. Not part of .ci/run (it takes minutes and an engine).
+# then `down -v`. Run as root from the repo; .ci/run runs it (after deploy/docker/engine.sh install).
 #   deploy/docker/cluster-smoke.sh
 #   TORCH_INDEX_URL=https://pypi.org/simple EXTRA_CA_CERT_FILE=proxy-ca.pem deploy/docker/cluster-smoke.sh
-# Install the parts on Debian: apt-get install docker.io docker-compose debootstrap
+# An engine that answers is used as it is; otherwise one is started (engine.sh, data under
+# ENGINE_DIR, kept for the next run's cache) and stopped at the end.
 set -eu
 REPO=$(cd "$(dirname "$0")/../.." && pwd)
 WORK=${WORK:-/tmp/lookout-cluster-smoke}
 STEPS=${STEPS:-3000}
+ENGINE_DIR=${ENGINE_DIR:-/var/tmp/lookout-docker}
 mkdir -p "$WORK"
-DOCKERD_PID=
+STARTED_ENGINE=
 cleanup() {
   [ -n "${COMPOSE_UP:-}" ] && $COMPOSE down -v >/dev/null 2>&1 || true
-  if [ -n "$DOCKERD_PID" ]; then kill "$DOCKERD_PID" 2>/dev/null || true; wait "$DOCKERD_PID" 2>/dev/null || true; fi
+  [ -z "$STARTED_ENGINE" ] || "$REPO/deploy/docker/engine.sh" stop "$ENGINE_DIR"
 }
 trap cleanup EXIT
 if ! docker info >/dev/null 2>&1; then
-  export DOCKER_HOST="unix://$WORK/docker.sock"
-  dockerd --data-root "$WORK/data" --exec-root "$WORK/exec" --pidfile "$WORK/dockerd.pid" \
-    -H "$DOCKER_HOST" >"$WORK/dockerd.log" 2>&1 &
-  DOCKERD_PID=$!
-  i=0; until docker info >/dev/null 2>&1; do i=$((i + 1)); [ $i -lt 60 ] || { tail "$WORK/dockerd.log"; exit 1; }; sleep 1; done
+  "$REPO/deploy/docker/engine.sh" start "$ENGINE_DIR"
+  STARTED_ENGINE=1
+fi
+# where download.pytorch.org is unreachable, PyPI's torch (the CUDA build: a far larger image)
+if [ -z "${TORCH_INDEX_URL:-}" ] && ! curl -fsS -m 10 -o /dev/null https://download.pytorch.org/whl/cpu/torch/ 2>/dev/null; then
+  echo "download.pytorch.org unreachable: torch from https://pypi.org/simple"
+  TORCH_INDEX_URL=https://pypi.org/simple
+fi
+# the CAs this host added to its store (Debian: /usr/local/share/ca-certificates), e.g. a
+# TLS-intercepting proxy's, are trusted by pip in the build stage too
+if [ -z "${EXTRA_CA_CERT_FILE:-}" ] && ls /usr/local/share/ca-certificates/*.crt >/dev/null 2>&1; then
+  EXTRA_CA_CERT_FILE=$WORK/extra-ca.pem
+  cat /usr/local/share/ca-certificates/*.crt >"$EXTRA_CA_CERT_FILE"
 fi
 "$REPO/deploy/docker/build-base.sh"
 t0=$(date +%s)
@@ -36,8 +47,12 @@ set -- --build-arg "EXTRA_CA_CERT=$([ -z "${EXTRA_CA_CERT_FILE:-}" ] || cat "$EX
 docker build -q -t lookout:latest "$@" "$REPO"
 echo "image built in $(( $(date +%s) - t0 )) s: $(docker image inspect -f '{{.Size}}' lookout:latest) bytes"
 
+# credentials by the image's own `lookout secrets init` (nothing needs to be installed on the host),
+# the compose mounts owned by the image's user
 rm -rf "$WORK/secrets"
-"${PYTHON:-python3}" -m lookout.cli secrets init "$WORK/secrets" --actors 3 >/dev/null
+mkdir -p "$WORK/secrets"
+docker run --rm --user 0 -v "$WORK/secrets:/out" lookout:latest secrets init /out/s --actors 3 >/dev/null
+mv "$WORK/secrets/s" "$WORK/secrets.new" && rmdir "$WORK/secrets" && mv "$WORK/secrets.new" "$WORK/secrets"
 chown -R 1000:1000 "$WORK/secrets/compose"
 if docker compose version >/dev/null 2>&1; then DC="docker compose"; else DC=docker-compose; fi
 PROJECT=lookoutsmoke
@@ -63,9 +78,12 @@ learner_exit() {  # once it has stopped for good (a kill -9 is restarted by on-f
   docker inspect -f '{{.State.ExitCode}}' "$id"
 }
 
-echo "== 1: 2 actors, $STEPS env steps"
-LOOKOUT_RUN_NAME=two LOOKOUT_ENV_STEPS=$STEPS $COMPOSE up -d --no-build router learner actor
-rc=$(learner_exit); echo "learner exit $rc"; [ "$rc" = 0 ]
+echo "== 1: 2 actors, $STEPS env steps, up --exit-code-from learner"
+rc=0
+LOOKOUT_RUN_NAME=two LOOKOUT_ENV_STEPS=$STEPS $COMPOSE up --no-build --exit-code-from learner router learner actor \
+  >"$WORK/up-two.log" 2>&1 || rc=$?
+echo "compose up returned $rc (the learner's exit code)"
+[ "$rc" = 0 ] || { tail -40 "$WORK/up-two.log"; exit 1; }
 summary two "0 1" "$STEPS" exact
 
 echo "== 2: 3 actors, learner kill -9 and resume"
@@ -78,7 +96,7 @@ import os
 for p in os.listdir('/proc'):
     if p.isdigit() and int(p) not in (1, os.getpid()):
         a = open(f'/proc/{p}/cmdline', 'rb').read().split(b'\0')
-        if b'learner' in a and any(x.endswith(b'/lookout') for x in a):
+        if b'learner' in a and b'lookout.cli' in a:
             os.kill(int(p), 9)
 "
 rc=$(learner_exit); echo "learner exit $rc, restarts $(docker inspect -f '{{.RestartCount}}' "$lid")"; [ "$rc" = 0 ]

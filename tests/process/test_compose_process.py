@@ -118,7 +118,7 @@ def _compose_cli() -> list[str]:
 
 
 def _docker_engine() -> str:
-    """'' when Compose and an engine are usable, else why not."""
+    """'' when Compose, an engine and the image are usable, else why not."""
     if shutil.which("docker") is None:
         return "no docker client installed"
     if not _compose_cli():
@@ -126,20 +126,31 @@ def _docker_engine() -> str:
     r = subprocess.run(["docker", "info"], capture_output=True, text=True, timeout=20)
     if r.returncode != 0:
         return "no Docker engine answers (docker info: " + (r.stderr.strip().splitlines() or ["?"])[-1] + ")"
+    if subprocess.run(["docker", "image", "inspect", IMAGE], capture_output=True, timeout=20).returncode != 0:
+        return f"no {IMAGE} image (deploy/docker/cluster-smoke.sh builds it, as .ci/run does)"
     return ""
 
 
-@pytest.mark.timeout(900)
+IMAGE = "lookout:latest"
+#: set by .ci/run, which starts an engine and builds the image first: there, no skip
+CI_ENV = "LOOKOUT_CI"
+
+
+@pytest.mark.timeout(600)
 def test_docker_compose_up_smoke(tmp_path):
-    """The real thing where an engine answers: credentials from `lookout secrets init` (readable by
-    the image's uid 1000), a short run with 2 actors; the learner's container exits 0. (Not
-    `up --exit-code-from learner`: the first actor to exit on the stop broadcast makes Compose stop
-    the rest, the learner too, and it returns 143.) deploy/docker/cluster-smoke.sh does more."""
+    """The real thing where an engine and the image are there: credentials from `lookout secrets
+    init` (readable by the image's uid 1000), a short run with 2 actors under `up --exit-code-from
+    learner`, which returns the learner's exit code: 0, with its summary. (The first actor to exit
+    on the stop broadcast makes Compose stop the rest; the learner, already ending, finishes its
+    drain, checkpoint and summary within its stop_grace_period.) deploy/docker/cluster-smoke.sh does
+    more (scale to 3, kill -9 of the learner and resume)."""
+    import os
+
     why = _docker_engine()
     if why:
+        if os.environ.get(CI_ENV):
+            pytest.fail(f"{CI_ENV} is set, so the real engine must run: {why}")
         pytest.skip(why)
-    import os
-    import time
 
     secrets = tmp_path / "secrets"
     init_secrets(secrets, actors=2)
@@ -160,21 +171,27 @@ def test_docker_compose_up_smoke(tmp_path):
         return subprocess.run([*base, *args], env=env, capture_output=True, text=True, timeout=timeout)
 
     try:
-        up = run("up", "-d", "--build", "router", "learner", "actor", timeout=780)
-        assert up.returncode == 0, up.stdout[-3000:] + up.stderr[-3000:]
-        learner = run("ps", "-q", "learner").stdout.strip()
-        deadline = time.monotonic() + 300
-        state = ""
-        while time.monotonic() < deadline:
-            state = subprocess.run(
-                ["docker", "inspect", "-f", "{{.State.Status}} {{.State.ExitCode}}", learner],
-                capture_output=True,
-                text=True,
-                timeout=20,
-            ).stdout.strip()
-            if state.startswith("exited"):
-                break
-            time.sleep(2)
-        assert state == "exited 0", state + "\n" + run("logs", "--tail", "50").stdout[-4000:]
+        up = run("up", "--no-build", "--exit-code-from", "learner", "router", "learner", "actor", timeout=480)
+        assert up.returncode == 0, up.stdout[-4000:] + up.stderr[-3000:]
+        summary = subprocess.run(
+            [
+                "docker",
+                "run",
+                "--rm",
+                "-v",
+                f"{project}_runs:/runs",
+                "--entrypoint",
+                "cat",
+                IMAGE,
+                "/runs/smoke/summary.json",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        s = json.loads(summary.stdout)
+        assert s["env_steps"] >= 2000 and s["updates"] > 0, s
+        assert sorted(s["actors"]) == ["0", "1"], s["actors"]
+        assert s["transitions_published"] == s["transitions_accepted"] > 0, s
     finally:
         run("down", "-v")
