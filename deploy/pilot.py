@@ -27,7 +27,7 @@ from typing import Any
 
 import torch
 
-from lookout import codec, keys
+from lookout import auth, codec, keys
 from lookout.config import Config, DeployConfig
 from lookout.deploy import bundle as B
 from lookout.deploy.systemd import Watchdog, sd_notify
@@ -359,6 +359,7 @@ def main(argv: Sequence[str]) -> int:
     if args.config is None:  # the bundle's resolved config, unless the robot has its own
         args.config = str(Path(args.bundle) / B.CONFIG)
     cfg = config_from_args(args)
+    auth.use("pilot", cfg.security)  # mutual TLS as the pilot where the robot has credentials
     setup_logging("pilot")
     torch.set_num_threads(1)
     try:

@@ -17,7 +17,7 @@ import sys
 import time
 from collections.abc import Sequence
 
-from lookout import codec, keys
+from lookout import auth, codec, keys
 from lookout.deploy.systemd import Watchdog, sd_notify
 from lookout.messages import BridgeStatus
 from lookout.transport import Latest, ZenohBus
@@ -38,6 +38,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     add_config_args(p)
     args = p.parse_args(argv[:split])
     cfg = config_from_args(args)
+    auth.use("bridge", cfg.security)  # it runs in the bridge's unit, as the bridge's identity
     setup_logging("status-watchdog")
     robot_id = cfg.robot.robot_id  # --robot-id: the shared shortcut
 

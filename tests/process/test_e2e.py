@@ -133,7 +133,8 @@ def test_train_export_install_pilot_drives_the_sim_twin(procs, tmp_path):
             lambda: "the pilot to command: " + procs.log("pilot")[-2000:],
         )
         # it runs the installed code, not this checkout
-        assert f"code {root / 'opt/lookout/src/lookout/deploy'})" in procs.log("pilot"), procs.log("pilot")[:1000]
+        installed = (root / "opt/lookout/current/src/lookout/deploy").resolve()  # the release `current` names
+        assert f"code {installed})" in procs.log("pilot"), procs.log("pilot")[:1000]
 
         # --- it drives along the line: forward at the task's speed, odometry advancing (over 4 s of
         # the twin's state stamps, waited for, not slept) ---
