@@ -28,6 +28,10 @@ CONNECTING = {"router", "learner", "actor"}  # the viewer only serves the record
 V1_SCHEMA = Path(__file__).resolve().parent.parent / "data" / "compose_spec_v1.29.2.json"
 
 
+#: the image's entrypoint
+LOOKOUT = ["python", "-m", "lookout.cli"]
+
+
 @pytest.fixture
 def spec():
     return compose.load({})
@@ -38,8 +42,8 @@ def test_services_and_commands_exist(spec):
     assert spec["services"]["viewer"]["profiles"] == ["viewer"]  # optional
     for name, svc in spec["services"].items():
         argv = compose.argv(svc)
-        if argv[0] == "lookout":
-            assert argv[1] in COMMANDS, (name, argv)
+        if argv[:3] == LOOKOUT:
+            assert argv[3] in COMMANDS, (name, argv)
         else:
             assert argv[0] == "rerun" and (shutil.which("rerun") or importlib.util.find_spec("rerun")), argv
         hc = svc["healthcheck"]["test"]
@@ -49,7 +53,7 @@ def test_services_and_commands_exist(spec):
         assert svc["image"] == "lookout:latest" and svc["build"] == "."
         assert "runs:/runs" in svc["volumes"]
         assert "network_mode" not in svc  # the compose network and its service names
-    assert compose.argv(spec["services"]["actor"]) == ["lookout", "actor", "--id", "auto"]
+    assert compose.argv(spec["services"]["actor"]) == [*LOOKOUT, "actor", "--id", "auto"]
     assert "runs" in spec["volumes"]
 
 
@@ -94,10 +98,12 @@ def test_interpolation_like_compose():
 
 def test_dockerfile_one_image_for_every_role():
     text = compose.DOCKERFILE.read_text()
-    assert compose.entrypoint() == ["lookout"]
+    assert compose.entrypoint() == LOOKOUT
     for pkg in ("lookout", *RUNTIME_PACKAGES):
         assert f"COPY {pkg} ./{pkg}" in text, pkg
-    assert "pip install ." in text and "USER lookout" in text
+    # the dependencies in a layer of their own, read from pyproject; the project on top, alone
+    assert "pip install -r /tmp/requirements.txt" in text and "COPY pyproject.toml /tmp/pyproject.toml" in text
+    assert "pip install --no-deps --target /opt/project ." in text and "USER lookout" in text
     ignore = (compose.REPO / ".dockerignore").read_text().split()
     assert ".git" in ignore and "runs" in ignore and "secrets" in ignore  # credentials stay out of the build
 
@@ -176,7 +182,7 @@ def test_dockerfile_names_no_registry_or_index():
     text = compose.DOCKERFILE.read_text()
     lines = [line for line in text.splitlines() if not line.lstrip().startswith("#")]
     froms = [line.split()[1] for line in lines if line.startswith("FROM ")]
-    assert froms == ["${BASE_IMAGE}", "${BASE_IMAGE}"], froms  # multi-stage, one base, from an ARG
+    assert froms == ["${BASE_IMAGE}", "build", "${BASE_IMAGE}"], froms  # multi-stage, one base, from an ARG
     args = dict((m.group(1), m.group(2)) for m in (re.match(r"ARG (\w+)(?:=(.*))?$", line) for line in lines) if m)
     assert args["BASE_IMAGE"] == "lookout-base:bookworm"  # deploy/docker/build-base.sh (debootstrap + docker import)
     assert {"PIP_INDEX_URL", "PIP_EXTRA_INDEX_URL", "TORCH_INDEX_URL", "EXTRA_CA_CERT"} <= set(args)
@@ -194,9 +200,17 @@ def test_dockerfile_names_no_registry_or_index():
 
 
 @pytest.mark.timeout(30)
-def test_docker_scripts_parse_and_stay_out_of_ci():
-    for script in ("build-base.sh", "cluster-smoke.sh"):
+def test_docker_scripts_parse_and_ci_runs_the_cluster():
+    for script in ("build-base.sh", "cluster-smoke.sh", "engine.sh"):
         path = compose.REPO / "deploy" / "docker" / script
         r = subprocess.run(["sh", "-n", str(path)], capture_output=True, text=True, timeout=20)
         assert r.returncode == 0, r.stderr
-    assert "cluster-smoke" not in (compose.REPO / ".ci" / "run").read_text()  # minutes and an engine
+    ci = (compose.REPO / ".ci" / "run").read_text()
+    # the engine is installed and started, and the cluster run comes before the tests, which then
+    # may not skip the real-engine and real-ssh tests
+    order = [
+        ci.index(x)
+        for x in ("engine.sh install", "engine.sh start", "cluster-smoke.sh", "export LOOKOUT_CI=1", "python -m pytest")
+    ]
+    assert order == sorted(order), order
+    assert 'engine.sh stop "$ENGINE_DIR"\' EXIT' in ci  # the dockerd it started is stopped
