@@ -30,6 +30,7 @@ x-env: &env
   LOOKOUT_LEARNER__ALGORITHM: ${LOOKOUT_ALGORITHM:-double_dqn}
   LOOKOUT_ACTOR__NUM_ACTORS: ${LOOKOUT_ACTORS:-2}
   LOOKOUT_ACTOR__ENVS_PER_ACTOR: ${LOOKOUT_ENVS_PER_ACTOR:-4}
+  LOOKOUT_ACTOR__LEARNER_ABSENT_S: ${LOOKOUT_LEARNER_ABSENT_S:-30}
   LOOKOUT_SECURITY__SECRETS_DIR: /secrets
 
 services:
@@ -80,8 +81,8 @@ services:
 
   actor:
     <<: *lookout
-    # replicas share this command: --id auto takes the replica number of the container name, asked
-    # of Docker's DNS (<project>-actor-<n> or <project>_actor_<n> -> id n-1, lookout/replica.py)
+    # replicas share this command: --id auto claims the lowest id that no live actor holds in the
+    # run dir on the shared `runs` volume (an flock per id, lookout/replica.py)
     command: ["actor", "--id", "auto"]
     # one mount for all replicas: ca.pem and every actor-K pair (each replica presents its own id's)
     volumes:

@@ -375,20 +375,29 @@ class Actor:
 
 
 def main(argv: Sequence[str]) -> int:
+    from lookout import auth, replica
     from lookout.flags import parse_config, setup_logging
-    from lookout.replica import actor_id
     from lookout.transport import ZenohBus
 
     args, cfg = parse_config(
         "actor",
         argv,
         lambda p: p.add_argument(
-            "--id", type=actor_id, required=True, help="actor id K (0-based), or 'auto' (compose replicas)"
+            "--id",
+            type=replica.parse_id,
+            required=True,
+            help="actor id K (0-based), or 'auto': LOOKOUT_ACTOR_ID, else the lowest id free in the run dir (replicas)",
         ),
     )
+    try:
+        held = replica.resolve(args.id, cfg.run.run_dir)  # held for the life of this process
+    except (ValueError, OSError) as e:
+        raise SystemExit(f"lookout actor: {e}") from None
+    args.id = held.actor_id
+    auth.use("actor", cfg.security, args.id)  # actor-K's certificate, now that K is known
     setup_logging(f"actor{args.id}")
-    if args.id < 0:
-        raise SystemExit("lookout actor: --id must be >= 0")
+    if held.path is not None:
+        log.info("--id auto: id %d, held in %s", args.id, held.path)
     stop = StopFlag()
     bus = ZenohBus(cfg.transport.router_endpoint, cfg.transport.connect_timeout_s)
     try:

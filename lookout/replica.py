@@ -1,166 +1,86 @@
 """Actor ids for replicated containers (``lookout actor --id auto``).
 
-Compose replicas of one service share one command and one environment, so the id comes from the
-container: ``LOOKOUT_ACTOR_ID`` when set, else the replica ordinal in the container's name
-(``<project>-actor-<n>`` under Compose v2, ``<project>_actor_<n>`` under v1): replica n gets id
-n - 1.
-
-The name comes from a reverse (PTR) lookup of the container's own address, asked of Docker's
-embedded DNS server directly (the ``nameserver`` lines of ``/etc/resolv.conf``, ``127.0.0.11`` on
-a compose network). The system resolver alone is not enough: with ``hosts: files dns`` in
-``/etc/nsswitch.conf`` it answers from ``/etc/hosts``, where the engine maps the address to the
-container id (``6af7683f96f1``), and never asks Docker's DNS, which knows ``lookout_actor_1``.
+Replicas of one service share one command and one environment, so ``--id auto`` takes
+``LOOKOUT_ACTOR_ID`` when it is set, else claims the lowest free id in the run dir, which every
+replica mounts (compose's ``runs`` volume): id K is taken while a live process holds an exclusive
+``flock`` on ``<run_dir>/actor-ids/K.lock``. The kernel drops the lock when the process ends,
+however it ends, so two live actors never share an id, and a restarted replica takes a free one
+again (its old one, while the others hold theirs). Nothing here depends on the container's name,
+its network (the host network of the tests included) or a DNS server; it needs the replicas'
+run dir on one machine's file system (a local volume; not NFS, whose flock may not be shared).
 """
 
 from __future__ import annotations
 
 import argparse
+import fcntl
 import os
-import re
 import socket
-import struct
-from collections.abc import Callable, Iterable
 from pathlib import Path
 
 ACTOR_ID_ENV = "LOOKOUT_ACTOR_ID"
-_ORDINAL = re.compile(r"[-_](\d+)$")
-RESOLV_CONF = Path("/etc/resolv.conf")
-DNS_TIMEOUT_S = 2.0
-DNS_PORT = 53
+AUTO = "auto"
+IDS_DIR = "actor-ids"
+MAX_IDS = 1024
 
 
-def ordinal_of(name: str) -> int | None:
-    """``lookout-actor-3.lookout_default`` -> 3 (the replica number compose gives containers)."""
-    m = _ORDINAL.search(name.split(".", 1)[0])
-    return int(m.group(1)) if m else None
-
-
-def nameservers(resolv_conf: Path | None = None) -> list[str]:
-    """The IPv4 ``nameserver`` addresses of a resolv.conf (``RESOLV_CONF``), in order."""
+def parse_id(text: str) -> int | str:
+    """argparse type for ``--id``: an integer >= 0, or ``auto``."""
+    if text == AUTO:
+        return AUTO
     try:
-        lines = (RESOLV_CONF if resolv_conf is None else resolv_conf).read_text().splitlines()
-    except OSError:
-        return []
-    out = []
-    for line in lines:
-        parts = line.split("#", 1)[0].split()
-        if len(parts) >= 2 and parts[0] == "nameserver" and re.fullmatch(r"\d+\.\d+\.\d+\.\d+", parts[1]):
-            out.append(parts[1])
-    return out
+        k = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--id must be an integer or 'auto', got {text!r}") from None
+    if k < 0:
+        raise argparse.ArgumentTypeError(f"--id must be >= 0, got {k}")
+    return k
 
 
-def _ptr_query(ip: str, qid: int) -> bytes:
-    name = ".".join(reversed(ip.split("."))) + ".in-addr.arpa"
-    qname = b"".join(bytes([len(p)]) + p.encode() for p in name.split(".")) + b"\0"
-    return struct.pack("!HHHHHH", qid, 0x0100, 1, 0, 0, 0) + qname + struct.pack("!HH", 12, 1)  # PTR, IN
+class IdClaim:
+    """An actor id held for the life of this process (or until :meth:`release`)."""
+
+    def __init__(self, actor_id: int, fd: int | None = None, path: Path | None = None):
+        self.actor_id, self._fd, self.path = actor_id, fd, path
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing drops the flock
+            self._fd = None
 
 
-def _read_name(msg: bytes, off: int, depth: int = 0) -> tuple[str, int]:
-    """A (possibly compressed) domain name at ``off``; returns it and the offset after it."""
-    labels = []
-    while True:
-        if off >= len(msg) or depth > 16:
-            raise ValueError("malformed DNS name")
-        n = msg[off]
-        if n & 0xC0 == 0xC0:
-            ptr = struct.unpack("!H", msg[off : off + 2])[0] & 0x3FFF
-            rest, _ = _read_name(msg, ptr, depth + 1)
-            labels.append(rest)
-            return ".".join(x for x in labels if x), off + 2
-        off += 1
-        if n == 0:
-            return ".".join(labels), off
-        labels.append(msg[off : off + n].decode("ascii", "replace"))
-        off += n
-
-
-def parse_ptr_answer(msg: bytes, qid: int) -> list[str]:
-    """The PTR names in a DNS response to query ``qid`` (empty for NXDOMAIN or no answer)."""
-    if len(msg) < 12:
-        return []
-    rid, flags, qd, an, _, _ = struct.unpack("!HHHHHH", msg[:12])
-    if rid != qid or not flags & 0x8000 or flags & 0x000F:
-        return []
-    off = 12
-    for _ in range(qd):
-        _, off = _read_name(msg, off)
-        off += 4
-    names = []
-    for _ in range(an):
-        _, off = _read_name(msg, off)
-        rtype, _, _, rdlen = struct.unpack("!HHIH", msg[off : off + 10])
-        off += 10
-        if rtype == 12:
-            names.append(_read_name(msg, off)[0])
-        off += rdlen
-    return names
-
-
-def dns_reverse(ip: str, server: str, port: int | None = None, timeout: float | None = None) -> list[str]:
-    """Ask ``server`` (one DNS server, by UDP) for the PTR names of ``ip``."""
-    qid = int.from_bytes(os.urandom(2), "big")
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.settimeout(DNS_TIMEOUT_S if timeout is None else timeout)
-        s.sendto(_ptr_query(ip, qid), (server, DNS_PORT if port is None else port))
-        msg, _ = s.recvfrom(4096)
-    return parse_ptr_answer(msg, qid)
-
-
-def resolve_name(
-    ip: str,
-    system_reverse: Callable[[str], str],
-    servers: Iterable[str],
-    ask: Callable[[str, str], list[str]] = dns_reverse,
-) -> tuple[str | None, list[str]]:
-    """The first name for ``ip`` that carries a replica number, from the system resolver and then
-    from each DNS server asked directly; else (None, what was seen, for the error)."""
-    seen = []
-    try:
-        name = system_reverse(ip)
-        if ordinal_of(name) is not None:
-            return name, [name]
-        seen.append(f"{name!r} (system resolver)")
-    except OSError as e:
-        seen.append(f"system resolver: {e}")
-    for server in servers:
+def claim(run_dir: str | Path, limit: int = MAX_IDS) -> IdClaim:
+    """The lowest id in ``[0, limit)`` whose lock file in ``run_dir/actor-ids`` no live process
+    holds; the lock stays held while the returned claim (its file descriptor) lives."""
+    if not str(run_dir):
+        raise ValueError(f"--id auto needs run.run_dir (the folder the replicas share), or {ACTOR_ID_ENV}")
+    d = Path(run_dir) / IDS_DIR
+    d.mkdir(parents=True, exist_ok=True)
+    for k in range(limit):
+        path = d / f"{k}.lock"
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o600)
         try:
-            for name in ask(ip, server):
-                if ordinal_of(name) is not None:
-                    return name, seen
-                seen.append(f"{name!r} (DNS {server})")
-        except (OSError, ValueError, struct.error) as e:
-            seen.append(f"DNS {server}: {e}")
-    return None, seen
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            continue
+        os.ftruncate(fd, 0)
+        os.write(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode())  # who holds it, for people
+        return IdClaim(k, fd, path)
+    raise ValueError(f"--id auto: all {limit} actor ids in {d} are held by live actors")
 
 
-def container_name() -> str:
-    """This container's name as Docker's DNS knows it (reverse lookup of its own address)."""
-    ip = socket.gethostbyname(socket.gethostname())
-    name, seen = resolve_name(ip, lambda a: socket.gethostbyaddr(a)[0], nameservers())
-    if name is None:
-        raise OSError(f"no replica name for {ip}: " + "; ".join(seen))
-    return name
-
-
-def actor_id(text: str) -> int:
-    """argparse type for ``--id``: an integer, or ``auto``."""
-    if text != "auto":
+def resolve(requested: int | str, run_dir: str | Path) -> IdClaim:
+    """``--id K`` as given; ``--id auto``: ``LOOKOUT_ACTOR_ID`` when set, else a claim in ``run_dir``."""
+    if requested != AUTO:
+        return IdClaim(int(requested))
+    env = os.environ.get(ACTOR_ID_ENV, "").strip()
+    if env:
         try:
-            return int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"--id must be an integer or 'auto', got {text!r}") from None
-    if os.environ.get(ACTOR_ID_ENV, "").strip():
-        return actor_id(os.environ[ACTOR_ID_ENV].strip())
-    try:
-        name = container_name()
-    except OSError as e:
-        raise argparse.ArgumentTypeError(
-            f"--id auto: no {ACTOR_ID_ENV} and no container name with a replica number ({e}); "
-            f"set {ACTOR_ID_ENV} or pass --id K"
-        ) from None
-    n = ordinal_of(name)
-    if n is None or n < 1:
-        raise argparse.ArgumentTypeError(
-            f"--id auto: container name {name!r} has no replica number; set {ACTOR_ID_ENV} or pass --id K"
-        )
-    return n - 1
+            k = parse_id(env)
+        except argparse.ArgumentTypeError as e:
+            raise ValueError(f"{ACTOR_ID_ENV}: {e}") from None
+        if k == AUTO:
+            raise ValueError(f"{ACTOR_ID_ENV} must be an integer, got 'auto'")
+        return IdClaim(int(k))
+    return claim(run_dir)

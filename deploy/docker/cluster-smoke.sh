@@ -7,7 +7,10 @@
 #      published == accepted;
 #   2. 3 actors (--scale actor=3) and a kill -9 of the learner's process: restarted, it resumes
 #      from its checkpoint and ends the run with exit 0, actor ids 0, 1, 2;
+#   3. 2 actors, `compose stop learner` (a manual stop, not restarted): the actors stop stepping
+#      after actor.learner_absent_s (5 s here); `compose start learner`: it resumes, exit 0;
 # then `down -v`. Run as root from the repo; .ci/run runs it (after deploy/docker/engine.sh install).
+# Actor ids come from --id auto (claimed in the shared run dir) in every run.
 #   deploy/docker/cluster-smoke.sh
 #   TORCH_INDEX_URL=https://pypi.org/simple EXTRA_CA_CERT_FILE=proxy-ca.pem deploy/docker/cluster-smoke.sh
 # An engine that answers is used as it is; otherwise one is started (engine.sh, data under
@@ -58,16 +61,28 @@ if docker compose version >/dev/null 2>&1; then DC="docker compose"; else DC=doc
 PROJECT=lookoutsmoke
 export LOOKOUT_SECRETS="$WORK/secrets" LOOKOUT_ROUTER_PORT=127.0.0.1:${ROUTER_PORT:-17447} LOOKOUT_ENVS_PER_ACTOR=2
 COMPOSE="$DC -p $PROJECT -f $REPO/compose.yaml"
+# NETWORK=host (default): every container on the host's network, every connection on 127.0.0.1
+# (compose.yaml turned by the image's `python -m lookout.deploy.compose host-network`);
+# NETWORK=compose: the compose network, as users run it
+if [ "${NETWORK:-host}" = host ]; then
+  export LOOKOUT_HOST_PORT=${ROUTER_PORT:-17447}
+  docker run --rm -v "$REPO/compose.yaml:/compose.yaml:ro" --entrypoint python lookout:latest \
+    -m lookout.deploy.compose host-network --file /compose.yaml >"$WORK/compose.hostnet.yaml"
+  COMPOSE="$DC -p $PROJECT --project-directory $REPO -f $WORK/compose.hostnet.yaml"
+fi
 COMPOSE_UP=1
 
 summary() {  # run name, expected actor ids
   docker run --rm -v "${PROJECT}_runs:/runs" --entrypoint python lookout:latest -c "
 import json, sys
 s = json.load(open('/runs/$1/summary.json'))
-print({k: s[k] for k in ('env_steps', 'transitions_published', 'transitions_accepted', 'seq_gaps', 'updates')}, sorted(s['actors']))
+print({k: s[k] for k in ('env_steps', 'transitions_published', 'transitions_accepted', 'seq_gaps', 'updates', 'wall_seconds')}, sorted(s['actors']))
 assert sorted(s['actors']) == '$2'.split(), s['actors']
 assert s['env_steps'] >= int('$3') and s['updates'] > 0
 if '$4' == 'exact': assert s['transitions_published'] == s['transitions_accepted'] > 0
+# what was lost is what the counted sequence gaps account for (at most one batch of 32 each)
+lost = s['transitions_published'] - s['transitions_accepted'] - s['transitions_rejected']
+assert 0 <= lost <= 32 * s['seq_gaps'], (lost, s['seq_gaps'])
 "
 }
 learner_exit() {  # once it has stopped for good (a kill -9 is restarted by on-failure first)
@@ -102,4 +117,19 @@ for p in os.listdir('/proc'):
 rc=$(learner_exit); echo "learner exit $rc, restarts $(docker inspect -f '{{.RestartCount}}' "$lid")"; [ "$rc" = 0 ]
 docker logs "$lid" 2>&1 | grep "resumed from ckpt-"
 summary three "0 1 2" "$STEPS2" gaps-allowed
+
+echo "== 3: 2 actors, the learner stopped by hand for a while and started again"
+export LOOKOUT_LEARNER_ABSENT_S=5
+LOOKOUT_RUN_NAME=pause LOOKOUT_ENV_STEPS=$STEPS2 $COMPOSE up -d --no-build --scale actor=2 router learner actor
+lid=$($COMPOSE ps -q learner)
+i=0; until docker logs "$lid" 2>&1 | grep -q "checkpoint ckpt-"; do i=$((i + 1)); [ $i -lt 120 ] || exit 1; sleep 1; done
+$COMPOSE stop learner  # a manual stop: Docker restarts nothing
+for a in $($COMPOSE ps -q actor); do  # each actor stops stepping once it misses the learner
+  i=0; until docker logs "$a" 2>&1 | grep -q "not stepping until it is back"; do i=$((i + 1)); [ $i -lt 60 ] || exit 1; sleep 1; done
+done
+echo "both actors stopped stepping without the learner"
+$COMPOSE start learner
+rc=$(learner_exit); echo "learner exit $rc"; [ "$rc" = 0 ]
+docker logs "$lid" 2>&1 | grep "resumed from ckpt-"
+summary pause "0 1" "$STEPS2" gaps-allowed
 echo "cluster smoke: OK"

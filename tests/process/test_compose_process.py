@@ -1,5 +1,5 @@
 """The compose topology as local processes: compose.yaml's commands and environment for the
-router, the learner and 2 actor replicas, with service hosts mapped to 127.0.0.1, the router's port
+router, the learner and 2 actor replicas (``--id auto``), with service hosts mapped to 127.0.0.1, the router's port
 to the one it got listening on port 0 and the /runs volume to a temporary folder. A short run
 completes (the learner stops at env_steps once it made learner.min_updates updates, however fast
 the actors are next to it, and writes summary.json), and the healthchecks pass. Where a Docker
@@ -12,6 +12,7 @@ import shutil
 import subprocess
 
 import pytest
+import yaml
 
 from lookout.auth import init_secrets
 from lookout.deploy import compose
@@ -88,11 +89,11 @@ def test_compose_topology_as_local_processes(procs, tmp_path):
     port = int(wait_for_endpoint(ready, router, 20).rpartition(":")[2])
     wait_until(lambda: healthy("router"), 20, lambda: "router healthcheck: " + procs.log("router")[-2000:])
     assert "authenticated: mutual TLS" in procs.log("router"), procs.log("router")[-2000:]
-    # --- learner and the actor replicas (one command; the replica number stands in for the
-    # container name that --id auto reads inside Docker) ---
+    # --- learner and the actor replicas: one command, --id auto, so each claims the lowest id
+    # free in the run dir they share, as in the containers ---
     learner = start("learner", "learner")
     replicas = int(svc["actor"]["deploy"]["replicas"])
-    actors = [start(f"actor-{n}", "actor", {"LOOKOUT_ACTOR_ID": str(n - 1)}) for n in range(1, replicas + 1)]
+    actors = [start(f"actor-{n}", "actor") for n in range(1, replicas + 1)]
     run_dir = tmp_path / "runs" / "cluster"
     wait_until(lambda: (run_dir / "metrics.jsonl").exists(), 60, lambda: "metrics: " + procs.log("learner")[-2000:])
     assert healthy("learner")
@@ -161,11 +162,14 @@ def test_docker_compose_up_smoke(tmp_path):
     env_vars = {
         "LOOKOUT_ENV_STEPS": "2000",
         "LOOKOUT_RUN_NAME": "smoke",
-        "LOOKOUT_ROUTER_PORT": f"127.0.0.1:{free_port()}",
+        "LOOKOUT_HOST_PORT": str(free_port()),
         "LOOKOUT_SECRETS": str(secrets),
     }
     env = {**os.environ, **env_vars}
-    base = [*_compose_cli(), "-p", project, "-f", str(compose.COMPOSE)]
+    # on the host's network: every connection of the test stays on 127.0.0.1
+    hostnet = tmp_path / "compose.hostnet.yaml"
+    hostnet.write_text(yaml.safe_dump(compose.host_network(yaml.safe_load(compose.COMPOSE.read_text()))))
+    base = [*_compose_cli(), "-p", project, "--project-directory", str(compose.REPO), "-f", str(hostnet)]
 
     def run(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
         return subprocess.run([*base, *args], env=env, capture_output=True, text=True, timeout=timeout)

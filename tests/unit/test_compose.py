@@ -6,6 +6,7 @@ and the router requires them; the Dockerfile names no registry or index."""
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import json
 import re
@@ -214,3 +215,29 @@ def test_docker_scripts_parse_and_ci_runs_the_cluster():
     ]
     assert order == sorted(order), order
     assert 'engine.sh stop "$ENGINE_DIR"\' EXIT' in ci  # the dockerd it started is stopped
+
+
+def test_host_network_variant_keeps_every_connection_on_loopback(tmp_path):
+    """The variant the tests run (python -m lookout.deploy.compose host-network): on the host's
+    network, no published ports, the router on 127.0.0.1:LOOKOUT_HOST_PORT and everyone there."""
+    import yaml
+
+    out = tmp_path / "hostnet.yaml"
+    with out.open("w") as f, contextlib.redirect_stdout(f):
+        assert compose.main(["host-network"]) == 0
+    variant = compose.load({"LOOKOUT_HOST_PORT": "23456"}, path=out)
+    assert set(variant["services"]) == SERVICES and "runs" in variant["volumes"]
+    for name, svc in variant["services"].items():
+        assert svc["network_mode"] == "host" and "ports" not in svc, name
+        env = compose.environment(svc)
+        if "LOOKOUT_TRANSPORT__ROUTER_ENDPOINT" in env:
+            assert env["LOOKOUT_TRANSPORT__ROUTER_ENDPOINT"] == "tcp/127.0.0.1:23456", name
+        for arg in svc["healthcheck"]["test"]:
+            assert ":" not in str(arg) or str(arg).startswith("127.0.0.1:") or "/" in str(arg), (name, arg)
+    assert variant["services"]["viewer"]["command"][:2] == ["--bind", "127.0.0.1"]
+    # what the containers run is unchanged
+    base = compose.load({})
+    for name in SERVICES:
+        assert compose.argv(variant["services"][name]) == compose.argv(base["services"][name]) or name == "viewer"
+    assert yaml.safe_load(out.read_text())["services"]["actor"]["deploy"]["replicas"]  # still replicas
+    assert compose.main(["host-network", "--file", str(tmp_path / "missing.yaml")]) == 2

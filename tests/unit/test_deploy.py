@@ -15,7 +15,6 @@ import pytest
 import torch
 
 from lookout import config as config_mod
-from lookout import replica
 from lookout.config import Config
 from lookout.deploy import bundle as B
 from lookout.deploy import install
@@ -180,21 +179,6 @@ def test_units_pass_systemd_analyze_verify(tmp_path, bundle):
         and "not found" not in line.lower()
     ]
     assert not problems, problems
-
-
-def test_actor_ids_for_compose_replicas(monkeypatch):
-    assert replica.ordinal_of("lookout-actor-3.lookout_default") == 3
-    assert replica.ordinal_of("lookout_actor_12") == 12
-    assert replica.ordinal_of("f00dcafe1234") is None
-    assert replica.actor_id("4") == 4
-    monkeypatch.setenv(replica.ACTOR_ID_ENV, "2")
-    assert replica.actor_id("auto") == 2
-    monkeypatch.delenv(replica.ACTOR_ID_ENV)
-    monkeypatch.setattr(replica, "container_name", lambda: "lookout-actor-2.lookout_default")
-    assert replica.actor_id("auto") == 1
-    monkeypatch.setattr(replica, "container_name", lambda: "laptop")
-    with pytest.raises(Exception, match="no replica number"):
-        replica.actor_id("auto")
 
 
 def _fake_tools(bin_dir: Path, log: Path, fail_on: str = "") -> None:
