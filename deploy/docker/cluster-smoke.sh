@@ -4,8 +4,9 @@
 # the image, credentials (lookout secrets init), then with Compose (v2 `docker compose` or v1.29
 # `docker-compose`):
 #   1. 2 actors under `up --exit-code-from learner`: 0, summary.json, actor ids 0 and 1,
-#      published == accepted;
-#   2. 3 actors (--scale actor=3) and a kill -9 of the learner's process: restarted, it resumes
+#      published == accepted; the viewer's page and data ports answer on 127.0.0.1;
+#   2. 3 actors (--scale actor=3); clients without credentials are refused on the router's
+#      published port; a kill -9 of the learner's process: restarted, it resumes
 #      from its checkpoint and ends the run with exit 0, actor ids 0, 1, 2;
 #   3. 2 actors, `compose stop learner` (a manual stop, not restarted): the actors stop stepping
 #      after actor.learner_absent_s (5 s here); `compose start learner`: it resumes, exit 0;
@@ -100,12 +101,47 @@ LOOKOUT_RUN_NAME=two LOOKOUT_ENV_STEPS=$STEPS $COMPOSE up --no-build --exit-code
 echo "compose up returned $rc (the learner's exit code)"
 [ "$rc" = 0 ] || { tail -40 "$WORK/up-two.log"; exit 1; }
 summary two "0 1" "$STEPS" exact
+# the viewer on run 1's recording, as a browser on this host reaches it: the page on 9090, and
+# the data it names (rerun+http://localhost:9876/proxy) on 9876
+LOOKOUT_RUN_NAME=two $COMPOSE --profile viewer up -d --no-deps viewer
+i=0; until curl -fsS -m 5 -o "$WORK/viewer.html" http://127.0.0.1:9090/ && python3 -c "
+import socket; socket.create_connection(('127.0.0.1', 9876), timeout=2).close()" 2>/dev/null; do
+  i=$((i + 1)); [ $i -lt 60 ] || { $COMPOSE logs viewer | tail -20; exit 1; }; sleep 1
+done
+grep -qi rerun "$WORK/viewer.html"
+$COMPOSE logs --no-color viewer 2>&1 | grep -o "connect at [^ ]*" | head -1
+$COMPOSE --profile viewer rm -sf viewer >/dev/null
+echo "viewer: page and data ports answer on 127.0.0.1"
 
 echo "== 2: 3 actors, learner kill -9 and resume"
 STEPS2=$((STEPS * 20))
 LOOKOUT_RUN_NAME=three LOOKOUT_ENV_STEPS=$STEPS2 $COMPOSE up -d --no-build --scale actor=3 router learner actor
 lid=$($COMPOSE ps -q learner)
 i=0; until docker logs "$lid" 2>&1 | grep -q "checkpoint ckpt-"; do i=$((i + 1)); [ $i -lt 120 ] || exit 1; sleep 1; done
+# the router's published port, from this host, without credentials: no way in, so no subscribing
+# and no putting (plain TCP; TLS that trusts the CA but presents no client certificate)
+docker run --rm --network host --user 0 -v "$WORK/secrets/ca.pem:/ca.pem:ro" --entrypoint python lookout:latest -c "
+import json, zenoh
+from lookout import auth
+from lookout.transport import ZenohBus
+port = ${ROUTER_PORT:-17447}
+try:
+    ZenohBus(f'tcp/127.0.0.1:{port}', timeout_s=3, creds=auth.Credentials()).close()
+    raise SystemExit('a plain TCP client got in')
+except ConnectionError:
+    pass
+conf = zenoh.Config()
+conf.insert_json5('mode', '\"client\"')
+conf.insert_json5('connect/endpoints', json.dumps([f'tls/127.0.0.1:{port}']))
+conf.insert_json5('scouting/multicast/enabled', 'false')
+conf.insert_json5('transport/link/tls', json.dumps({'root_ca_certificate': '/ca.pem'}))
+try:
+    zenoh.open(conf).close()
+    raise SystemExit('a TLS client without a certificate got in')
+except zenoh.ZError:
+    pass
+print('unauthenticated clients refused on the published port')
+"
 docker exec "$lid" python -c "
 import os
 for p in os.listdir('/proc'):
