@@ -219,34 +219,8 @@ def stage(bundle: Path, cfg: Config, user: str, staging: Path, release: str) -> 
 def stage_secrets(secrets_dir: Path, staging: Path) -> Path:
     """A folder (0700) holding copies (0600) of only the robot's files of ``secrets_dir``."""
     out = staging / "secrets"
-    out.mkdir(mode=0o700)
-    for name in auth.robot_mount_files(auth.identities(secrets_dir)):
-        src = secrets_dir / name
-        if not src.is_file():
-            raise ValueError(f"{src} is missing (lookout secrets init {secrets_dir})")
-        _write_private(out / name, src.read_bytes())
+    auth.copy_private(secrets_dir, auth.robot_mount_files(auth.identities(secrets_dir)), out)
     return out
-
-
-def _write_private(path: Path, data: bytes) -> None:
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    try:
-        os.write(fd, data)
-    finally:
-        os.close(fd)
-    os.chmod(path, 0o600)
-
-
-def _install_secrets(src: Path, dst: Path) -> None:
-    """Replace ``dst``'s files with ``src``'s: dir 0700, files 0600, stale files removed."""
-    dst.mkdir(parents=True, exist_ok=True)
-    os.chmod(dst, 0o700)
-    names = {p.name for p in src.iterdir()}
-    for old in dst.iterdir():
-        if old.name not in names:
-            shutil.rmtree(old) if old.is_dir() and not old.is_symlink() else old.unlink()
-    for name in sorted(names):
-        _write_private(dst / name, (src / name).read_bytes())
 
 
 def stage_code(dst: Path) -> Path:
@@ -346,7 +320,10 @@ def plan(bundle: Path, cfg: Config, opts: Options, staging: Path, policy_version
             dst = tdir / SECRETS_PATH.lstrip("/")
             staged = p.secrets
             p.steps.append(
-                Step(f"install the robot's credentials -> {dst}", fn=lambda d=dst: _install_secrets(staged, d))
+                Step(
+                    f"install the robot's credentials -> {dst}",
+                    fn=lambda d=dst: auth.copy_private(staged, sorted(p.name for p in staged.iterdir()), d),
+                )
             )
             p.steps.append(
                 Step("own the credentials", ["sh", "-c", f"sudo chown -R {q(user)} {SECRETS_PATH}"], only_print=True)

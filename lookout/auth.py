@@ -27,6 +27,7 @@ import ipaddress
 import json
 import os
 import re
+import shutil
 import stat
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -297,13 +298,30 @@ def check_listen(endpoint: str, creds: Credentials | None = None) -> str:
 # --- lookout secrets init ---
 
 
-def _write_private(path: Path, data: bytes) -> None:
+def write_private(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` readable by its owner alone (0600 from the moment it exists)."""
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     try:
         os.write(fd, data)
     finally:
         os.close(fd)
     os.chmod(path, stat.S_IRUSR | stat.S_IWUSR)
+
+
+def copy_private(src: Path, names: Iterable[str], dst: Path) -> None:
+    """Make ``dst`` (0700) hold exactly ``names``, copied from ``src`` (0600 each); anything else
+    in it goes (a rotated-out identity's key must not linger). ValueError when one is missing."""
+    names = list(names)
+    dst.mkdir(parents=True, exist_ok=True)
+    os.chmod(dst, 0o700)
+    for old in dst.iterdir():
+        if old.name not in names:
+            shutil.rmtree(old) if old.is_dir() and not old.is_symlink() else old.unlink()
+    for name in names:
+        f = src / name
+        if not f.is_file():
+            raise ValueError(f"{f} is missing (lookout secrets init {src})")
+        write_private(dst / name, f.read_bytes())
 
 
 def init_secrets(
@@ -366,8 +384,8 @@ def init_secrets(
             .add_extension(x509.SubjectKeyIdentifier.from_public_key(ca_key.public_key()), critical=False)
             .sign(ca_key, hashes.SHA256())  # type: ignore[arg-type]
         )
-        _write_private(ca_key_path, pem_key(ca_key))
-        _write_private(ca_path, ca.public_bytes(serialization.Encoding.PEM))
+        write_private(ca_key_path, pem_key(ca_key))
+        write_private(ca_path, ca.public_bytes(serialization.Encoding.PEM))
 
     wanted = [*FIXED_IDENTITIES, *(actor_identity(k) for k in range(actors)), *extra]
     for ident in wanted:
@@ -399,12 +417,12 @@ def init_secrets(
             .add_extension(x509.SubjectAlternativeName(sans), critical=False)
             .sign(ca_key, hashes.SHA256())  # type: ignore[arg-type]
         )
-        _write_private(out / f"{ident}.key", pem_key(key))
-        _write_private(out / f"{ident}.pem", cert.public_bytes(serialization.Encoding.PEM))
+        write_private(out / f"{ident}.key", pem_key(key))
+        write_private(out / f"{ident}.pem", cert.public_bytes(serialization.Encoding.PEM))
     known = set(wanted)
     if (out / MANIFEST).exists():
         known |= set(identities(out))
-    _write_private(out / MANIFEST, json.dumps({"identities": sorted(known)}, indent=1).encode())
+    write_private(out / MANIFEST, json.dumps({"identities": sorted(known)}, indent=1).encode())
     write_compose_mounts(out)
     return sorted(known)
 
@@ -456,14 +474,7 @@ def write_compose_mounts(secrets_dir: str | Path) -> dict[str, list[str]]:
     root.mkdir(exist_ok=True)
     os.chmod(root, 0o700)
     for service, names in files.items():
-        d = root / service
-        d.mkdir(exist_ok=True)
-        os.chmod(d, 0o700)
-        for old in d.iterdir():
-            if old.name not in names:
-                old.unlink()
-        for name in names:
-            _write_private(d / name, (out / name).read_bytes())
+        copy_private(out, names, root / service)
     return files
 
 

@@ -81,3 +81,20 @@ class Recorder:
 
     def get(self, key: str, since: float = 0.0) -> list:
         return [m for t, m in self.timed(key) if t >= since]
+
+
+def systemd_verify_problems(units: list[str]) -> list[str]:
+    """What ``systemd-analyze verify`` finds wrong with unit files, less what only the robot has
+    (its venv's python, its users, its paths)."""
+    import subprocess
+
+    r = subprocess.run(["systemd-analyze", "verify", "--man=no", *units], capture_output=True, text=True, timeout=60)
+    return [
+        line
+        for line in (r.stdout + r.stderr).splitlines()
+        if line.strip()
+        and "venv/bin/python" not in line
+        and "User" not in line
+        and "Failed to prepare" not in line
+        and "not found" not in line.lower()
+    ]

@@ -39,7 +39,7 @@ from lookout.networks import build_policy
 from lookout.procs import free_port, start_router
 from lookout.transport import ZenohBus
 
-from helpers import wait_until
+from helpers import systemd_verify_problems, wait_until
 
 torch.set_num_threads(1)
 
@@ -170,17 +170,7 @@ def _verify_units(unit_dir: Path) -> None:
     assert [Path(u).name for u in units] == sorted(install.UNITS)
     if shutil.which("systemd-analyze") is None:
         return  # tests/unit/test_deploy.py says so in its skip
-    r = subprocess.run(["systemd-analyze", "verify", "--man=no", *units], capture_output=True, text=True, timeout=60)
-    # the robot's python, paths and users do not exist here; everything else must parse
-    problems = [
-        line
-        for line in (r.stdout + r.stderr).splitlines()
-        if line.strip()
-        and "venv/bin/python" not in line
-        and "User" not in line
-        and "Failed to prepare" not in line
-        and "not found" not in line.lower()
-    ]
+    problems = systemd_verify_problems(units)
     assert not problems, problems
 
 

@@ -8,7 +8,6 @@ import configparser
 import os
 import shutil
 import socket
-import subprocess
 from pathlib import Path
 
 import pytest
@@ -21,6 +20,8 @@ from lookout.deploy import install
 from lookout.deploy.export import export_bundle, task_layout
 from lookout.deploy.systemd import Watchdog, sd_notify
 from lookout.networks import build_policy
+
+from helpers import systemd_verify_problems
 
 torch.set_num_threads(1)
 
@@ -167,17 +168,7 @@ def test_units_pass_systemd_analyze_verify(tmp_path, bundle):
     root = tmp_path / "robot"
     assert install.main(["--bundle", str(bundle), "--target-dir", str(root)]) == 0
     units = sorted(str(p) for p in (root / "etc/systemd/system").glob("*.service"))
-    r = subprocess.run(["systemd-analyze", "verify", "--man=no", *units], capture_output=True, text=True, timeout=60)
-    # the robot's python and users do not exist here; everything else must parse
-    problems = [
-        line
-        for line in (r.stdout + r.stderr).splitlines()
-        if line.strip()
-        and "venv/bin/python" not in line
-        and "User" not in line
-        and "Failed to prepare" not in line
-        and "not found" not in line.lower()
-    ]
+    problems = systemd_verify_problems(units)
     assert not problems, problems
 
 
