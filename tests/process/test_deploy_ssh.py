@@ -29,17 +29,18 @@ from pathlib import Path
 import pytest
 import torch
 
-from lookout import auth, keys
+from lookout import auth, codec, keys
 from lookout import config as config_mod
 from lookout.config import Config
 from lookout.deploy import bundle as B
 from lookout.deploy import install
 from lookout.deploy.export import export_bundle, task_layout
+from lookout.messages import PilotStatus
 from lookout.networks import build_policy
 from lookout.procs import free_port, start_router
 from lookout.transport import ZenohBus
 
-from helpers import systemd_verify_problems, wait_until
+from helpers import lookout_cmd, systemd_verify_problems, wait_until
 
 torch.set_num_threads(1)
 
@@ -334,6 +335,32 @@ def test_the_robots_credentials_are_enough_for_mutual_tls(tmp_path, procs, bundl
             return bool(got)
 
         wait_until(delivered, 20, "the pilot's command through the robot's authenticated router")
+        # the installed pilot itself, from the robot's config: it presents its certificate (the
+        # router refuses a plain session) and reports, holding for want of frames
+        statuses: list[PilotStatus] = []
+        camera.subscribe(
+            keys.robot_pilot_status("rover7"),
+            lambda _k, d: statuses.append(codec.decode(bytes(d), PilotStatus, max_bytes=1 << 20)),
+        )
+        bundle = root / "opt/lookout/current/bundle"
+        procs.start(
+            "pilot",
+            lookout_cmd(
+                "pilot",
+                "--bundle",
+                str(bundle),
+                "--config",
+                conf,
+                "--robot-id",
+                "rover7",
+                "--router",
+                "tcp/" + endpoint[4:],
+                "--secrets",  # the installed folder, which the config names by its robot path
+                str(sec),
+            ),
+        )
+        wait_until(lambda: statuses, 60, lambda: "the installed pilot's status: " + procs.log("pilot")[-2000:])
+        assert statuses[-1].state == "HOLDING", statuses[-1]
     finally:
         pilot.close()
         camera.close()
