@@ -27,7 +27,7 @@ from typing import Any
 
 import torch
 
-from lookout import auth, codec, keys
+from lookout import codec, keys
 from lookout.config import Config, DeployConfig
 from lookout.deploy import bundle as B
 from lookout.deploy.systemd import Watchdog, sd_notify
@@ -350,7 +350,7 @@ def _args(p: argparse.ArgumentParser) -> None:
 
 
 def main(argv: Sequence[str]) -> int:
-    from lookout.flags import add_config_args, config_from_args, setup_logging
+    from lookout.flags import add_config_args, process_config, setup_logging
 
     parser = argparse.ArgumentParser(prog="lookout pilot", description=__doc__.splitlines()[0])
     _args(parser)
@@ -358,8 +358,7 @@ def main(argv: Sequence[str]) -> int:
     args = parser.parse_args(list(argv))
     if args.config is None:  # the bundle's resolved config, unless the robot has its own
         args.config = str(Path(args.bundle) / B.CONFIG)
-    cfg = config_from_args(args)
-    auth.use("pilot", cfg.security)  # mutual TLS as the pilot where the robot has credentials
+    cfg = process_config("pilot", args)  # mutual TLS as the pilot where the robot has credentials
     setup_logging("pilot")
     torch.set_num_threads(1)
     try:

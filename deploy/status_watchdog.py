@@ -17,7 +17,7 @@ import sys
 import time
 from collections.abc import Sequence
 
-from lookout import auth, codec, keys
+from lookout import codec, keys
 from lookout.deploy.systemd import Watchdog, sd_notify
 from lookout.messages import BridgeStatus
 from lookout.transport import Latest, ZenohBus
@@ -26,7 +26,7 @@ log = logging.getLogger("lookout.status_watchdog")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from lookout.flags import add_config_args, config_from_args, setup_logging
+    from lookout.flags import add_config_args, process_config, setup_logging
 
     argv = list(sys.argv[1:] if argv is None else argv)
     if "--" not in argv:
@@ -37,8 +37,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--max-age", type=float, default=2.0, help="a status older than this does not count")
     add_config_args(p)
     args = p.parse_args(argv[:split])
-    cfg = config_from_args(args)
-    auth.use("bridge", cfg.security)  # it runs in the bridge's unit, as the bridge's identity
+    cfg = process_config("bridge", args)  # it runs in the bridge's unit, as the bridge's identity
     setup_logging("status-watchdog")
     robot_id = cfg.robot.robot_id  # --robot-id: the shared shortcut
 

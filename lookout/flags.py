@@ -114,6 +114,16 @@ def config_from_args(args: argparse.Namespace, base: str | Path | None = None) -
     return config_mod.load(args.config or base, overrides_from_args(args))
 
 
+def process_config(
+    prog: str, args: argparse.Namespace, base: str | Path | None = None, actor_id: int | None = None
+) -> config_mod.Config:
+    """The config of a process's parsed flags, with its identity recorded (``auth.use``): every
+    process that opens a Zenoh session gets its config here, so none forgets its certificate."""
+    cfg = config_from_args(args, base)
+    auth.use(prog, cfg.security, actor_id)  # this process's identity
+    return cfg
+
+
 def parse_config(
     prog: str,
     argv: Sequence[str],
@@ -128,10 +138,9 @@ def parse_config(
         extra(parser)
     add_config_args(parser)
     args = parser.parse_args(list(argv))
+    actor_id = getattr(args, "id", None)
     try:
-        cfg = config_from_args(args, base)
+        cfg = process_config(prog, args, base, actor_id if isinstance(actor_id, int) else None)
     except config_mod.ConfigError as e:
         parser.error(str(e))
-    actor_id = getattr(args, "id", None)
-    auth.use(prog, cfg.security, actor_id if isinstance(actor_id, int) else None)  # this process's identity
     return args, cfg
