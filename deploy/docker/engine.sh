@@ -18,9 +18,9 @@ install)
   if [ -n "$missing" ]; then
     echo "engine.sh: installing$missing"
     export DEBIAN_FRONTEND=noninteractive
-    apt-get update -qq
+    apt-get -o Acquire::Retries=3 update -qq
     # shellcheck disable=SC2086
-    apt-get install -y -qq --no-install-recommends $missing iptables >/dev/null
+    apt-get -o Acquire::Retries=3 install -y -qq --no-install-recommends $missing iptables >/dev/null
   fi
   ;;
 start)
