@@ -322,7 +322,7 @@ def plan(bundle: Path, cfg: Config, opts: Options, staging: Path, policy_version
             p.steps.append(
                 Step(
                     f"install the robot's credentials -> {dst}",
-                    fn=lambda d=dst: auth.copy_private(staged, sorted(p.name for p in staged.iterdir()), d),
+                    fn=lambda d=dst: auth.copy_private(staged, sorted(f.name for f in staged.iterdir()), d),
                 )
             )
             p.steps.append(
