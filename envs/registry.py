@@ -280,10 +280,6 @@ def _prepare_tunnels(cfg: Config) -> str:
     return f"tunnels: interest autoencoder ready ({path}{'; trained: ' + str(report) if report else ''})"
 
 
-#: task -> what it needs built once per machine before actors start
-PREPARE: dict[str, Callable[[Config], str]] = {"victim_search": _prepare_victim}
-
-
 def _prepare_active_objects(cfg: Config) -> str:
     """The 7 homes' views, detectors V_1 / V_2 and frozen PointNet++ features per split, and the
     view tables the env reads (envs/active_objects/pipeline.py), cached under active.cache_dir."""
@@ -292,9 +288,13 @@ def _prepare_active_objects(cfg: Config) -> str:
     return prepare(cfg)
 
 
-PREPARE["active_objects"] = _prepare_active_objects
-#: not a trainable task: the tunnel sequences of the interestingness eval (envs/tunnels.py)
-PREPARE["tunnels"] = _prepare_tunnels
+#: task -> what it needs built once per machine before actors start ("tunnels" is not a trainable
+#: task: the tunnel sequences of the interestingness eval, envs/tunnels.py)
+PREPARE: dict[str, Callable[[Config], str]] = {
+    "victim_search": _prepare_victim,
+    "active_objects": _prepare_active_objects,
+    "tunnels": _prepare_tunnels,
+}
 
 
 def prepare_main(argv) -> int:
