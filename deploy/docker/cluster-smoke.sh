@@ -86,6 +86,12 @@ lost = s['transitions_published'] - s['transitions_accepted'] - s['transitions_r
 assert 0 <= lost <= 32 * s['seq_gaps'], (lost, s['seq_gaps'])
 "
 }
+wait_log() {  # container, text, seconds: until the container's log holds the text
+  i=0
+  until docker logs "$1" 2>&1 | grep -q "$2"; do
+    i=$((i + 1)); [ $i -lt "$3" ] || { echo "no '$2' in $1's log after $3 s"; return 1; }; sleep 1
+  done
+}
 learner_exit() {  # once it has stopped for good (a kill -9 is restarted by on-failure first)
   id=$($COMPOSE ps -q learner); i=0
   until [ "$(docker inspect -f '{{.State.Status}}' "$id")" = exited ]; do
@@ -117,7 +123,7 @@ echo "== 2: 3 actors, learner kill -9 and resume"
 STEPS2=$((STEPS * 20))
 LOOKOUT_RUN_NAME=three LOOKOUT_ENV_STEPS=$STEPS2 $COMPOSE up -d --no-build --scale actor=3 router learner actor
 lid=$($COMPOSE ps -q learner)
-i=0; until docker logs "$lid" 2>&1 | grep -q "checkpoint ckpt-"; do i=$((i + 1)); [ $i -lt 120 ] || exit 1; sleep 1; done
+wait_log "$lid" "checkpoint ckpt-" 120
 # the router's published port, from this host, without credentials: no way in, so no subscribing
 # and no putting (plain TCP; TLS that trusts the CA but presents no client certificate)
 docker run --rm --network host --user 0 -v "$WORK/secrets/ca.pem:/ca.pem:ro" --entrypoint python lookout:latest -c "
@@ -158,10 +164,10 @@ echo "== 3: 2 actors, the learner stopped by hand for a while and started again"
 export LOOKOUT_LEARNER_ABSENT_S=5
 LOOKOUT_RUN_NAME=pause LOOKOUT_ENV_STEPS=$STEPS2 $COMPOSE up -d --no-build --scale actor=2 router learner actor
 lid=$($COMPOSE ps -q learner)
-i=0; until docker logs "$lid" 2>&1 | grep -q "checkpoint ckpt-"; do i=$((i + 1)); [ $i -lt 120 ] || exit 1; sleep 1; done
+wait_log "$lid" "checkpoint ckpt-" 120
 $COMPOSE stop learner  # a manual stop: Docker restarts nothing
 for a in $($COMPOSE ps -q actor); do  # each actor stops stepping once it misses the learner
-  i=0; until docker logs "$a" 2>&1 | grep -q "not stepping until it is back"; do i=$((i + 1)); [ $i -lt 60 ] || exit 1; sleep 1; done
+  wait_log "$a" "not stepping until it is back" 60
 done
 echo "both actors stopped stepping without the learner"
 $COMPOSE start learner
