@@ -17,8 +17,12 @@ __all__ = [
     "Group",
     "REPO",
     "Recorder",
+    "CI_ENV",
+    "line_tracking_bundle",
     "lookout_cmd",
     "read_jsonl",
+    "skip_or_fail",
+    "systemd_verify_problems",
     "train_endpoint",
     "wait_until",
 ]
@@ -98,3 +102,34 @@ def systemd_verify_problems(units: list[str]) -> list[str]:
         and "Failed to prepare" not in line
         and "not found" not in line.lower()
     ]
+
+
+#: set by .ci/run, which installs sshd and rsync and starts an engine with the image first
+CI_ENV = "LOOKOUT_CI"
+
+
+def skip_or_fail(why: str) -> None:
+    """A test that needs what this machine lacks (``why``): skipped, but failed under CI, which
+    provides it, so a real-engine or real-ssh test can never pass there by skipping."""
+    import os
+
+    import pytest
+
+    if os.environ.get(CI_ENV):
+        pytest.fail(f"{CI_ENV} is set, so this must run: {why}")
+    pytest.skip(why)
+
+
+def line_tracking_bundle(out: Path, version: int) -> Path:
+    """A bundle of an untrained line-tracking policy at ``version`` in ``out`` (lookout export's
+    writer), its config pointing at a training router, not the robot's."""
+    from lookout.config import Config
+    from lookout.deploy.export import export_bundle, task_layout
+    from lookout.networks import build_policy
+
+    cfg = Config()
+    cfg.env.task = "line_tracking"
+    cfg.transport.router_endpoint = "tcp/127.0.0.1:17447"
+    layout, action = task_layout(cfg)
+    export_bundle(cfg, build_policy(cfg, layout.shape, action["num_actions"]), version, out, {"test": True})
+    return out

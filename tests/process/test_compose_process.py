@@ -18,7 +18,7 @@ from lookout.auth import init_secrets
 from lookout.deploy import compose
 from lookout.procs import free_port, wait_for_endpoint
 
-from helpers import wait_until
+from helpers import skip_or_fail, wait_until
 
 ENV_STEPS = 800
 MIN_UPDATES = 20
@@ -133,8 +133,6 @@ def _docker_engine() -> str:
 
 
 IMAGE = "lookout:latest"
-#: set by .ci/run, which starts an engine and builds the image first: there, no skip
-CI_ENV = "LOOKOUT_CI"
 
 
 @pytest.mark.timeout(600)
@@ -149,9 +147,7 @@ def test_docker_compose_up_smoke(tmp_path):
 
     why = _docker_engine()
     if why:
-        if os.environ.get(CI_ENV):
-            pytest.fail(f"{CI_ENV} is set, so the real engine must run: {why}")
-        pytest.skip(why)
+        skip_or_fail(why)
 
     secrets = tmp_path / "secrets"
     init_secrets(secrets, actors=2)

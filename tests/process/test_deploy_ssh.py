@@ -31,16 +31,13 @@ import torch
 
 from lookout import auth, codec, keys
 from lookout import config as config_mod
-from lookout.config import Config
 from lookout.deploy import bundle as B
 from lookout.deploy import install
-from lookout.deploy.export import export_bundle, task_layout
 from lookout.messages import PilotStatus
-from lookout.networks import build_policy
 from lookout.procs import free_port, start_router
 from lookout.transport import ZenohBus
 
-from helpers import lookout_cmd, systemd_verify_problems, wait_until
+from helpers import line_tracking_bundle, lookout_cmd, skip_or_fail, systemd_verify_problems, wait_until
 
 torch.set_num_threads(1)
 
@@ -52,25 +49,13 @@ def _need_tools() -> None:
     missing = [t for t, ok in (("sshd", os.access(SSHD, os.X_OK)), ("rsync", shutil.which("rsync"))) if not ok]
     missing += [t for t in ("ssh", "ssh-keygen") if shutil.which(t) is None]
     if missing:
-        why = f"{', '.join(missing)} not installed (apt-get install openssh-server rsync)"
-        if os.environ.get("LOOKOUT_CI") == "1":
-            pytest.fail(f"LOOKOUT_CI=1 and {why}")
-        pytest.skip(why)
-
-
-def _bundle(out: Path, version: int) -> Path:
-    cfg = Config()
-    cfg.env.task = "line_tracking"
-    cfg.transport.router_endpoint = "tcp/127.0.0.1:17447"  # the training router: not the robot's
-    layout, action = task_layout(cfg)
-    export_bundle(cfg, build_policy(cfg, layout.shape, action["num_actions"]), version, out, {"test": True})
-    return out
+        skip_or_fail(f"{', '.join(missing)} not installed (apt-get install openssh-server rsync)")
 
 
 @pytest.fixture(scope="module")
 def bundles(tmp_path_factory) -> dict[int, Path]:
     root = tmp_path_factory.mktemp("bundles")
-    return {v: _bundle(root / f"v{v}", v) for v in (1, 2, 3)}
+    return {v: line_tracking_bundle(root / f"v{v}", v) for v in (1, 2, 3)}
 
 
 @pytest.fixture(scope="module")

@@ -14,27 +14,18 @@ import pytest
 import torch
 
 from lookout import config as config_mod
-from lookout.config import Config
 from lookout.deploy import bundle as B
 from lookout.deploy import install
-from lookout.deploy.export import export_bundle, task_layout
 from lookout.deploy.systemd import Watchdog, sd_notify
-from lookout.networks import build_policy
 
-from helpers import systemd_verify_problems
+from helpers import line_tracking_bundle, systemd_verify_problems
 
 torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="module")
 def bundle(tmp_path_factory) -> Path:
-    cfg = Config()
-    cfg.env.task = "line_tracking"
-    cfg.transport.router_endpoint = "tcp/127.0.0.1:17447"  # the training router: not the robot's
-    layout, action = task_layout(cfg)
-    out = tmp_path_factory.mktemp("b") / "bundle"
-    export_bundle(cfg, build_policy(cfg, layout.shape, action["num_actions"]), 9, out, {"test": True})
-    return out
+    return line_tracking_bundle(tmp_path_factory.mktemp("b") / "bundle", 9)
 
 
 def _units(root: Path) -> dict[str, configparser.ConfigParser]:
