@@ -89,7 +89,7 @@ def export_victim_bundle(
             f"victim.gain_mode={vc.gain_mode!r} trained on analytic probabilities from the true classes; "
             "the robot's state comes from the segmentation models: train with victim.gain_mode=models"
         )
-    seg_path = Path(vc.seg_model_path) if vc.seg_model_path else default_path()
+    seg_path = Path(vc.seg_model_path) if vc.seg_model_path else default_path(vc.layout)
     if not seg_path.is_file():
         raise FileNotFoundError(f"no segmentation models at {seg_path} (lookout prepare trains them)")
     models = SegModels()
@@ -273,10 +273,9 @@ class VictimPilot(Pilot):
             rgb, depth = self.frames["rgb"], self.frames["depth"]
             if rgb is None or depth is None or min(rgb.stamp, depth.stamp) <= self.since:
                 return  # wait for a panorama taken after the stop
-            self.map.add_panorama(self.k, rgb.rgb, depth.image, d.x, d.y, d.yaw)
-            obs = torch.from_numpy(self.map.state(self.k, self.prev))[None]
+            state = self.map.arrive(self.k, self.prev, rgb.rgb, depth.image, d.x, d.y, d.yaw)
             with torch.no_grad():
-                q = self.model(obs)
+                q = self.model(torch.from_numpy(state)[None])
             self.action = self.map.clamp(self.prev, int(q.argmax(dim=1)[0]))
             self.decisions += 1
             self._aim(self.action)

@@ -265,8 +265,8 @@ def _prepare_victim(cfg: Config) -> str:
         return "victim_search: ground-truth gains, nothing to prepare"
     from lookout.envs.victim.segmentation import default_path, load_or_train
 
-    path = cfg.victim.seg_model_path or str(default_path())
-    load_or_train(path)
+    path = cfg.victim.seg_model_path or str(default_path(cfg.victim.layout))
+    load_or_train(path, cfg.victim.layout)
     return f"victim_search: segmentation models ready ({path})"
 
 

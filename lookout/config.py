@@ -333,6 +333,14 @@ class DeployConfig:
 class VictimConfig:
     """Victim search with a pan-tilt thermal camera (guided Q-learning, envs/victim)."""
 
+    layout: str = doc(
+        "maze",
+        "scene generator: 'maze' (a corridor along the path, rooms entered through doorways) or 'strip' (the open strip with side walls and partitions, before 2026-12-15)",
+    )
+    map_lag: int = doc(
+        1,
+        "positions between the map a viewpoint decision sees and the position it is for: 1 = the paper's Algorithm 1 (chosen at k-1 while the robot moves to k), 0 = after the RGB-D frames of k",
+    )
     positions: int = doc(14, "K, positions of the known path through the scene")
     viewpoints: int = doc(13, "N, discrete thermal viewpoints (13, 7 or 25 over span_deg; 24 with span_deg=360)")
     span_deg: float = doc(180.0, "angular span of the viewpoints (180: -90..90 deg about the path; 360: all round)")
@@ -348,7 +356,8 @@ class VictimConfig:
         "gain the planner and reward use: 'dh' (labelled cross-entropy drop) or 'kl' (self-supervised D_KL(psi || theta))",
     )
     seg_model_path: str = doc(
-        "", "cache of the trained segmentation models ('' = ~/.cache/lookout/victim_seg.pt); trained on first use"
+        "",
+        "cache of the trained segmentation models ('' = ~/.cache/lookout/victim_seg-<layout>.pt); trained on first use on the layout's scenes",
     )
     guide: bool = doc(
         True, "compute info['guide'] (relative targets q'/q*) and info['expert_action'] with the MILP at every step"
@@ -365,7 +374,7 @@ class VictimConfig:
     min_gain: float = doc(0.05, "voxel gains below this (nats) count as 0: the noise floor of near-certain background")
     solver: str = doc(
         "auto",
-        "exact horizon planner: 'milp' (HiGHS), 'enumerate' (vectorized), 'auto' (enumerate when <= 200k sequences)",
+        "exact horizon planner: 'milp' (HiGHS), 'enumerate' (vectorized), 'auto' (enumerate when <= 1 M sequences)",
     )
     scene_pool: int = doc(
         64,

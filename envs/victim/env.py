@@ -3,7 +3,8 @@
 State X at position k (the policy's observation), uint8 (C=6, R=horizon, N): row r is path
 position k + r (zeros past the path's end), column i viewpoint i. Planes, each clipped to 0..255:
 
-    0  gain feature over the voxels (k+r, i) sees that are mapped (first seen at <= k) and not yet
+    0  gain feature over the voxels (k+r, i) sees that are mapped (first seen at <= k - victim.map_lag,
+       planner.known_upto) and not yet
        thermally covered; ``victim.state_gain``: 'map' = the sum of their gain (dH, or KL with
        gain_target=kl) as the map holds it, the information greedy and optimal-incomplete plan on
        (the paper's synthetic setting); 'rgbd' = the sum of S_theta's binary entropy (RGB-D only,
@@ -57,6 +58,8 @@ class VictimSearchEnv(gym.Env):
             raise ValueError(f"victim.features must be one of {FEATURE_SETS}, got {vc.features!r}")
         if vc.state_gain not in ("map", "rgbd"):
             raise ValueError(f"victim.state_gain must be 'map' or 'rgbd', got {vc.state_gain!r}")
+        if vc.map_lag not in (0, 1):
+            raise ValueError(f"victim.map_lag must be 0 or 1, got {vc.map_lag!r}")
         if vc.solver not in ("auto", "milp", "enumerate"):
             raise ValueError(f"victim.solver must be auto, milp or enumerate, got {vc.solver!r}")
         self.vc = vc
@@ -82,6 +85,7 @@ class VictimSearchEnv(gym.Env):
             self.vc.voxel_m,
             self.vc.gain_mode,
             self.vc.seg_model_path,
+            self.vc.layout,
         )
         if key in _POOL:
             return _POOL[key]
@@ -90,7 +94,7 @@ class VictimSearchEnv(gym.Env):
             if self._models is None:
                 from lookout.envs.victim.segmentation import load_or_train
 
-                self._models = load_or_train(self.vc.seg_model_path)
+                self._models = load_or_train(self.vc.seg_model_path, self.vc.layout)
             models = self._models
         m = scene_map_from_config(seed, self.vc, models)
         if self.vc.scene_pool > 0:
@@ -152,7 +156,7 @@ class VictimSearchEnv(gym.Env):
             m.vis[k : k + rows],
             self.gain if self.vc.state_gain == "map" else self.ent,
             m.p_theta,
-            m.first_seen <= min(k, self.K - 1),
+            m.first_seen <= P.known_upto(k, self.K, self.vc.map_lag),
             self.covered,
             m.dist[self.prev] if self.prev is not None else None,
             k,
@@ -168,7 +172,7 @@ class VictimSearchEnv(gym.Env):
         out = np.zeros((self.H, self.N))
         rows = max(0, min(self.H, self.K - k))
         if rows:
-            unc = (m.first_seen <= min(k, self.K - 1)) & ~self.covered
+            unc = (m.first_seen <= P.known_upto(k, self.K, self.vc.map_lag)) & ~self.covered
             out[:rows] = m.vis[k : k + rows].astype(np.float64) @ (self.gain * unc) / ENT_SCALE
         return out
 
@@ -177,7 +181,7 @@ class VictimSearchEnv(gym.Env):
         m, k = self.map, self.k
         H = min(self.H, self.K - k)
         n_seq = P.count_sequences(self.N, m.reach, self.prev, H)
-        if self.vc.solver == "enumerate" or (self.vc.solver == "auto" and n_seq <= 200_000):
+        if self.vc.solver == "enumerate" or (self.vc.solver == "auto" and n_seq <= P.MAX_ENUMERATE):
             return P.plan_enumerate(m.vis, self.gain, self.covered, k, self.prev, m.reach, self.H)[2]
         q = np.full(self.N, -np.inf)
         for u in range(self.N):

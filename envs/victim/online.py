@@ -65,6 +65,7 @@ def runtime_spec(vc) -> dict[str, Any]:
         "span_deg": vc.span_deg,
         "max_step_deg": vc.max_step_deg,
         "horizon": vc.horizon,
+        "map_lag": vc.map_lag,
         "voxel_m": vc.voxel_m,
         "features": vc.features,
         "state_gain": vc.state_gain,
@@ -161,6 +162,20 @@ class OnlineMap:
             for i in range(self.N):
                 vis[r, i, np.searchsorted(ids, np.unique(h[i][h[i] >= 0]))] = True
         return vis, ids
+
+    def arrive(
+        self, k: int, prev: int | None, rgb: np.ndarray, depth: np.ndarray, x: float, y: float, heading: float
+    ) -> np.ndarray:
+        """Position k's panorama taken, the state its viewpoint decision sees. With victim.map_lag 1
+        (the paper's Algorithm 1) that decision is made on the map of the positions before k, as if
+        while moving here (the env's ``planner.known_upto``), and this panorama joins the map after."""
+        lag = self.vc.map_lag > 0 and k > 0
+        if not lag:
+            self.add_panorama(k, rgb, depth, x, y, heading)
+        obs = self.state(k, prev)
+        if lag:
+            self.add_panorama(k, rgb, depth, x, y, heading)
+        return obs
 
     def state(self, k: int, prev: int | None) -> np.ndarray:
         """The uint8 state X at position k, the head at viewpoint ``prev``."""

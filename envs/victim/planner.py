@@ -33,6 +33,9 @@ import numpy as np
 from scipy import sparse
 from scipy.optimize import LinearConstraint, milp
 
+#: solver 'auto' enumerates when at most this many sequences are feasible (N = 25, horizon 6: 0.5 M)
+MAX_ENUMERATE = 1_000_000
+
 
 def _groups(vis_h: np.ndarray, gain: np.ndarray, covered: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(P (G, H*N) bool visibility of each group, w (G,) summed gain) of the uncovered voxels
@@ -121,6 +124,11 @@ def plan_enumerate(
 
     Also returns the best value of the plans that start with each first viewpoint (-inf where
     that viewpoint is not reachable): q'(u') for every action at once, as guided Q needs.
+
+    The coverage of each partial sequence is a bit set over the groups (one byte per 8), so a
+    level costs one gather and one OR per sequence and byte, and a value is the sum of one table
+    lookup per byte (the summed weight of that byte's set bits): 0.5 M sequences over 130 groups
+    (N = 25, horizon 6) in a fraction of a second, where bool rows took seconds.
     """
     K, N, _ = vis.shape
     H = min(horizon, K - k)
@@ -128,18 +136,37 @@ def plan_enumerate(
     if H <= 0:
         return 0.0, [], np.where(first_ok, 0.0, -np.inf)
     Pm, w = _groups(vis[k : k + H], gain, covered)
-    views = Pm.T.reshape(H, N, len(w))  # (H, N, G)
-    seqs = np.flatnonzero(first_ok)[:, None]  # (n, r)
-    cov = views[0, seqs[:, 0]]
+    G = len(w)
+    nbytes = max(1, -(-G // 8))
+    views = np.zeros((H, N, nbytes), np.uint8)
+    if G:
+        views[:] = np.packbits(Pm.T.reshape(H, N, G), axis=-1)
+    # table[b, v] = summed weight of the groups whose bits are set in byte value v at byte b
+    bits = np.unpackbits(np.arange(256, dtype=np.uint8)[:, None], axis=1).astype(np.float64)  # (256, 8), MSB first
+    wpad = np.zeros(nbytes * 8)
+    wpad[:G] = w
+    table = wpad.reshape(nbytes, 8) @ bits.T  # (nbytes, 256)
+    last = np.flatnonzero(first_ok)  # (n,) last viewpoint of each partial sequence
+    first = last.copy()
+    cov = views[0, last]
+    parents: list[tuple[np.ndarray, np.ndarray]] = []
     for r in range(1, H):
-        node, j = np.nonzero(reach[seqs[:, -1]])
-        seqs = np.concatenate([seqs[node], j[:, None]], axis=1)
+        node, j = np.nonzero(reach[last])
         cov = cov[node] | views[r, j]
-    values = cov.astype(np.float64) @ w
+        first, last = first[node], j
+        parents.append((node, j))
+    values = np.zeros(len(cov))
+    for b in range(nbytes):  # one byte at a time: no (sequences x bytes) float temporary
+        values += table[b, cov[:, b]]
     best = int(np.argmax(values))
+    seq, i = [], best
+    for node, j in reversed(parents):  # backtrack the best sequence through the levels
+        seq.append(int(j[i]))
+        i = int(node[i])
+    seq.append(int(np.flatnonzero(first_ok)[i]))
     per_first = np.full(N, -np.inf)
-    np.maximum.at(per_first, seqs[:, 0], values)
-    return float(values[best]), [int(x) for x in seqs[best]], per_first
+    np.maximum.at(per_first, first, values)
+    return float(values[best]), seq[::-1], per_first
 
 
 def plan(
@@ -151,7 +178,7 @@ def plan(
     reach: np.ndarray,
     horizon: int,
     solver: str = "auto",
-    max_enumerate: int = 200_000,
+    max_enumerate: int = MAX_ENUMERATE,
 ) -> tuple[float, list[int]]:
     """The optimum over the horizon with the chosen exact solver: 'milp', 'enumerate', or 'auto'
     (enumeration when at most ``max_enumerate`` sequences are feasible, else the MILP)."""
@@ -191,12 +218,29 @@ def plan_brute_force(
 # --- policies over a whole path (baselines); each returns the viewpoint sequence ---
 
 
-def run_greedy(vis: np.ndarray, gain: np.ndarray, reach: np.ndarray, start: int | None = None) -> list[int]:
-    """``start``: the head's viewpoint before position 0 (None: any first viewpoint)."""
+def known_upto(k: int, K: int, lag: int) -> int:
+    """The last path position whose RGB-D frames the decision for position k has seen: k - lag
+    (victim.map_lag; 1 = the paper's Algorithm 1, which picks position k's viewpoint while moving
+    there from k - 1), never before position 0, whose frames come before any decision."""
+    return max(min(k, K - 1) - lag, 0)
+
+
+def run_greedy(
+    vis: np.ndarray,
+    gain: np.ndarray,
+    reach: np.ndarray,
+    start: int | None = None,
+    first_seen: np.ndarray | None = None,
+    lag: int = 0,
+) -> list[int]:
+    """The best reachable viewpoint now, on the voxels mapped by then (``first_seen`` with
+    ``lag``, see :func:`known_upto`; None: every voxel). ``start``: the head's viewpoint before
+    position 0 (None: any first viewpoint)."""
     K, N, M = vis.shape
     covered, prev, seq = np.zeros(M, bool), start, []
     for k in range(K):
-        gains = (vis[k] & ~covered) @ gain
+        known = gain if first_seen is None else np.where(first_seen <= known_upto(k, K, lag), gain, 0.0)
+        gains = (vis[k] & ~covered) @ known
         if prev is not None:
             gains = np.where(reach[prev], gains, -np.inf)
         i = int(np.argmax(gains))
@@ -207,13 +251,19 @@ def run_greedy(vis: np.ndarray, gain: np.ndarray, reach: np.ndarray, start: int 
 
 
 def run_optimal_incomplete(
-    vis: np.ndarray, gain: np.ndarray, reach: np.ndarray, first_seen: np.ndarray, horizon: int, start: int | None = None
+    vis: np.ndarray,
+    gain: np.ndarray,
+    reach: np.ndarray,
+    first_seen: np.ndarray,
+    horizon: int,
+    start: int | None = None,
+    lag: int = 0,
 ) -> list[int]:
-    """Re-plan at every position with the MILP on the voxels seen so far (first_seen <= k)."""
+    """Re-plan at every position with the MILP on the voxels mapped by then (:func:`known_upto`)."""
     K, N, M = vis.shape
     covered, prev, seq = np.zeros(M, bool), start, []
     for k in range(K):
-        known = np.where(first_seen <= k, gain, 0.0)
+        known = np.where(first_seen <= known_upto(k, K, lag), gain, 0.0)
         _, seq_k = plan(vis, known, covered, k, prev, reach, horizon)
         i = seq_k[0]
         covered |= vis[k, i]

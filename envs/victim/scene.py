@@ -30,6 +30,7 @@ from lookout.envs.robot import AMBIENT_C, CameraSpec
 from lookout.envs.thermal import synthesize
 
 BACKGROUND, PERSON, DECOY, DOLL = 0, 1, 2, 3
+LAYOUTS = ("maze", "strip")
 CLASS_NAMES = ("background", "person", "decoy", "doll")
 
 PATH_STEP_M = 0.5  # spacing of the path positions along x
@@ -89,8 +90,10 @@ class SceneSpec:
 class Scene:
     """One PyBullet DIRECT client holding one scene; ``render_*`` look from the path."""
 
-    def __init__(self, seed: int, positions: int = 14):
-        self.seed, self.positions = seed, positions
+    def __init__(self, seed: int, positions: int = 14, layout: str = "maze"):
+        if layout not in LAYOUTS:
+            raise ValueError(f"victim.layout must be one of {LAYOUTS}, got {layout!r}")
+        self.seed, self.positions, self.layout = seed, positions, layout
         self.client = p.connect(p.DIRECT)
         self.rng = np.random.default_rng(seed)
         self.body_class: dict[int, int] = {}
@@ -182,15 +185,66 @@ class Scene:
             name = "bag"
         return self._compound(parts, x, y, yaw, temp, DECOY, name)
 
-    def _free_spot(self, taken: list, xlo: float, xhi: float) -> tuple[float, float]:
-        r = self.rng
+    def _free_spot(self, taken: list, draw) -> tuple[float, float]:
+        """A spot from ``draw()`` at least 0.8 m from every spot taken (the last draw after 100 tries)."""
         for _ in range(100):
-            x, y = r.uniform(xlo, xhi), r.choice([-1, 1]) * r.uniform(0.9, 2.6)
+            x, y = draw()
             if all((x - a) ** 2 + (y - b) ** 2 > 0.8**2 for a, b in taken):
-                taken.append((x, y))
-                return x, y
+                break
         taken.append((x, y))
         return x, y
+
+    def _strip_walls(self, xlo: float, xhi: float, wall) -> object:
+        """The open strip: side walls at |y| = 3 with gaps, 1-2 partitions per side reaching toward
+        the path; objects anywhere 0.9-2.6 m from it. Returns the spot sampler."""
+        r = self.rng
+        for side in (-1, 1):
+            x = xlo - 1.0
+            while x < xhi + 1.0:
+                seg = r.uniform(1.0, 3.0)
+                self._box([x + seg / 2, side * 3.0, 1.0], [seg / 2, 0.08, 1.0], wall, temp=AMBIENT_C - r.uniform(0, 2))
+                x += seg + r.uniform(0.0, 1.0)
+            # partition walls reaching toward the path (maze-like)
+            for _ in range(r.integers(1, 3)):
+                px, ln = r.uniform(xlo, xhi), r.uniform(0.6, 1.6)
+                self._box([px, side * (3.0 - ln / 2), 1.0], [0.08, ln / 2, 1.0], wall, temp=AMBIENT_C - r.uniform(0, 2))
+        return lambda taken: self._free_spot(
+            taken, lambda: (r.uniform(xlo, xhi), r.choice([-1, 1]) * r.uniform(0.9, 2.6))
+        )
+
+    def _maze_walls(self, xlo: float, xhi: float, wall) -> object:
+        """Maze-like: a corridor along the path with rooms on both sides, entered through doorways.
+        What is in a room is seen only through its door, from the few positions that face it.
+        Returns the spot sampler: a draw picks a room 19 times in 20, else the corridor's edge; as
+        draws too close to an earlier object are redrawn, crowded rooms push a few more out there."""
+        r = self.rng
+        temp = lambda: AMBIENT_C - r.uniform(0, 2)  # noqa: E731
+        rooms = []  # (x0, x1, side, w)
+        for side in (-1, 1):
+            w = r.uniform(0.9, 1.3)  # corridor half-width on this side
+            x = xlo - 1.0
+            while x < xhi + 1.0:
+                ln = r.uniform(1.6, 3.0)
+                x0, x1 = x, min(x + ln, xhi + 1.5)
+                rooms.append((x0, x1, side, w))
+                # the corridor wall of this room, with one doorway
+                dw = r.uniform(0.7, 1.2)
+                dx = r.uniform(x0 + 0.2, max(x0 + 0.2, x1 - dw - 0.2))
+                for a, b in ((x0, dx), (dx + dw, x1)):
+                    if b - a > 0.05:
+                        self._box([(a + b) / 2, side * w, 1.0], [(b - a) / 2, 0.06, 1.0], wall, temp=temp())
+                # the cross wall closing the room
+                self._box([x1, side * (w + 3.2) / 2, 1.0], [0.06, (3.2 - w) / 2, 1.0], wall, temp=temp())
+                x = x1
+            self._box([(xlo + xhi) / 2, side * 3.2, 1.0], [(xhi - xlo) / 2 + 2.5, 0.06, 1.0], wall, temp=temp())
+
+        def draw():
+            if r.random() < 0.95:
+                x0, x1, side, w = rooms[r.integers(0, len(rooms))]
+                return r.uniform(x0 + 0.35, max(x0 + 0.35, x1 - 0.35)), side * r.uniform(w + 0.4, 2.85)
+            return r.uniform(xlo, xhi), r.choice([-1, 1]) * 0.7
+
+        return lambda taken: self._free_spot(taken, draw)
 
     def _build(self) -> None:
         r, c = self.rng, self.client
@@ -203,28 +257,18 @@ class Scene:
         length = (self.positions - 1) * PATH_STEP_M
         xlo, xhi = -1.0, length + 1.0
         wall = (0.7, 0.7, 0.68, 1)
-        # side walls at |y| = 3 with random gaps
-        for side in (-1, 1):
-            x = xlo - 1.0
-            while x < xhi + 1.0:
-                seg = r.uniform(1.0, 3.0)
-                self._box([x + seg / 2, side * 3.0, 1.0], [seg / 2, 0.08, 1.0], wall, temp=AMBIENT_C - r.uniform(0, 2))
-                x += seg + r.uniform(0.0, 1.0)
-            # partition walls reaching toward the path (maze-like)
-            for _ in range(r.integers(1, 3)):
-                px, ln = r.uniform(xlo, xhi), r.uniform(0.6, 1.6)
-                self._box([px, side * (3.0 - ln / 2), 1.0], [0.08, ln / 2, 1.0], wall, temp=AMBIENT_C - r.uniform(0, 2))
+        spot = self._strip_walls(xlo, xhi, wall) if self.layout == "strip" else self._maze_walls(xlo, xhi, wall)
         taken: list = []
         # people, decoys, dolls
         self.n_people = int(r.integers(3, 6))
         for _ in range(self.n_people):
-            x, y = self._free_spot(taken, xlo, xhi)
+            x, y = spot(taken)
             self._human(x, y, r.uniform(-math.pi, math.pi), r.uniform(31.0, 35.0), PERSON)
         for _ in range(r.integers(2, 4)):
-            x, y = self._free_spot(taken, xlo, xhi)
+            x, y = spot(taken)
             self._decoy(x, y, r.uniform(-math.pi, math.pi), r.uniform(30.0, 36.0))
         for _ in range(r.integers(2, 4)):
-            x, y = self._free_spot(taken, xlo, xhi)
+            x, y = spot(taken)
             self._human(x, y, r.uniform(-math.pi, math.pi), AMBIENT_C + r.uniform(-1.0, 1.0), DOLL)
         # rubble: some between the path and the objects (partial occlusion), some anywhere
         for _ in range(r.integers(6, 11)):

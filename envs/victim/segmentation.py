@@ -31,8 +31,9 @@ log = logging.getLogger(__name__)
 TRAIN_SEED0 = 10_000_000
 
 
-def default_path() -> Path:
-    return Path(os.path.expanduser("~/.cache/lookout/victim_seg.pt"))
+def default_path(layout: str = "maze") -> Path:
+    """The cache of the models trained on ``layout``'s scenes (victim.layout)."""
+    return Path(os.path.expanduser(f"~/.cache/lookout/victim_seg-{layout}.pt"))
 
 
 class TinySeg(nn.Module):
@@ -81,11 +82,13 @@ class SegModels:
         self.psi.load_state_dict(s["psi"])
 
 
-def render_dataset(scenes: int, positions: int = 14, seed0: int = TRAIN_SEED0) -> tuple[np.ndarray, np.ndarray]:
+def render_dataset(
+    scenes: int, positions: int = 14, seed0: int = TRAIN_SEED0, layout: str = "maze"
+) -> tuple[np.ndarray, np.ndarray]:
     """(X (F, 5, H, W) float32 with thermal, Y (F, H, W) float32 person masks) from training scenes."""
     xs, ys = [], []
     for s in range(scenes):
-        scene = Scene(seed0 + s, positions)
+        scene = Scene(seed0 + s, positions, layout)
         rng = np.random.default_rng(seed0 + s)
         try:
             for k in range(positions):
@@ -98,10 +101,12 @@ def render_dataset(scenes: int, positions: int = 14, seed0: int = TRAIN_SEED0) -
     return np.stack(xs), np.stack(ys)
 
 
-def train(scenes: int = 24, steps: int = 600, batch: int = 32, seed: int = 0) -> tuple[SegModels, dict]:
+def train(
+    scenes: int = 24, steps: int = 600, batch: int = 32, seed: int = 0, layout: str = "maze"
+) -> tuple[SegModels, dict]:
     """Train both models on the same frames; returns them and their held-out pixel accuracy / loss."""
     torch.manual_seed(seed)
-    x, y = render_dataset(scenes)
+    x, y = render_dataset(scenes, layout=layout)
     n_val = max(1, len(x) // 8)
     xt, yt, xv, yv = map(torch.from_numpy, (x[n_val:], y[n_val:], x[:n_val], y[:n_val]))
     pos = float(yt.mean())
@@ -128,11 +133,12 @@ def train(scenes: int = 24, steps: int = 600, batch: int = 32, seed: int = 0) ->
     return models, report
 
 
-def load_or_train(path: str | Path = "", **train_kw) -> SegModels:
-    """The cached models at ``path`` (default :func:`default_path`); trained and saved when absent."""
+def load_or_train(path: str | Path = "", layout: str = "maze", **train_kw) -> SegModels:
+    """The cached models at ``path`` (default :func:`default_path` of ``layout``); trained on
+    ``layout``'s scenes and saved when absent."""
     import fcntl
 
-    path = Path(path) if path else default_path()
+    path = Path(path) if path else default_path(layout)
     path.parent.mkdir(parents=True, exist_ok=True)
     # one trainer at a time: the other processes of a first run (actors, compose services) wait
     # for it and load its file instead of training their own copies
@@ -145,7 +151,7 @@ def load_or_train(path: str | Path = "", **train_kw) -> SegModels:
             models.psi.eval()
             return models
         log.info("training the victim-search segmentation models (first use; cached at %s)", path)
-        models, report = train(**train_kw)
+        models, report = train(layout=layout, **train_kw)
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
         torch.save(models.state_dict(), tmp)
         tmp.replace(path)  # atomic: a reader never sees half a file

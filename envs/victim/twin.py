@@ -112,7 +112,7 @@ def run(args, cfg, stop: threading.Event) -> int:
     rc, robot_id = cfg.robot, cfg.robot.robot_id
     seed = cfg.run.seed
     log.info("sim twin robot %s, task victim_search, scene seed %d, %d positions", robot_id, seed, cfg.victim.positions)
-    scene = Scene(seed, cfg.victim.positions)
+    scene = Scene(seed, cfg.victim.positions, cfg.victim.layout)
     robot = VictimRobot(rc)
     rng = np.random.default_rng([seed, 11])
 

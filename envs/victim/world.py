@@ -68,6 +68,7 @@ def build_scene_map(
     gain_mode: str = "ground_truth",
     models=None,
     noise_c: float = 0.2,
+    layout: str = "maze",
 ) -> SceneMap:
     """Render the scene of ``seed`` along its path and build its :class:`SceneMap`.
 
@@ -78,7 +79,7 @@ def build_scene_map(
         raise ValueError(f"victim.gain_mode must be 'models' or 'ground_truth', got {gain_mode!r}")
     if gain_mode == "models" and models is None:
         raise ValueError("gain_mode 'models' needs the segmentation models")
-    scene = Scene(seed, positions)
+    scene = Scene(seed, positions, layout)
     rng = np.random.default_rng(seed + 17)
     grid = Grid.around_path(positions, voxel_m)
     vmap = VoxelMap(grid)
@@ -137,5 +138,13 @@ def build_scene_map(
 def scene_map_from_config(seed: int, vc, models=None) -> SceneMap:
     """build_scene_map with the settings of a VictimConfig (cfg.victim)."""
     return build_scene_map(
-        seed, vc.positions, vc.viewpoints, vc.span_deg, vc.max_step_deg, vc.voxel_m, vc.gain_mode, models
+        seed,
+        vc.positions,
+        vc.viewpoints,
+        vc.span_deg,
+        vc.max_step_deg,
+        vc.voxel_m,
+        vc.gain_mode,
+        models,
+        layout=vc.layout,
     )

@@ -74,6 +74,10 @@ EVALS: dict[str, tuple[str, str]] = {
         "lookout.experiments.eval_victim_search:main",
         "Petricek et al.: rs_dH and AP of greedy / Q / GQ / optimal-incomplete / A* / optimal on held-out scenes",
     ),
+    "victim-scenes": (
+        "lookout.experiments.victim_scenes:main",
+        "why greedy / optimal-incomplete come close to optimal: rs_dH beside map lead, first-sight gain, redundancy per scene generator",
+    ),
     "sdm-nav": (
         "lookout.experiments.eval_sdm_nav:main",
         "Mendes et al.: view-sequence SDM, connection points and planning vs kNN / no disambiguation / single sequence / odometry",

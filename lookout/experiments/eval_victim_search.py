@@ -131,6 +131,18 @@ def run_policy(net, vc, m) -> list[int]:
     return env.seq
 
 
+def paired(a: Sequence[float], b: Sequence[float]) -> dict:
+    """Mean of a - b over the scenes both have, with its 95% t-interval (paired: same scenes)."""
+    from scipy import stats as st
+
+    d = np.asarray(a, np.float64) - np.asarray(b, np.float64)
+    d = d[np.isfinite(d)]
+    if len(d) < 2:
+        return {"mean": float("nan"), "lo": float("nan"), "hi": float("nan"), "n": len(d)}
+    half = float(st.t.ppf(0.975, len(d) - 1) * d.std(ddof=1) / np.sqrt(len(d)))
+    return {"mean": float(d.mean()), "lo": float(d.mean() - half), "hi": float(d.mean() + half), "n": len(d)}
+
+
 def stats(xs) -> dict:
     xs = np.asarray([x for x in xs if np.isfinite(x)], dtype=np.float64)
     return {"mean": float(xs.mean()) if len(xs) else float("nan"), "std": float(xs.std()) if len(xs) else float("nan")}
@@ -177,7 +189,7 @@ def main(argv: Sequence[str]) -> int:
     if vc.gain_mode == "models":
         from lookout.envs.victim.segmentation import load_or_train
 
-        models = load_or_train(vc.seg_model_path)
+        models = load_or_train(vc.seg_model_path, vc.layout)
     t0 = time.monotonic()
     astar_nodes = args.astar_nodes or vc.astar_max_nodes
     start = vc.viewpoints // 2
@@ -195,8 +207,10 @@ def main(argv: Sequence[str]) -> int:
         gaps.append(P.plan_milp.last_gap)
         opt_val.append(vo)
         seqs = {
-            "greedy": P.run_greedy(m.vis, g, m.reach, start=start),
-            "optimal_incomplete": P.run_optimal_incomplete(m.vis, g, m.reach, m.first_seen, vc.horizon, start=start),
+            "greedy": P.run_greedy(m.vis, g, m.reach, start=start, first_seen=m.first_seen, lag=vc.map_lag),
+            "optimal_incomplete": P.run_optimal_incomplete(
+                m.vis, g, m.reach, m.first_seen, vc.horizon, start=start, lag=vc.map_lag
+            ),
             "optimal": so,
         }
         sa, _, proved = P.run_astar(m.vis, g, m.reach, astar_nodes, start=start)
@@ -291,7 +305,8 @@ def main(argv: Sequence[str]) -> int:
             m = scene_map_from_config(EVAL_SEED0 + j, v2, models)
             g = m.gain(vc.gain_target, vc.min_gain)
             vo = P.run_optimal(m.vis, g, m.reach, args.optimal_time_s, start=n // 2)[0]
-            vals.append(P.sequence_gain(m.vis, g, P.run_greedy(m.vis, g, m.reach, start=n // 2)) / vo)
+            seq = P.run_greedy(m.vis, g, m.reach, start=n // 2, first_seen=m.first_seen, lag=vc.map_lag)
+            vals.append(P.sequence_gain(m.vis, g, seq) / vo)
         disc[n] = stats(vals)
 
     # --- report ---
@@ -301,10 +316,15 @@ def main(argv: Sequence[str]) -> int:
     for k, v in learned.items():
         out_rs[k] = stats(v["rs"])
         out_ap[k] = stats(v["ap"])
+    per_scene = {**rs, **{k: v["rs"] for k, v in learned.items()}}
+    pairs = {}
     if gq:
         best = max(gq, key=lambda k: out_rs[k]["mean"])
         out_rs["gq_policy"] = dict(out_rs[best], features=gq[best]["features"])
         out_ap["gq_policy"] = out_ap[best]
+        for other in ("greedy", "q_policy", "optimal_incomplete"):
+            if other in per_scene:
+                pairs[f"gq_policy - {other}"] = paired(per_scene[best], per_scene[other])
     result = {
         "rs_dH": out_rs,
         "ap": out_ap,
@@ -324,10 +344,14 @@ def main(argv: Sequence[str]) -> int:
             "train_scenes": args.train_scenes,
             "gain_pretrain_mse": pretrain_mse,
             "state_gain": vc.state_gain,
+            "layout": vc.layout,
+            "map_lag": vc.map_lag,
             "freeze_gain_updates": args.freeze_gain_updates,
             "wall_s": time.monotonic() - t0,
         },
         "greedy_by_viewpoints": {str(k): v for k, v in disc.items()},
+        "paired": pairs,
+        "per_scene_rs_dH": per_scene,
     }
     print(table(result))
     if args.json:
@@ -352,7 +376,8 @@ PAPER = {
 def table(r: dict) -> str:
     lines = [
         f"victim search: {r['scenes']} held-out scenes, N={r['settings']['viewpoints']}, "
-        f"K={r['settings']['positions']}, gain_mode={r['settings']['gain_mode']}",
+        f"K={r['settings']['positions']}, gain_mode={r['settings']['gain_mode']}, "
+        f"layout={r['settings'].get('layout', 'strip')}, map_lag={r['settings'].get('map_lag', 0)}",
         f"{'policy':28s} {'rs_dH':>15s} {'AP':>15s}  paper rs_dH",
     ]
     for k, v in r["rs_dH"].items():
@@ -363,6 +388,8 @@ def table(r: dict) -> str:
     for k in ("rgbd_only", "complete_thermal"):
         a = r["ap"][k]
         lines.append(f"{k:28s} {'':>15s} {a['mean']:7.3f} ± {a['std']:5.3f}")
+    for k, v in r.get("paired", {}).items():
+        lines.append(f"paired {k}: {v['mean']:+.3f} (95% CI {v['lo']:+.3f} .. {v['hi']:+.3f}, {v['n']} scenes)")
     lines.append(
         "greedy rs_dH by N: "
         + ", ".join(f"N={k}: {v['mean']:.3f} ± {v['std']:.3f}" for k, v in r["greedy_by_viewpoints"].items())

@@ -93,3 +93,36 @@ def test_every_baseline_respects_the_motion_constraint_and_optimal_bounds_them(s
     assert P.sequence_gain(vis, gain, P.run_astar(vis, gain, reach, 100_000, start=0)[0]) == pytest.approx(
         P.run_optimal(vis, gain, reach, start=0)[0]
     )
+
+
+def test_enumeration_matches_the_milp_over_many_groups():
+    """Hundreds of voxel groups (many bytes of the packed coverage), N = 9, horizon 4."""
+    rng = np.random.default_rng(7)
+    K, N, M = 5, 9, 600
+    vis = rng.random((K, N, M)) < 0.05
+    gain = rng.exponential(1.0, M)
+    reach = reachable(viewpoint_angles(N, 180.0), 45.0)
+    covered = rng.random(M) < 0.1
+    for k, prev in ((0, 4), (1, 0)):
+        ev, e_seq, per_first = P.plan_enumerate(vis, gain, covered, k, prev, reach, 4)
+        mv, _ = P.plan_milp(vis, gain, covered, k, prev, reach, 4)
+        assert len(P._groups(vis[k : k + 4], gain, covered)[1]) > 100
+        assert ev == pytest.approx(mv, rel=1e-6)
+        assert P.plan_value(vis[k : k + 4], gain, covered, e_seq) == pytest.approx(ev)
+        assert per_first.max() == pytest.approx(ev) and P.respects_motion([prev] + e_seq, reach)
+
+
+def test_greedy_and_optimal_incomplete_plan_only_on_what_is_mapped():
+    """A voxel first mapped from position 1 is unknown to the decision for position 1 under
+    map_lag 1 (the paper's Algorithm 1), known under map_lag 0."""
+    vis = np.zeros((2, 3, 2), bool)
+    vis[0, 1, 0] = True  # voxel 0: small, mapped at 0, seen from position 0 straight ahead
+    vis[1, 2, 1] = True  # voxel 1: large, mapped only at 1, seen from position 1 at viewpoint 2
+    vis[1, 0, 0] = True
+    gain, first_seen = np.array([1.0, 5.0]), np.array([0, 1])
+    reach = reachable(viewpoint_angles(3, 180.0), 180.0)  # any viewpoint from any
+    assert P.known_upto(0, 2, 1) == 0 and P.known_upto(1, 2, 1) == 0 and P.known_upto(1, 2, 0) == 1
+    assert P.run_greedy(vis, gain, reach, 1, first_seen, lag=0) == [1, 2]
+    assert P.run_greedy(vis, gain, reach, 1, first_seen, lag=1)[1] != 2
+    assert P.run_optimal_incomplete(vis, gain, reach, first_seen, 2, start=1, lag=0)[1] == 2
+    assert P.run_optimal_incomplete(vis, gain, reach, first_seen, 2, start=1, lag=1)[1] != 2

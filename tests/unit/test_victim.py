@@ -175,6 +175,7 @@ def test_state_planes_on_a_hand_made_map():
             "victim.horizon=2",
             "victim.guide=false",
             "victim.features=dH+D+dH_cog",
+            "victim.map_lag=0",
         ],
     )
     env = VictimSearchEnv(cfg.victim)
@@ -186,3 +187,38 @@ def test_state_planes_on_a_hand_made_map():
     assert r == pytest.approx(cfg.victim.reward_scale * 6.0)
     assert obs[0, 0].tolist() == [0, 0, round(9 * scale)]  # position 1 now: voxel 2 is mapped
     assert obs[4, 0].tolist() == [round(255 * d / math.pi) for d in m.dist[1]]  # D from viewpoint 1
+
+    # the paper's timing (victim.map_lag=1): position 1's viewpoint is chosen on the map of
+    # position 0, so voxel 2 (first seen from position 1) is not in its state
+    lagged = VictimSearchEnv(cfg.victim.__class__(**{**vars(cfg.victim), "map_lag": 1}))
+    lagged.load_map(m)
+    obs, *_ = lagged.step(1)
+    assert obs[0, 0].tolist() == [0, 0, 0]
+    assert lagged.cell_gains()[0].tolist() == [0.0, 0.0, 0.0]
+
+
+def test_map_lag_is_validated():
+    from lookout.envs.victim.env import VictimSearchEnv
+
+    cfg = load(None, ["victim.map_lag=2"])
+    with pytest.raises(ValueError, match="map_lag"):
+        VictimSearchEnv(cfg.victim)
+
+
+def test_maze_rooms_are_seen_through_their_doors():
+    """The maze layout: a corridor along the path, rooms beside it. Most objects stand in rooms,
+    so from the path they are seen from fewer positions than in the open strip."""
+    from lookout.envs.victim.scene import LAYOUTS
+
+    assert set(LAYOUTS) == {"maze", "strip"}
+    with pytest.raises(ValueError, match="layout"):
+        Scene(1, 4, "city")
+    for seed in range(3):
+        a, b = Scene(seed, 14, "maze"), Scene(seed, 14, "maze")
+        try:
+            assert a.spec.boxes == b.spec.boxes and a.spec.objects == b.spec.objects
+            in_rooms = [abs(y) > 0.9 for _, _, _, y in a.spec.objects]
+            assert sum(in_rooms) > len(in_rooms) / 2
+        finally:
+            a.close()
+            b.close()

@@ -47,21 +47,21 @@ def panorama(scene: Scene, k: int) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate([v[0] for v in views], 1), np.concatenate([v[1] for v in views], 1)[:, :, None]
 
 
-def test_online_state_is_close_to_the_env_state_on_the_same_frames():
+@pytest.mark.parametrize("lag", [1, 0])
+def test_online_state_is_close_to_the_env_state_on_the_same_frames(lag):
     from lookout.envs.victim.env import VictimSearchEnv
     from lookout.envs.victim.world import scene_map_from_config
 
-    vc, models, seed = small_cfg().victim, seeded_models(), 20_000_001
+    vc, models, seed = small_cfg(**{"victim.map_lag": lag}).victim, seeded_models(), 20_000_001
     sm = scene_map_from_config(seed, vc, models)
     env = VictimSearchEnv(vc, models)
     obs, _ = env.load_map(sm)
-    online, scene = OnlineMap(vc, models), Scene(seed, vc.positions)
+    online, scene = OnlineMap(vc, models), Scene(seed, vc.positions, vc.layout)
     try:
         for k in range(vc.positions):
             rgb, depth = panorama(scene, k)
             assert len(panorama_views(rgb)) == len(RGBD_YAWS_DEG)
-            online.add_panorama(k, rgb, depth, 0.5 * k, 0.0, 0.0)
-            mine = online.state(k, env.prev)
+            mine = online.arrive(k, env.prev, rgb, depth, 0.5 * k, 0.0, 0.0)
             # distance and positions-left planes are exact; the gain / evidence / count / coverage planes
             # differ only by what the env knows ahead (future frames, the final occupancy)
             assert np.array_equal(mine[4:], obs[4:])
