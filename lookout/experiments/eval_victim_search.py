@@ -116,6 +116,17 @@ def pretrain_gain_net(cfg, path: Path, episodes: int = 48, steps: int = 600) -> 
     return mse
 
 
+def map_baselines(m, g: np.ndarray, vc, start: int) -> dict[str, list[int]]:
+    """Greedy and optimal-incomplete viewpoints on scene map ``m``: both plan on what is mapped
+    when each decision is made (victim.map_lag)."""
+    return {
+        "greedy": P.run_greedy(m.vis, g, m.reach, start=start, first_seen=m.first_seen, lag=vc.map_lag),
+        "optimal_incomplete": P.run_optimal_incomplete(
+            m.vis, g, m.reach, m.first_seen, vc.horizon, start=start, lag=vc.map_lag
+        ),
+    }
+
+
 def run_policy(net, vc, m) -> list[int]:
     """Greedy (argmax) rollout of a network on a scene map (actions clamped as in training)."""
     import torch
@@ -206,13 +217,7 @@ def main(argv: Sequence[str]) -> int:
         vo, so = P.run_optimal(m.vis, g, m.reach, args.optimal_time_s, start=start)
         gaps.append(P.plan_milp.last_gap)
         opt_val.append(vo)
-        seqs = {
-            "greedy": P.run_greedy(m.vis, g, m.reach, start=start, first_seen=m.first_seen, lag=vc.map_lag),
-            "optimal_incomplete": P.run_optimal_incomplete(
-                m.vis, g, m.reach, m.first_seen, vc.horizon, start=start, lag=vc.map_lag
-            ),
-            "optimal": so,
-        }
+        seqs = {**map_baselines(m, g, vc, start), "optimal": so}
         sa, _, proved = P.run_astar(m.vis, g, m.reach, astar_nodes, start=start)
         astar_proved += int(proved)
         seqs["astar"] = sa
@@ -305,8 +310,7 @@ def main(argv: Sequence[str]) -> int:
             m = scene_map_from_config(EVAL_SEED0 + j, v2, models)
             g = m.gain(vc.gain_target, vc.min_gain)
             vo = P.run_optimal(m.vis, g, m.reach, args.optimal_time_s, start=n // 2)[0]
-            seq = P.run_greedy(m.vis, g, m.reach, start=n // 2, first_seen=m.first_seen, lag=vc.map_lag)
-            vals.append(P.sequence_gain(m.vis, g, seq) / vo)
+            vals.append(P.sequence_gain(m.vis, g, map_baselines(m, g, v2, n // 2)["greedy"]) / vo)
         disc[n] = stats(vals)
 
     # --- report ---

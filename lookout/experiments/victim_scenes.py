@@ -32,6 +32,7 @@ from lookout.envs.victim import planner as P
 from lookout.envs.victim.env import EVAL_SEED0
 from lookout.envs.victim.scene import LAYOUTS
 from lookout.envs.victim.world import scene_map_from_config
+from lookout.experiments.eval_victim_search import map_baselines
 
 STATS = ("mapped_at_0", "lead", "first_sight", "positions_seen", "views_seen", "person_covered", "optimum_share")
 
@@ -74,13 +75,8 @@ def evaluate(vc, scenes: int, models, optimal_time_s: float) -> dict:
         vo, so = P.run_optimal(m.vis, g, m.reach, optimal_time_s, start=start)
         if vo <= 0:
             continue
-        greedy = P.run_greedy(m.vis, g, m.reach, start=start, first_seen=m.first_seen, lag=vc.map_lag)
-        oi = P.run_optimal_incomplete(m.vis, g, m.reach, m.first_seen, vc.horizon, start=start, lag=vc.map_lag)
-        row = {
-            "greedy": P.sequence_gain(m.vis, g, greedy) / vo,
-            "optimal_incomplete": P.sequence_gain(m.vis, g, oi) / vo,
-            **scene_stats(m, g, so),
-        }
+        row = {name: P.sequence_gain(m.vis, g, seq) / vo for name, seq in map_baselines(m, g, vc, start).items()}
+        row.update(scene_stats(m, g, so))
         rows.append(row)
     keys = ("greedy", "optimal_incomplete") + STATS
     return {
