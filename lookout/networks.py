@@ -91,19 +91,19 @@ class GainQNetwork(nn.Module):
     """Guided Q for victim search (envs/victim/env.py's state planes, rows = positions ahead,
     columns = viewpoints): a gain sub-network g(x) (1x1 convs: per (position, viewpoint) RGB-D
     features, planes 0-3 -> predicted gain >= 0), then a fully convolutional Q sub-network
-    q(g(x), X) over [g, coverage, angular distance, positions left, depth]: 3x3 convs, then a (rows x 1)
+    q(g(x), X) over [g, coverage, angular distance, positions left]: 3x3 convs, then a (rows x 1)
     conv that scores each viewpoint column from its features and their max / mean over all
     columns -> N values (the same function at every viewpoint, which is what lets it generalise
     across scenes). ``gain`` exposes g for its pretraining."""
 
-    GAIN_IN, Q_IN = (0, 1, 2, 3), (3, 4, 5, 6)
+    GAIN_IN, Q_IN = (0, 1, 2, 3), (3, 4, 5)
 
     def __init__(self, obs_shape: tuple[int, ...], num_actions: int, channels: tuple = (16, 32), hidden: int = 128):
         super().__init__()
         c, h, w = obs_shape
-        if c < 7 or w != num_actions:
+        if c < 6 or w != num_actions:
             raise ValueError(
-                f"GainQNetwork needs the 7 victim-search planes with one column per action, got {obs_shape}"
+                f"GainQNetwork needs the 6 victim-search planes with one column per action, got {obs_shape}"
             )
         self.g = nn.Sequential(
             nn.Conv2d(len(self.GAIN_IN), 16, 1),

@@ -14,15 +14,10 @@ position k + r (zeros past the path's end), column i viewpoint i. Planes, each c
     3  thermal coverage mask: fraction of the mapped voxels (k+r, i) sees that are covered; 255 = 1
     4  D: angular distance of viewpoint i from the current one; 255 = pi
     5  positions left (K - k) / K; 255 = 1 (constant plane)
-    6  depth: mean depth of the thermal rays of (k+r, i) in the map as mapped at the decision, to
-       the first mapped voxel or the floor (voxels.raycast_depth); 255 = THERMAL_RANGE_M. A view
-       through a doorway into a room not mapped yet reads deep. The paper's D ("sub-sampled layer
-       of pixel depths"); plane 4 is the head's angular distance, which its state holds as the
-       current viewpoint
 
 Planes 0-2 are the RGB-D features x from which the gain sub-network g(x) predicts dH. The
 feature sets of the paper's comparison (``victim.features``) zero planes: 'dH' keeps planes 0-3
-of row 0 and plane 5; 'dH+D' adds plane 4 and row 0 of plane 6; 'dH+D+dH_cog' keeps every row (the gain to come at
+of row 0 and plane 5; 'dH+D' adds plane 4; 'dH+D+dH_cog' keeps every row (the gain to come at
 the next positions of the horizon: our reading of the paper's dH_cog).
 
 Actions: N viewpoints; the head starts at the middle one (looking along the path). An action the motion constraint forbids (farther than max_step_deg from
@@ -47,10 +42,9 @@ import numpy as np
 
 from lookout.envs.victim import planner as P
 from lookout.envs.victim.gain import entropy
-from lookout.envs.victim.voxels import THERMAL_RANGE_M
 
 ENT_SCALE, P_SCALE, COUNT_SCALE = 30.0, 15.0, 120.0
-NUM_PLANES = 7
+NUM_PLANES = 6
 EVAL_SEED0 = 20_000_000  # held-out evaluation scenes: EVAL_SEED0 + j (training seeds stay below)
 FEATURE_SETS = ("dH", "dH+D", "dH+D+dH_cog")
 _POOL: dict[tuple, object] = {}  # scene maps of the training pool, shared by the envs of a process
@@ -169,7 +163,6 @@ class VictimSearchEnv(gym.Env):
             self.K,
             self.H,
             self.vc.features,
-            m.depth[k, :rows] if k < self.K else None,
         )
 
     def cell_gains(self) -> np.ndarray:
@@ -229,7 +222,6 @@ def state_planes(
     K: int,
     H: int,
     features: str,
-    depth: np.ndarray | None = None,
 ) -> np.ndarray:
     """The uint8 state X (NUM_PLANES, H, N) of the module docstring from the voxels the rows ahead
     see: ``vis`` (rows, N, M) bool for path positions k..k+rows-1, per-voxel ``gain`` (plane 0's
@@ -246,15 +238,11 @@ def state_planes(
         obs[2, :rows] = v @ unc.astype(np.float64) / COUNT_SCALE
         seen = v @ mapped.astype(np.float64)
         obs[3, :rows] = np.where(seen > 0, (v @ (mapped & covered).astype(np.float64)) / np.maximum(seen, 1), 0)
-    if rows and depth is not None:
-        obs[6, :rows] = depth / THERMAL_RANGE_M
     if dist_from_prev is not None:
         obs[4] = dist_from_prev[None, :] / math.pi  # the head starts at the middle viewpoint
     obs[5] = (K - k) / K
     if features in ("dH", "dH+D"):
         obs[:4, 1:] = 0.0
-        obs[6, 1:] = 0.0
     if features == "dH":
         obs[4] = 0.0
-        obs[6] = 0.0
     return np.clip(np.rint(obs * 255.0), 0, 255).astype(np.uint8)

@@ -50,15 +50,7 @@ from lookout.envs.victim.scene import (
     viewpoint_angles,
 )
 from lookout.envs.victim.segmentation import frame_inputs
-from lookout.envs.victim.voxels import (
-    THERMAL_RANGE_M,
-    THERMAL_RAYS,
-    Grid,
-    VoxelMap,
-    raycast_first_hits,
-    thermal_rays,
-    view_depths,
-)
+from lookout.envs.victim.voxels import THERMAL_RANGE_M, THERMAL_RAYS, Grid, VoxelMap, raycast_first_hits, thermal_rays
 
 #: the thermal camera's image: one pixel per ray of ``voxels.thermal_rays`` (16 rows x 8 columns,
 #: portrait); CameraSpec's fov is horizontal
@@ -200,7 +192,6 @@ class OnlineMap:
             self.K,
             self.H,
             self.vc.features,
-            view_depths(self.grid, self.vmap.occupied, path_points(self.K)[k : k + vis.shape[0]], self.angles),
         )
 
     def clamp(self, prev: int | None, action: int) -> int:

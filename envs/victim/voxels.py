@@ -122,40 +122,6 @@ def raycast_first_hits(
     return np.where(hit, np.take_along_axis(idx, first[..., None], -1)[..., 0], -1)
 
 
-def raycast_depth(
-    grid: Grid, occupied: np.ndarray, origins: np.ndarray, dirs: np.ndarray, max_range: float = THERMAL_RANGE_M
-) -> np.ndarray:
-    """Depth along each ray in a (partial) map: the distance to the first occupied voxel, else to
-    the floor plane, else ``max_range``. origins (V, 3), dirs (V, R, 3) -> (V, R) metres.
-
-    In the map built so far, a ray through a doorway into a room not yet mapped runs long where
-    the finished map would stop it: the depth layer of the paper's D feature, rendered from the
-    voxel map."""
-    step = grid.size / 2
-    t = np.arange(1, int(max_range / step) + 1) * step  # (S,)
-    pts = origins[:, None, None, :] + dirs[:, :, None, :] * t[None, None, :, None]  # (V, R, S, 3)
-    idx = grid.index(pts)
-    occ = np.where(idx >= 0, occupied[np.maximum(idx, 0)], False) & (pts[..., 2] >= grid.size)
-    t_hit = np.where(occ.any(axis=-1), t[occ.argmax(axis=-1)], max_range)
-    dz = dirs[..., 2]
-    t_floor = np.where(dz < -1e-6, origins[:, None, 2] / np.maximum(-dz, 1e-6), max_range)
-    return np.minimum(np.minimum(t_hit, t_floor), max_range)
-
-
-def view_depths(grid: Grid, occupied: np.ndarray, positions_xy: np.ndarray, angles: np.ndarray) -> np.ndarray:
-    """(rows, N) mean depth (:func:`raycast_depth`) of each thermal viewpoint from each of the
-    path positions ``positions_xy`` (rows, 2) in ``occupied``, over every other ray in each
-    direction (32 of 128: the paper's sub-sampled depth layer)."""
-    dirs = np.stack(
-        [thermal_rays(a).reshape(THERMAL_RAYS[0], THERMAL_RAYS[1], 3)[::2, ::2].reshape(-1, 3) for a in angles]
-    )
-    out = np.zeros((len(positions_xy), len(angles)))
-    for r, (x, y) in enumerate(positions_xy):
-        o = np.repeat(np.array([[x, y, CAMERA_HEIGHT_M]]), len(angles), 0)
-        out[r] = raycast_depth(grid, occupied, o, dirs).mean(axis=1)
-    return out
-
-
 def thermal_visibility(grid: Grid, occupied: np.ndarray, positions: int, angles: np.ndarray) -> list[list[np.ndarray]]:
     """vis[k][i] = sorted unique voxels the thermal camera sees from position k, viewpoint i."""
     pts = path_points(positions)

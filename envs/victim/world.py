@@ -18,17 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from lookout.envs.victim.gain import gain_dh, gain_kl
-from lookout.envs.victim.planner import known_upto
-from lookout.envs.victim.scene import (
-    PERSON,
-    RGBD_YAWS_DEG,
-    Scene,
-    angular_distance,
-    path_points,
-    reachable,
-    viewpoint_angles,
-)
-from lookout.envs.victim.voxels import Grid, VoxelMap, rgbd_frames, thermal_visibility, view_depths
+from lookout.envs.victim.scene import PERSON, RGBD_YAWS_DEG, Scene, angular_distance, reachable, viewpoint_angles
+from lookout.envs.victim.voxels import Grid, VoxelMap, rgbd_frames, thermal_visibility
 
 #: ground-truth-gain mode: (p_theta, p_psi) of "human" per true class (background, person, decoy, doll),
 #: an analytic stand-in for the trained models (ablation, fast tests). RGB-D cannot tell a doll from a
@@ -51,9 +42,6 @@ class SceneMap:
     dh: np.ndarray  # (M,) cross-entropy drop (may be negative)
     kl: np.ndarray  # (M,) self-supervised estimate
     first_seen: np.ndarray  # (M,) first path position whose RGB-D frames saw the voxel
-    # (K, H, N) mean thermal-ray depth (m) of viewpoint i from position k + r in the map as mapped
-    # when position k's viewpoint is chosen (planner.known_upto with the map lag it was built for)
-    depth: np.ndarray
     # every occupied (non-floor) voxel, for the final segmentation's average precision
     all_y: np.ndarray
     all_p_theta: np.ndarray
@@ -81,8 +69,6 @@ def build_scene_map(
     models=None,
     noise_c: float = 0.2,
     layout: str = "maze",
-    horizon: int = 6,
-    map_lag: int = 1,
 ) -> SceneMap:
     """Render the scene of ``seed`` along its path and build its :class:`SceneMap`.
 
@@ -122,12 +108,6 @@ def build_scene_map(
     for k, row in enumerate(vis_lists):
         for i, v in enumerate(row):
             vis[k, i, [col[int(x)] for x in v]] = True
-    depth = np.zeros((positions, horizon, viewpoints))
-    pts_xy = path_points(positions)
-    for k in range(positions):  # the depth layer each decision sees, in the map as mapped by then
-        known = occupied & (vmap.first_seen <= known_upto(k, positions, map_lag))
-        rows = min(horizon, positions - k)
-        depth[k, :rows] = view_depths(grid, known, pts_xy[k : k + rows], angles)
     all_idx = np.flatnonzero(occupied)
     cls = vmap.class_hits.argmax(axis=1)
     y_all = (cls[all_idx] == PERSON).astype(np.float64)
@@ -148,7 +128,6 @@ def build_scene_map(
         dh=gain_dh(y, pt, pp),
         kl=gain_kl(pp, pt),
         first_seen=vmap.first_seen[relevant].astype(np.int64),
-        depth=depth,
         all_y=y_all,
         all_p_theta=pt_all,
         all_p_psi=pp_all,
@@ -168,6 +147,4 @@ def scene_map_from_config(seed: int, vc, models=None) -> SceneMap:
         vc.gain_mode,
         models,
         layout=vc.layout,
-        horizon=vc.horizon,
-        map_lag=vc.map_lag,
     )

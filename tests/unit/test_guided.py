@@ -13,7 +13,7 @@ from lookout.networks import GainQNetwork
 
 pytestmark = pytest.mark.timeout(60)
 torch.set_num_threads(1)
-OBS = (7, 3, 5)  # 5 columns = 5 actions
+OBS = (6, 3, 5)  # 5 columns = 5 actions
 
 
 def test_guided_loss_by_hand():

@@ -163,7 +163,6 @@ def test_state_planes_on_a_hand_made_map():
         reach=reachable(angles, 90.0),
         dist=angular_distance(angles),
         first_seen=np.array([0, 0, 1]),
-        depth=np.zeros((K, 2, N)),
         p_theta=np.full(3, 0.5),
         gain=lambda target, floor: np.array([3.0, 6.0, 9.0]),
     )

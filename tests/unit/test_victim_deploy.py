@@ -14,7 +14,6 @@ from lookout import codec
 from lookout.config import Config, DeployConfig
 from lookout.deploy import bundle as B
 from lookout.deploy.victim_pilot import VictimPilot, check_bundle, export_victim_bundle
-from lookout.envs.victim.env import NUM_PLANES
 from lookout.envs.victim.online import OnlineMap, panorama_views, sequence_coverage
 from lookout.envs.victim.scene import RGBD, RGBD_YAWS_DEG, Scene
 from lookout.envs.victim.segmentation import SegModels
@@ -65,10 +64,7 @@ def test_online_state_is_close_to_the_env_state_on_the_same_frames(lag):
             mine = online.arrive(k, env.prev, rgb, depth, 0.5 * k, 0.0, 0.0)
             # distance and positions-left planes are exact; the gain / evidence / count / coverage planes
             # differ only by what the env knows ahead (future frames, the final occupancy)
-            assert np.array_equal(mine[4:6], obs[4:6])
-            # depth: the same rays in the same frames' occupancy (the env's is the final map's voxels
-            # mapped by then, the pilot's its own map)
-            assert np.abs(mine[6].astype(int) - obs[6].astype(int)).mean() < 12, k
+            assert np.array_equal(mine[4:], obs[4:])
             assert np.abs(mine[:4].astype(int) - obs[:4].astype(int)).mean() < 12, k
             a = env.clamp(int(np.argmax(obs[0, 0])))
             assert online.clamp(env.prev, int(np.argmax(obs[0, 0]))) == a
@@ -94,7 +90,7 @@ def seg_file(tmp_path):
 
 
 def export(cfg: Config, out) -> dict:
-    net = GainQNetwork((NUM_PLANES, cfg.victim.horizon, cfg.victim.viewpoints), cfg.victim.viewpoints)
+    net = GainQNetwork((6, cfg.victim.horizon, cfg.victim.viewpoints), cfg.victim.viewpoints)
     return export_victim_bundle(cfg, net, 7, out, {"run_dir": "test"}, environ={})
 
 
@@ -120,7 +116,7 @@ def test_bundle_is_checked_against_the_code_and_the_robot(tmp_path, seg_file):
     assert B.verify(tmp_path / "bundle") == manifest
     check_bundle(manifest, cfg)  # fits
     q = torch.jit.load(str(tmp_path / "bundle/policy.pt"))
-    assert tuple(q(torch.zeros((1, NUM_PLANES, 3, 7), dtype=torch.uint8)).shape) == (1, 7)
+    assert tuple(q(torch.zeros((1, 6, 3, 7), dtype=torch.uint8)).shape) == (1, 7)
 
     other = json.loads(json.dumps(manifest))
     other["victim"]["runtime"]["viewpoints"] = 13
