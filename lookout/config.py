@@ -377,8 +377,8 @@ class VictimConfig:
         "exact horizon planner: 'milp' (HiGHS), 'enumerate' (vectorized), 'auto' (enumerate when <= 1 M sequences)",
     )
     scene_pool: int = doc(
-        64,
-        "training scenes (seeds 0..scene_pool-1) an actor's envs cycle through, each built once per process (~0.7 s: rendering + segmentation); 0 = a new scene every episode",
+        192,
+        "training scenes (seeds 0..scene_pool-1) an actor's envs cycle through, each built once per process on first use (~0.7 s: rendering + segmentation; ~1 MB kept); 0 = a new scene every episode",
     )
     guide_prob: float = doc(
         1.0, "probability that a step's info carries the planner's guide (< 1: some transitions have no target)"

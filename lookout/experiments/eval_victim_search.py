@@ -167,7 +167,7 @@ def main(argv: Sequence[str]) -> int:
         p.add_argument("--json", default="", help="write the results here")
         p.add_argument("--png", default="", help="write the bar plot here ('' = next to --json)")
         p.add_argument("--train-steps", type=int, default=6000, help="env steps of each learned policy")
-        p.add_argument("--train-scenes", type=int, default=48, help="training scene pool (victim.scene_pool)")
+        p.add_argument("--train-scenes", type=int, default=192, help="training scene pool (victim.scene_pool)")
         p.add_argument("--features", default=",".join(FEATURE_SETS), help="GQ feature sets to train and compare")
         p.add_argument("--astar-nodes", type=int, default=0, help="A* node limit (0 = victim.astar_max_nodes)")
         p.add_argument("--optimal-time-s", type=float, default=120.0, help="time limit of the full-path MILP")
