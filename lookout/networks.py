@@ -17,7 +17,14 @@ from lookout.config import Config, algorithm_of
 class QNetwork(nn.Module):
     """Small conv torso + MLP head. Input uint8 frames; scaling to [0, 1] happens inside."""
 
-    def __init__(self, obs_shape: tuple[int, ...], num_actions: int, channels: tuple = (16, 32), hidden: int = 128):
+    def __init__(
+        self,
+        obs_shape: tuple[int, ...],
+        num_actions: int,
+        channels: tuple = (16, 32),
+        hidden: int = 128,
+        reach_cols: int = 1,
+    ):
         super().__init__()
         c, h, w = obs_shape
         layers: list[nn.Module] = []
@@ -87,18 +94,36 @@ class TabularQ(nn.Module):
         return self.q[self.rows(obs)]
 
 
+def reach_cols(vc) -> int:
+    """Viewpoint columns one head move spans (victim.max_step_deg over the viewpoint spacing; the
+    spacing as envs/victim/scene.py's viewpoint_angles lays the N viewpoints over span_deg)."""
+    n = max(int(vc.viewpoints), 2)
+    spacing = 360.0 / n if vc.span_deg >= 360.0 else vc.span_deg / (n - 1)
+    return max(1, int(vc.max_step_deg / spacing + 1e-6))
+
+
 class GainQNetwork(nn.Module):
     """Guided Q for victim search (envs/victim/env.py's state planes, rows = positions ahead,
     columns = viewpoints): a gain sub-network g(x) (1x1 convs: per (position, viewpoint) RGB-D
     features, planes 0-3 -> predicted gain >= 0), then a fully convolutional Q sub-network
-    q(g(x), X) over [g, coverage, angular distance, positions left]: 3x3 convs, then a (rows x 1)
-    conv that scores each viewpoint column from its features and their max / mean over all
-    columns -> N values (the same function at every viewpoint, which is what lets it generalise
-    across scenes). ``gain`` exposes g for its pretraining."""
+    q(g(x), X) over [g, coverage, angular distance, positions left]: three (3 x 2r+1) convs, then a
+    (rows x 1) conv that scores each viewpoint column from its features and their max / mean over
+    all columns -> N values (the same function at every viewpoint, which is what lets it generalise
+    across scenes). r = ``reach_cols``, the columns one head move spans (max_step_deg over the
+    viewpoint spacing: 1 at N=7, 2 at N=13, 4 at N=25), so each conv layer sees one move either side
+    whatever N is; with 3x3 kernels at N=25 the whole torso saw less than one move.
+    ``gain`` exposes g for its pretraining."""
 
     GAIN_IN, Q_IN = (0, 1, 2, 3), (3, 4, 5)
 
-    def __init__(self, obs_shape: tuple[int, ...], num_actions: int, channels: tuple = (16, 32), hidden: int = 128):
+    def __init__(
+        self,
+        obs_shape: tuple[int, ...],
+        num_actions: int,
+        channels: tuple = (16, 32),
+        hidden: int = 128,
+        reach_cols: int = 1,
+    ):
         super().__init__()
         c, h, w = obs_shape
         if c < 6 or w != num_actions:
@@ -114,18 +139,24 @@ class GainQNetwork(nn.Module):
             nn.Softplus(),
         )
         c1, c2 = (tuple(channels) + (32,))[:2]
+        r = max(1, int(reach_cols))
+        k, pad = (3, 2 * r + 1), (1, r)
         self.q_torso = nn.Sequential(
-            nn.Conv2d(1 + len(self.Q_IN), c1, 3, padding=1),
+            nn.Conv2d(1 + len(self.Q_IN), c1, k, padding=pad),
             nn.ReLU(),
-            nn.Conv2d(c1, c2, 3, padding=1),
+            nn.Conv2d(c1, c2, k, padding=pad),
             nn.ReLU(),
-            nn.Conv2d(c2, c2, 3, padding=1),
+            nn.Conv2d(c2, c2, k, padding=pad),
             nn.ReLU(),
         )
         # the head sees each column's features and, beside them, their max and mean over all columns:
-        # the targets are relative to the best reachable plan (q'/q*), a global quantity that a
-        # stack of 3x3 convs alone cannot see once N exceeds its receptive field (+-3 columns)
+        # the targets are relative to the best reachable plan (q'/q*), a global quantity that the
+        # torso alone cannot see once the span exceeds its receptive field (+-3 moves)
         self.q_head = nn.Sequential(nn.Conv2d(3 * c2, hidden, (h, 1)), nn.ReLU(), nn.Conv2d(hidden, 1, 1))
+
+    @classmethod
+    def from_config(cls, cfg: Config, obs_shape: tuple[int, ...], num_actions: int) -> GainQNetwork:
+        return cls(obs_shape, num_actions, tuple(cfg.net.channels), cfg.net.hidden, reach_cols(cfg.victim))
 
     def gain(self, obs: torch.Tensor) -> torch.Tensor:
         x = obs.float() / 255.0

@@ -109,7 +109,7 @@ def pretrain_gain_net(cfg, path: Path, episodes: int = 48, steps: int = 600) -> 
             o, _, term, _, _ = env.step(int(rng.integers(0, vc.viewpoints)))
             if term:
                 break
-    net = GainQNetwork(env.observation_space.shape, vc.viewpoints)
+    net = GainQNetwork.from_config(cfg, env.observation_space.shape, vc.viewpoints)
     mse = pretrain_gain(net, torch.from_numpy(np.stack(obs)), torch.from_numpy(np.stack(target)).float(), steps=steps)
     torch.save(net.g.state_dict(), path)
     log.info("gain sub-network pretrained on %d states: mse %.4f", len(obs), mse)

@@ -86,3 +86,22 @@ def test_pretrain_gain_learns_a_per_cell_map():
     obs = torch.randint(0, 256, (64, *OBS), dtype=torch.uint8)
     target = obs[:, 0].float() / 255.0 * 0.5 + obs[:, 2].float() / 255.0 * 0.2
     assert pretrain_gain(net, obs, target, steps=300) < 0.002
+
+
+@pytest.mark.parametrize(("n", "moves"), [(7, 1), (13, 2), (25, 4)])
+def test_q_torso_sees_three_head_moves_at_every_discretization(n, moves):
+    """Each torso conv spans one head move (max_step_deg) either side, so viewpoint 0's torso
+    features see 3 moves away at N = 7, 13 and 25 alike, and nothing beyond."""
+    cfg = load(None).replace(**{"victim.viewpoints": n})
+    net = GainQNetwork.from_config(cfg, (6, 6, n), n)
+    x = torch.zeros(1, 4, 6, n)
+    reach = 3 * moves
+
+    def col0(i):
+        y = x.clone()
+        y[0, :, :, i] = 1.0
+        return net.q_torso(y)[0, :, :, 0] - net.q_torso(x)[0, :, :, 0]
+
+    assert col0(reach).abs().max() > 0
+    if reach + 1 < n:
+        assert col0(reach + 1).abs().max() == 0
