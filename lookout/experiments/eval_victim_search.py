@@ -127,19 +127,22 @@ def map_baselines(m, g: np.ndarray, vc, start: int) -> dict[str, list[int]]:
     }
 
 
-def run_policy(net, vc, m) -> list[int]:
-    """Greedy (argmax) rollout of a network on a scene map (actions clamped as in training)."""
+def run_policy(net, vc, m) -> tuple[list[int], int]:
+    """Greedy (argmax) rollout of a network on a scene map (actions clamped as in training):
+    (viewpoints taken, how many argmax actions the motion constraint clamped)."""
     import torch
 
     env = VictimSearchEnv(vc)
     obs, _ = env.load_map(m)
+    clamped = 0
     with torch.no_grad():
         for _ in range(vc.positions):
             a = int(net(torch.from_numpy(obs[None])).argmax(dim=1))
-            obs, _, term, _, _ = env.step(a)
+            obs, _, term, _, info = env.step(a)
+            clamped += int(info["viewpoint"] != a)
             if term:
                 break
-    return env.seq
+    return env.seq, clamped
 
 
 def paired(a: Sequence[float], b: Sequence[float]) -> dict:
@@ -280,10 +283,11 @@ def main(argv: Sequence[str]) -> int:
                 net = train_policy(cfg, algo, feats, args.train_steps, Path(tmp) / f"run{len(learned)}", extra)
                 vcf = copy.deepcopy(vc)
                 vcf.features, vcf.guide, vcf.state_gain = feats, False, mode
-                r, a = [], []
+                r, a, clamped = [], [], 0
                 for m in maps:
                     g = m.gain(vc.gain_target, vc.min_gain)
-                    seq = run_policy(net, vcf, m)
+                    seq, c = run_policy(net, vcf, m)
+                    clamped += c
                     assert P.respects_motion([start] + seq, m.reach), name
                     r.append(P.sequence_gain(m.vis, g, seq))
                     a.append(final_ap(m, covered_of(m, seq)))
@@ -294,6 +298,7 @@ def main(argv: Sequence[str]) -> int:
                     "train_s": time.monotonic() - t1,
                     "features": feats,
                     "state_gain": mode,
+                    "clamped_fraction": clamped / (len(maps) * vc.positions),
                 }
                 log.info("%s: rs_dH %.3f (%.0f s)", name, np.nanmean(r), learned[name]["train_s"])
 
@@ -355,6 +360,8 @@ def main(argv: Sequence[str]) -> int:
         },
         "greedy_by_viewpoints": {str(k): v for k, v in disc.items()},
         "paired": pairs,
+        # argmax actions the motion constraint clamped (the net ranked an unreachable viewpoint first)
+        "clamped_fraction": {k: v["clamped_fraction"] for k, v in learned.items()},
         "per_scene_rs_dH": per_scene,
     }
     print(table(result))
