@@ -24,7 +24,6 @@ class QNetwork(nn.Module):
         channels: tuple = (16, 32),
         hidden: int = 128,
         reach_cols: int = 1,
-        reach_plane: float | None = None,
     ):
         super().__init__()
         c, h, w = obs_shape
@@ -95,21 +94,12 @@ class TabularQ(nn.Module):
         return self.q[self.rows(obs)]
 
 
-def _spacing_deg(vc) -> float:
-    """Viewpoint spacing as envs/victim/scene.py's viewpoint_angles lays the N viewpoints over span_deg."""
-    n = max(int(vc.viewpoints), 2)
-    return 360.0 / n if vc.span_deg >= 360.0 else vc.span_deg / (n - 1)
-
-
 def reach_cols(vc) -> int:
-    """Viewpoint columns one head move spans (victim.max_step_deg over the viewpoint spacing)."""
-    return max(1, int(vc.max_step_deg / _spacing_deg(vc) + 1e-6))
-
-
-def reach_plane(vc) -> float:
-    """The state's angular-distance plane (255 = pi) above which a viewpoint is out of one move's
-    reach: half a spacing beyond max_step_deg, clear of the plane's rounding."""
-    return (vc.max_step_deg + 0.5 * _spacing_deg(vc)) / 180.0 * 255.0
+    """Viewpoint columns one head move spans (victim.max_step_deg over the viewpoint spacing; the
+    spacing as envs/victim/scene.py's viewpoint_angles lays the N viewpoints over span_deg)."""
+    n = max(int(vc.viewpoints), 2)
+    spacing = 360.0 / n if vc.span_deg >= 360.0 else vc.span_deg / (n - 1)
+    return max(1, int(vc.max_step_deg / spacing + 1e-6))
 
 
 class GainQNetwork(nn.Module):
@@ -133,7 +123,6 @@ class GainQNetwork(nn.Module):
         channels: tuple = (16, 32),
         hidden: int = 128,
         reach_cols: int = 1,
-        reach_plane: float | None = None,
     ):
         super().__init__()
         c, h, w = obs_shape
@@ -150,7 +139,6 @@ class GainQNetwork(nn.Module):
             nn.Softplus(),
         )
         c1, c2 = (tuple(channels) + (32,))[:2]
-        self.reach_plane = reach_plane
         r = max(1, int(reach_cols))
         k, pad = (3, 2 * r + 1), (1, r)
         self.q_torso = nn.Sequential(
@@ -168,8 +156,7 @@ class GainQNetwork(nn.Module):
 
     @classmethod
     def from_config(cls, cfg: Config, obs_shape: tuple[int, ...], num_actions: int) -> GainQNetwork:
-        vc = cfg.victim
-        return cls(obs_shape, num_actions, tuple(cfg.net.channels), cfg.net.hidden, reach_cols(vc), reach_plane(vc))
+        return cls(obs_shape, num_actions, tuple(cfg.net.channels), cfg.net.hidden, reach_cols(cfg.victim))
 
     def gain(self, obs: torch.Tensor) -> torch.Tensor:
         x = obs.float() / 255.0
@@ -180,12 +167,7 @@ class GainQNetwork(nn.Module):
         g = self.g(x[:, list(self.GAIN_IN)])
         f = self.q_torso(torch.cat([g, x[:, list(self.Q_IN)]], dim=1))
         ctx = [f.amax(dim=3, keepdim=True).expand_as(f), f.mean(dim=3, keepdim=True).expand_as(f)]
-        q = self.q_head(torch.cat([f, *ctx], dim=1))[:, 0, 0]
-        if self.reach_plane is None:
-            return q
-        # the paper's actions are the viewpoints within one move: the rest get 0, the guide's
-        # target for them, so argmax (q* = 1) never picks one for the env to clamp
-        return torch.where(obs[:, 4, 0].float() > self.reach_plane, torch.zeros_like(q), q)
+        return self.q_head(torch.cat([f, *ctx], dim=1))[:, 0, 0]
 
 
 class FactoredDuelingTransformer(nn.Module):

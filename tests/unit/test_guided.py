@@ -29,11 +29,9 @@ def test_guided_loss_by_hand():
 
 def batch(b=8, guide=True, seed=0):
     g = torch.Generator().manual_seed(seed)
-    obs = torch.randint(0, 256, (b, *OBS), generator=g, dtype=torch.uint8)
-    obs[:, 4] //= 8  # angular distances within one move: every action reachable, every guide fittable
     td = TensorDict(
         {
-            "observation": obs,
+            "observation": torch.randint(0, 256, (b, *OBS), generator=g, dtype=torch.uint8),
             "action": torch.randint(0, 5, (b,), generator=g),
             ("next", "observation"): torch.randint(0, 256, (b, *OBS), generator=g, dtype=torch.uint8),
             ("next", "reward"): torch.rand(b, generator=g),
@@ -107,39 +105,3 @@ def test_q_torso_sees_three_head_moves_at_every_discretization(n, moves):
     assert col0(reach).abs().max() > 0
     if reach + 1 < n:
         assert col0(reach + 1).abs().max() == 0
-
-
-def test_viewpoints_beyond_one_move_score_the_guides_zero():
-    """The motion constraint in the network: from the env's own state, the viewpoints farther than
-    max_step_deg from the current one get Q = 0 (their guide target), the rest are the head's."""
-    import numpy as np
-
-    from lookout.envs.victim.env import state_planes
-    from lookout.envs.victim.scene import angular_distance, reachable, viewpoint_angles
-
-    n = 25
-    cfg = load(None).replace(**{"victim.viewpoints": n})
-    torch.manual_seed(0)
-    net = GainQNetwork.from_config(cfg, (6, 6, n), n)
-    ang = viewpoint_angles(n)
-    rng = np.random.default_rng(0)
-    m = 40
-    x = state_planes(
-        rng.random((6, n, m)) < 0.3,
-        rng.random(m),
-        rng.random(m),
-        np.ones(m, bool),
-        np.zeros(m, bool),
-        angular_distance(ang)[5],
-        0,
-        14,
-        6,
-        "dH+D+dH_cog",
-    )
-    q = net(torch.from_numpy(x[None]))[0]
-    ok = torch.from_numpy(reachable(ang, cfg.victim.max_step_deg)[5])
-    assert int(ok.sum()) == 9  # viewpoint 5: 1..9 are within 30 deg (7.5 deg apart)
-    assert torch.all(q[~ok] == 0)
-    unmasked = GainQNetwork((6, 6, n), n, tuple(cfg.net.channels), cfg.net.hidden, reach_cols=4, reach_plane=None)
-    unmasked.load_state_dict(net.state_dict())
-    assert torch.equal(unmasked(torch.from_numpy(x[None]))[0][ok], q[ok])
