@@ -18,6 +18,17 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.process)
 
 
+def pytest_terminal_summary(terminalreporter):
+    """The figures tests report with ``record_property("figure", text)``, printed after the run so
+    that CI's log shows them though pytest captures the tests' output."""
+    reports = [r for key in ("passed", "failed") for r in terminalreporter.stats.get(key, [])]
+    figures = [v for r in reports for k, v in getattr(r, "user_properties", ()) if k == "figure"]
+    if figures:
+        terminalreporter.section("figures")
+        for f in figures:
+            terminalreporter.write_line(f)
+
+
 @pytest.fixture(autouse=True)
 def _state_dir(tmp_path, monkeypatch):
     """State a process keeps across restarts (the bridge's e-stop latch) goes to the test's own

@@ -69,7 +69,7 @@ def in_process_coverage(bundle, seed: int) -> tuple[list[int], object, np.ndarra
 
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-def test_victim_search_pilot_covers_the_twin_scene_like_the_eval(procs, tmp_path):
+def test_victim_search_pilot_covers_the_twin_scene_like_the_eval(procs, tmp_path, record_property):
     from lookout.envs.victim.env import EVAL_SEED0
     from lookout.envs.victim.online import sequence_coverage
     from lookout.envs.victim.segmentation import train as train_seg
@@ -177,12 +177,14 @@ def test_victim_search_pilot_covers_the_twin_scene_like_the_eval(procs, tmp_path
         eval_seq, sm, gain, gaps = in_process_coverage(bundle, scene_seed)
         got, total = sequence_coverage(sm, seq, gain)
         ref, _ = sequence_coverage(sm, eval_seq, gain)
-        print(
+        figure = (
             f"victim search on the twin (scene {scene_seed}, K={K}): pilot viewpoints {seq}, dH coverage "
             f"{got / total:.3f}; in-process eval {eval_seq}, {ref / total:.3f} (difference {abs(got - ref) / total:.3f}); "
             f"{final.voxels_mapped} voxels mapped, {final.voxels_covered} covered, dH estimate "
             f"{final.dh_estimate:.2f} nats, {took_s:.1f} s for the path"
         )
+        print(figure)
+        record_property("figure", figure)  # conftest prints it after the run, captured or not
         assert final.state == "COMMANDING" and final.decisions == K
         # The pilot sees the twin's frames from where odometry stopped the base, not the env's exact
         # poses, so its state differs a little; the briefly trained policy has near-ties that such a
