@@ -120,10 +120,21 @@ $COMPOSE --profile viewer rm -sf viewer >/dev/null
 echo "viewer: page and data ports answer on 127.0.0.1"
 
 echo "== 2: 3 actors, learner kill -9 and resume"
-STEPS2=$((STEPS * 20))
+STEPS2=$((STEPS * 40))  # long enough that the run is still going at the kill below
 LOOKOUT_RUN_NAME=three LOOKOUT_ENV_STEPS=$STEPS2 $COMPOSE up -d --no-build --scale actor=3 router learner actor
 lid=$($COMPOSE ps -q learner)
 wait_log "$lid" "checkpoint ckpt-" 120
+# kill -9 right after the first checkpoint, before anything else: the run must still be going
+# (the router check below takes seconds, in which an idle machine finished the whole run)
+[ "$(docker inspect -f '{{.State.Status}}' "$lid")" = running ] || { echo "the learner ended before the kill"; exit 1; }
+docker exec "$lid" python -c "
+import os
+for p in os.listdir('/proc'):
+    if p.isdigit() and int(p) not in (1, os.getpid()):
+        a = open(f'/proc/{p}/cmdline', 'rb').read().split(b'\0')
+        if b'learner' in a and b'lookout.cli' in a:
+            os.kill(int(p), 9)
+"
 # the router's published port, from this host, without credentials: no way in, so no subscribing
 # and no putting (plain TCP; TLS that trusts the CA but presents no client certificate)
 docker run --rm --network host --user 0 -v "$WORK/secrets/ca.pem:/ca.pem:ro" --entrypoint python lookout:latest -c "
@@ -147,14 +158,6 @@ try:
 except zenoh.ZError:
     pass
 print('unauthenticated clients refused on the published port')
-"
-docker exec "$lid" python -c "
-import os
-for p in os.listdir('/proc'):
-    if p.isdigit() and int(p) not in (1, os.getpid()):
-        a = open(f'/proc/{p}/cmdline', 'rb').read().split(b'\0')
-        if b'learner' in a and b'lookout.cli' in a:
-            os.kill(int(p), 9)
 "
 rc=$(learner_exit); echo "learner exit $rc, restarts $(docker inspect -f '{{.RestartCount}}' "$lid")"; [ "$rc" = 0 ]
 docker logs "$lid" 2>&1 | grep "resumed from ckpt-"
