@@ -60,7 +60,7 @@ mv "$WORK/secrets/s" "$WORK/secrets.new" && rmdir "$WORK/secrets" && mv "$WORK/s
 chown -R 1000:1000 "$WORK/secrets/compose"
 if docker compose version >/dev/null 2>&1; then DC="docker compose"; else DC=docker-compose; fi
 PROJECT=lookoutsmoke
-export LOOKOUT_SECRETS="$WORK/secrets" LOOKOUT_ROUTER_PORT=127.0.0.1:${ROUTER_PORT:-17447} LOOKOUT_ENVS_PER_ACTOR=2
+export LOOKOUT_MIN_UPDATES=20 LOOKOUT_SECRETS="$WORK/secrets" LOOKOUT_ROUTER_PORT=127.0.0.1:${ROUTER_PORT:-17447} LOOKOUT_ENVS_PER_ACTOR=2
 COMPOSE="$DC -p $PROJECT -f $REPO/compose.yaml"
 # NETWORK=host (default): every container on the host's network, every connection on 127.0.0.1
 # (compose.yaml turned by the image's `python -m lookout.deploy.compose host-network`);

@@ -157,6 +157,8 @@ def test_docker_compose_up_smoke(tmp_path):
     project = f"lookoutsmoke{free_port()}"
     env_vars = {
         "LOOKOUT_ENV_STEPS": "2000",
+        # ends on progress: on an idle machine the actors reached 2000 steps before the first update
+        "LOOKOUT_MIN_UPDATES": str(MIN_UPDATES),
         "LOOKOUT_RUN_NAME": "smoke",
         "LOOKOUT_HOST_PORT": str(free_port()),
         "LOOKOUT_SECRETS": str(secrets),
