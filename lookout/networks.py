@@ -17,14 +17,7 @@ from lookout.config import Config, algorithm_of
 class QNetwork(nn.Module):
     """Small conv torso + MLP head. Input uint8 frames; scaling to [0, 1] happens inside."""
 
-    def __init__(
-        self,
-        obs_shape: tuple[int, ...],
-        num_actions: int,
-        channels: tuple = (16, 32),
-        hidden: int = 128,
-        reach_cols: int = 1,
-    ):
+    def __init__(self, obs_shape: tuple[int, ...], num_actions: int, channels: tuple = (16, 32), hidden: int = 128):
         super().__init__()
         c, h, w = obs_shape
         layers: list[nn.Module] = []
