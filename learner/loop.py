@@ -70,6 +70,7 @@ class Counters:
     stats_rejected: int = 0
     stats_rejected_by_reason: dict = dataclasses.field(default_factory=dict)
     handler_errors: int = 0  # messages whose handling raised something other than DecodeError (dropped)
+    data_wait_s: float = 0.0  # seconds, after the first update, the ratio held the learner back (no data to train on)
     run_started_at: float = dataclasses.field(default_factory=time.time)  # wall clock; kept across restarts
 
 
@@ -442,6 +443,7 @@ class Learner:
 
     # --- the loop ---
     def step(self) -> None:
+        t = time.monotonic()
         # --- receive ---
         received = self.receive()
 
@@ -451,8 +453,11 @@ class Learner:
             # --- publish weights ---
             if self.c.updates - self.c.policy_version >= self.cfg.learner.publish_interval:
                 self.publish_weights()
-        elif not received:
-            time.sleep(0.002)
+        else:
+            if not received:
+                time.sleep(0.002)
+            if self.c.updates:  # held back by the ratio, not waiting for learning to start
+                self.c.data_wait_s += time.monotonic() - t
 
         # --- credit: how far each actor may run ahead ---
         if self.holding:
@@ -517,6 +522,7 @@ class Learner:
         if self.c.updates != self.c.policy_version:
             self.publish_weights()
         self.save_checkpoint()
+        self.replay.close()
         self.write_summary()
         self.publish_stats(final=True)
         self.metrics.close()
@@ -551,6 +557,7 @@ class Learner:
             "samples_per_insert": round(self.c.samples / max(self.c.transitions_accepted, 1), 4),
             "rate_limit": self.cfg.learner.rate_limit,
             "credit_wait_s": round(sum(r.credit_wait_s for r in self.actors.values()), 3),
+            "data_wait_s": round(self.c.data_wait_s, 3),
             "replay_size": len(self.replay),
             "replay_priority_sum": self.replay.priority_sum(),
             "stop_reason": self.stop.reason,

@@ -9,11 +9,22 @@ an actor sends about 1 + 1/L frames per transition. If the ring ever overwrites 
 live transition still uses (very short episodes), that transition is detected at sampling
 (``frame_written[slot] != w``), given zero weight and a minimal priority, and counted in
 ``stale_samples``. Priorities come from the actors (initial) and from the loss (after updates).
+
+Prefetch (``learner.prefetch``): while an update runs, a worker thread draws the next batch (the
+sum-tree sample and the frame gather), so the learner's thread starts each update with a batch in
+hand; the forward and backward passes release the GIL inside their kernels, which is the time the
+draw runs in. One lock serialises the draw with inserts, priority write-backs and checkpoints, so
+the ring and the trees are never read half-written. A prefetched batch was drawn before the
+previous batch's priorities were written back: it sees priorities one update old, as Reverb's and
+TorchRL's own prefetching samplers do (and once the storage wraps, a slot rewritten between draw and
+write-back takes that write-back's priority: one slot in ``replay_capacity`` per insert, rarely).
 """
 
 from __future__ import annotations
 
+import threading
 import warnings
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -40,8 +51,12 @@ def _tensor(a: np.ndarray) -> torch.Tensor:
 
 
 class Replay:
-    def __init__(self, cfg: LearnerConfig, frame_capacity_factor: float | None = None):
+    def __init__(self, cfg: LearnerConfig, frame_capacity_factor: float | None = None, prefetch: bool | None = None):
         self.cfg = cfg
+        self._lock = threading.Lock()
+        prefetch = cfg.prefetch if prefetch is None else prefetch
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="replay-prefetch") if prefetch else None
+        self._next: Future[TensorDict] | None = None
         self.buffer = TensorDictPrioritizedReplayBuffer(
             alpha=cfg.priority_alpha,
             beta=cfg.priority_beta,
@@ -86,6 +101,10 @@ class Replay:
     def insert(self, batch: TransitionBatch) -> None:
         """Insert a batch from an actor: its new frames, then its transitions. Raises DecodeError
         ("frame") and inserts nothing when a transition names a frame this replay never got."""
+        with self._lock:
+            self._insert(batch)
+
+    def _insert(self, batch: TransitionBatch) -> None:
         known = self.ids.setdefault((batch.actor_id, batch.incarnation), {})
         new_ids = batch.frame_ids.tolist()
         fresh = set(new_ids)
@@ -110,14 +129,32 @@ class Replay:
 
     def insert_pairs(self, obs: torch.Tensor, next_obs: torch.Tensor, fields: dict) -> None:
         """Insert transitions that come with both frames (no frame identity, e.g. TorchRL's collector)."""
-        self._extend(self._write_frames(obs), self._write_frames(next_obs), fields)
+        with self._lock:
+            self._extend(self._write_frames(obs), self._write_frames(next_obs), fields)
 
     # --- sample and priorities ---
     def sample(self) -> TensorDict:
         """A prioritized batch with ``observation`` and ``("next", "observation")`` gathered from the
         frame ring and importance weights under ``_weight`` (zero for a transition whose frame was
-        overwritten)."""
-        td = self.buffer.sample()
+        overwritten). With prefetch, the batch drawn while the last update ran, and the next draw
+        is started."""
+        if self._pool is None:
+            return self._draw()
+        batch = (self._next if self._next is not None else self._pool.submit(self._draw)).result()
+        self._next = self._pool.submit(self._draw)
+        return batch
+
+    def close(self) -> None:
+        """Stop the prefetch thread (a pending draw is finished and dropped)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool, self._next = None, None
+
+    def _draw(self) -> TensorDict:
+        with self._lock:
+            return self._gather(self.buffer.sample())
+
+    def _gather(self, td: TensorDict) -> TensorDict:
         ow, nw = td["obs_w"], td["next_obs_w"]
         os_, ns = ow % self.frame_capacity, nw % self.frame_capacity
         valid = (self.frame_written[os_] == ow) & (self.frame_written[ns] == nw)
@@ -134,7 +171,8 @@ class Replay:
         if "_valid" in sample.keys():
             prio = torch.where(sample["_valid"], prio, torch.full_like(prio, 1e-6))
         sample.set(PRIORITY_KEY, prio)
-        self.buffer.update_tensordict_priority(sample)
+        with self._lock:
+            self.buffer.update_tensordict_priority(sample)
 
     def priority_sum(self) -> float:
         """Sum of the stored items' priorities (after the alpha exponent): the sum tree's root."""
@@ -162,6 +200,10 @@ class Replay:
         # TorchRL cannot dump a storage that never received data ("Cannot save a non-initialized
         # storage."): a learner that checkpoints before its first transition (it started before
         # its actors) writes only the marker below, and load() leaves the buffer empty
+        with self._lock:
+            self._save(Path(path))
+
+    def _save(self, path: Path) -> None:
         if len(self.buffer):
             self.buffer.dumps(path)
         else:
@@ -180,6 +222,11 @@ class Replay:
         )
 
     def load(self, path: Path) -> None:
+        with self._lock:
+            self._load(Path(path))
+
+    def _load(self, path: Path) -> None:
+        self._next = None  # a batch drawn before the load is not of this replay
         if not (Path(path) / EMPTY_MARKER).exists():
             self.buffer.loads(path)
         state = torch.load(Path(path) / "frames.pt", weights_only=True)

@@ -185,13 +185,17 @@ class LearnerConfig:
         8.0,
         "sampled / inserted transitions: an upper bound (the learner waits for data beyond it); with rate_limit=hold also the ratio actors are held to",
     )
+    prefetch: bool = doc(
+        True,
+        "draw the next batch on a worker thread while the update runs (learner/replay.py); false: draw it when the update starts",
+    )
     device: str = doc(
         "auto",
         "where the networks train: auto (the first CUDA GPU torch sees, else cpu), cpu, cuda or cuda:N; the replay stays in host memory",
     )
     rate_limit: str = doc(
-        "none",
-        "none: actors never wait (the ratio falls when the learner is short of CPU); hold: actors wait for credit so the ratio stays at samples_per_insert (Reverb's SampleToInsertRatio)",
+        "hold",
+        "hold: actors wait for credit so the ratio stays at samples_per_insert (Reverb's SampleToInsertRatio; reaches a good policy sooner on 2 cores, docs/learning-speed.md); none: actors never wait (the ratio falls when the learner is short of CPU)",
     )
     rate_error_buffer: int = doc(
         0,

@@ -461,6 +461,8 @@ class Cluster:
                 "run.rerun=false",
                 "--set",
                 "learner.checkpoint_interval_s=1000000",
+                "--set",
+                "learner.rate_limit=none",  # the generators ignore credit: raw ingest is measured
                 *sum((["--set", o] for o in self.overrides), []),
             ),
         )
@@ -921,7 +923,17 @@ def main(argv: Sequence[str]) -> int:
     else:
         root = Path(tempfile.mkdtemp(prefix="lookout-ingest-"))
     try:
-        cfg = load(None, ["env.task=seek", f"run.name={RUN}", "run.rerun=false", f"run.run_dir={root / 'record'}"])
+        # the recording actor has no learner to grant it credit, so it runs free (rate_limit=none)
+        cfg = load(
+            None,
+            [
+                "env.task=seek",
+                f"run.name={RUN}",
+                "run.rerun=false",
+                f"run.run_dir={root / 'record'}",
+                "learner.rate_limit=none",
+            ],
+        )
         t0 = time.monotonic()
         rec = record(cfg, args.record_batches, root / "recording.bin")
         blobs = read_recording(rec)

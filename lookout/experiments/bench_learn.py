@@ -59,9 +59,15 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-SYSTEMS = ("lookout", "lookout_held", "torchrl", "serial")
-#: config beyond --set per system: lookout_held is lookout with the sample-to-insert ratio held
-SYSTEM_SETS: dict[str, tuple[str, ...]] = {"lookout_held": ("learner.rate_limit=hold",)}
+SYSTEMS = ("lookout", "lookout_free", "lookout_held", "torchrl", "serial")
+#: config beyond --set per system: lookout runs its defaults (the ratio held, learner.rate_limit=hold);
+#: lookout_free never blocks its actors; lookout_held names the held ratio explicitly (the default
+#: since 2026-12-15, kept so earlier commands still run)
+SYSTEM_SETS: dict[str, tuple[str, ...]] = {
+    "lookout_free": ("learner.rate_limit=none",),
+    "lookout_held": ("learner.rate_limit=hold",),
+}
+LOOKOUT_SYSTEMS = ("lookout", "lookout_free", "lookout_held")
 RUN_NAME = "benchlearn"
 _SNAPSHOT = re.compile(r"^t(\d{4,})\.pt$")
 
@@ -186,7 +192,7 @@ def summarize(runs: dict[str, dict[str, dict]], threshold: float) -> dict[str, A
     peers = {k: v for k, v in medians.items() if k.startswith("torchrl_")}
     best = best_config(peers) if peers else None
     ratios: dict[str, float | None] = {}
-    for ours in ("lookout", "lookout_held"):
+    for ours in LOOKOUT_SYSTEMS:
         if best is not None and ours in medians:
             a, b = medians[ours]["time_to_threshold"], medians[best]["time_to_threshold"]
             ratios[ours] = a / b if a is not None and b is not None else None
@@ -194,6 +200,7 @@ def summarize(runs: dict[str, dict[str, dict]], threshold: float) -> dict[str, A
         "medians": medians,
         "best_torchrl": best,
         "ratio_lookout_best_peer": ratios.get("lookout"),
+        "ratio_lookout_free_best_peer": ratios.get("lookout_free"),
         "ratio_lookout_held_best_peer": ratios.get("lookout_held"),
     }
 
@@ -615,7 +622,7 @@ def main(argv: Sequence[str]) -> int:
     p.add_argument("--budget-s", type=float, default=150.0, help="wall seconds from launch per run")
     p.add_argument("--checkpoint-every-s", type=float, default=15.0, help="snapshot period, wall seconds")
     p.add_argument("--utd", default="1,4", help="TorchRL updates per 64-frame batch, one configuration each")
-    p.add_argument("--systems", default="lookout,torchrl,serial", help=f"from {','.join(SYSTEMS)}")
+    p.add_argument("--systems", default="lookout,lookout_free,torchrl,serial", help=f"from {','.join(SYSTEMS)}")
     p.add_argument("--episodes", type=int, default=30, help="held-out evaluation episodes per snapshot")
     p.add_argument("--eval-seed", type=int, default=EVAL_SEED)
     p.add_argument("--threshold", type=float, default=None, help="default: (random + expert) / 2")
@@ -657,7 +664,7 @@ def main(argv: Sequence[str]) -> int:
             if hog is not None:
                 hog.__enter__()
             try:
-                if name in ("lookout", "lookout_held"):
+                if name in LOOKOUT_SYSTEMS:
                     info = run_lookout(out, seed, a.budget_s, a.checkpoint_every_s, [*sets, *SYSTEM_SETS.get(name, ())])
                 elif name == "serial":
                     info = run_serial_process(out, seed, a.budget_s, a.checkpoint_every_s, sets)
@@ -703,7 +710,7 @@ def main(argv: Sequence[str]) -> int:
         print(f"{name:14s}  {t:>24s}  {f:>19s}  {m['seeds_reaching_threshold']}/{m['seeds']}")
     print(
         f"best torchrl {result['best_torchrl']}  ratio lookout/best peer {result['ratio_lookout_best_peer']}"
-        f"  lookout_held/best peer {result['ratio_lookout_held_best_peer']}"
+        f"  lookout_free/best peer {result['ratio_lookout_free_best_peer']}"
     )
     if a.json:
         Path(a.json).write_text(json.dumps(result, indent=2))

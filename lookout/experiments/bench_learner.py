@@ -6,9 +6,14 @@ The learner is the real one (``lookout.learner.loop.Learner`` over an in-process
 filled by a real seek actor; the process is pinned to one core with ``torch.set_num_threads(1)``.
 Variants run interleaved, round after round, and the figures are medians over rounds:
 
-- ``fused``: the learner as it is (fused Adam, foreach gradient clipping);
-- ``unfused``: the same with PyTorch's default per-tensor Adam and clipping (the learner before the
-  change), to measure what the change buys with the same command.
+- ``fused``: the learner as it is (fused Adam, foreach gradient clipping, the next batch drawn on
+  a worker thread while the update runs: ``learner.prefetch``);
+- ``no_prefetch``: the same, each batch drawn on the learner's thread when its update starts;
+- ``unfused``: no prefetch, and PyTorch's default per-tensor Adam and clipping (the learner before
+  the fused optimizer), to measure what each change buys with the same command.
+
+``--cores`` picks the cores the process may run on: one core (the default) shows what a change
+saves in CPU time; two show what the prefetch thread overlaps.
 """
 
 from __future__ import annotations
@@ -23,7 +28,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-VARIANTS = ("fused", "unfused")
+VARIANTS = ("fused", "no_prefetch", "unfused")
+#: config overrides per variant
+VARIANT_SET = {"fused": [], "no_prefetch": ["learner.prefetch=false"], "unfused": ["learner.prefetch=false"]}
 
 
 def _learner(overrides: list[str], transitions: int):
@@ -89,8 +96,8 @@ def _variant_main(variant: str, args: argparse.Namespace, out: Path) -> None:
     import torch
 
     torch.set_num_threads(1)
-    os.sched_setaffinity(0, {args.core})
-    learner = _learner(args.set, args.transitions)
+    os.sched_setaffinity(0, {int(c) for c in args.cores.split(",")})
+    learner = _learner([*args.set, *VARIANT_SET[variant]], args.transitions)
     if variant == "unfused":
         _unfuse(learner)
     for _ in range(20):  # warm up allocator and kernels
@@ -104,7 +111,7 @@ def main(argv: Sequence[str]) -> int:
     p.add_argument("--updates", type=int, default=200, help="updates timed per variant and round")
     p.add_argument("--transitions", type=int, default=5000, help="transitions in replay before timing")
     p.add_argument("--variants", default=",".join(VARIANTS))
-    p.add_argument("--core", type=int, default=0, help="the one CPU core every variant is pinned to")
+    p.add_argument("--cores", default="0", help="the CPU cores every variant is pinned to (comma-separated)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE")
     p.add_argument("--json", help="write the result here")
     p.add_argument("--variant", help=argparse.SUPPRESS)  # internal: one measurement in a fresh process
@@ -132,24 +139,26 @@ def main(argv: Sequence[str]) -> int:
                     str(args.updates),
                     "--transitions",
                     str(args.transitions),
-                    "--core",
-                    str(args.core),
+                    "--cores",
+                    args.cores,
                 ]
                 cmd += [x for o in args.set for x in ("--set", o)]
                 subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
                 rounds[v].append(json.loads(out.read_text()))
-                print(f"round {r} {v:8s} {rounds[v][-1]['updates_per_s']:6.1f} updates/s", flush=True)
+                print(f"round {r} {v:11s} {rounds[v][-1]['updates_per_s']:6.1f} updates/s", flush=True)
     result: dict[str, Any] = {
         v: {k: statistics.median(x[k] for x in rounds[v]) for k in rounds[v][0]} for v in variants
     }
     result["rounds"] = rounds
-    if "fused" in result and "unfused" in result:
-        result["speedup_fused_over_unfused"] = result["fused"]["updates_per_s"] / result["unfused"]["updates_per_s"]
-    print("\nvariant   updates/s  ms/update  sample  loss+step  priority")
+    for v in ("no_prefetch", "unfused"):
+        if "fused" in result and v in result:
+            result[f"speedup_fused_over_{v}"] = result["fused"]["updates_per_s"] / result[v]["updates_per_s"]
+    result["cores"] = args.cores
+    print("\nvariant      updates/s  ms/update  sample  loss+step  priority")
     for v in variants:
         m = result[v]
         print(
-            f"{v:8s} {m['updates_per_s']:10.1f} {m['ms_per_update']:10.2f} {m['ms_sample']:7.2f} "
+            f"{v:11s} {m['updates_per_s']:10.1f} {m['ms_per_update']:10.2f} {m['ms_sample']:7.2f} "
             f"{m['ms_loss_step']:10.2f} {m['ms_priority']:9.2f}"
         )
     if args.json:

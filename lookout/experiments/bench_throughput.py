@@ -6,14 +6,18 @@ Modes, each with N worker processes of ``actor.envs_per_actor`` envs and
 
 - ``limit_env``: N processes stepping the env with random actions (no policy, no transport);
 - ``limit_policy``: the same plus the policy's batched forward pass per step;
-- ``lookout``: ``lookout train`` (router, learner, N actors over Zenoh), the learner training at
-  its configured sample-to-insert ratio;
+- ``lookout``: ``lookout train`` (router, learner, N actors over Zenoh) with
+  ``learner.rate_limit=none``: actors never wait, the learner samples at most
+  ``learner.samples_per_insert`` per inserted transition (the spine's raw throughput);
 - ``torchrl``: ``MultiAsyncCollector`` over the same env factory and network, feeding the same
   prioritized replay and the same loss in the main process at the same ratio and weight-sync
-  period;
+  period, each batch drawn on the loop's thread as TorchRL's DQN examples draw it;
+- ``torchrl_prefetch``: the same loop with the replay drawing the next batch on a worker thread
+  while the update runs (``learner.prefetch``, which Lookout's learner uses by default), so a gain
+  of Lookout's learner from prefetching is not mistaken for one of distribution;
 - ``lookout_held``: ``lookout`` with ``learner.rate_limit=hold`` at the samples per insert the
   ``torchrl`` mode measured in the same round (else ``learner.samples_per_insert``): the two
-  systems compared at equal learning work per transition.
+  systems compared at equal learning work per transition (``hold`` is Lookout's default).
 
 Rounds alternate the modes (A B C D A B C D ...) and the figures are medians over rounds. A
 scaling run measures ``lookout`` with 1, 2 and 4 actors. The JSON holds ``env_steps_per_s``,
@@ -44,7 +48,9 @@ import torch
 
 from lookout.procs import wait_for
 
-MODES = ("limit_env", "limit_policy", "lookout", "torchrl", "lookout_held")
+#: the lookout mode's actors never wait for the learner (rate_limit=hold is the default)
+FREE = ["learner.rate_limit=none"]
+MODES = ("limit_env", "limit_policy", "lookout", "torchrl", "torchrl_prefetch", "lookout_held")
 
 
 # --- resource sampling ---
@@ -308,7 +314,7 @@ def _torchrl_policy(cfg, obs_shape, n_actions, epsilon: float):
     return TensorDictModule(_EpsGreedy(q, n_actions, epsilon), in_keys=["observation"], out_keys=["action"])
 
 
-def run_torchrl(cfg, n: int, warmup: float, seconds: float) -> dict[str, Any]:
+def run_torchrl(cfg, n: int, warmup: float, seconds: float, prefetch: bool = False) -> dict[str, Any]:
     import functools
 
     import torch
@@ -324,7 +330,7 @@ def run_torchrl(cfg, n: int, warmup: float, seconds: float) -> dict[str, Any]:
     policy = _torchrl_policy(cfg, obs_shape, n_actions, epsilon=0.1)
     policy.module.q.load_state_dict(algo.policy.state_dict())
     # the same replay class; collector data has no frame identity, so both frames are stored
-    replay = Replay(cfg.learner, frame_capacity_factor=2.05)
+    replay = Replay(cfg.learner, frame_capacity_factor=2.05, prefetch=prefetch)
     lc = cfg.learner
     make = functools.partial(_torchrl_env, cfg.to_dict())
     collector = MultiAsyncCollector(
@@ -387,6 +393,7 @@ def run_torchrl(cfg, n: int, warmup: float, seconds: float) -> dict[str, Any]:
                 } | res.stop()
     finally:
         collector.shutdown()
+        replay.close()
     raise RuntimeError("collector ended early")
 
 
@@ -451,9 +458,9 @@ def main(argv: Sequence[str]) -> int:
             elif m == "limit_policy":
                 out = run_limit(cfg, args.workers, True, args.warmup, args.seconds)
             elif m == "lookout":
-                out = run_lookout(cfg, args.workers, args.warmup, args.seconds, args.set)
-            elif m == "torchrl":
-                out = run_torchrl(cfg, args.workers, args.warmup, args.seconds)
+                out = run_lookout(cfg, args.workers, args.warmup, args.seconds, [*args.set, *FREE])
+            elif m in ("torchrl", "torchrl_prefetch"):
+                out = run_torchrl(cfg, args.workers, args.warmup, args.seconds, prefetch=m == "torchrl_prefetch")
             elif m == "lookout_held":
                 peer = rounds.get("torchrl", [])[r:]
                 ratio = (peer[0].get("samples_per_insert") if peer else None) or cfg.learner.samples_per_insert
@@ -492,6 +499,9 @@ def main(argv: Sequence[str]) -> int:
     result["updates_ratio_lookout_held_torchrl"] = (
         ups["lookout_held"] / ups["torchrl"] if ups.get("lookout_held") and ups.get("torchrl") else None
     )
+    result["updates_ratio_lookout_held_torchrl_prefetch"] = (
+        ups["lookout_held"] / ups["torchrl_prefetch"] if ups.get("lookout_held") and ups.get("torchrl_prefetch") else None
+    )
     result["ratio_lookout_limit_policy"] = (
         eps["lookout"] / eps["limit_policy"] if eps.get("lookout") and eps.get("limit_policy") else None
     )
@@ -501,7 +511,7 @@ def main(argv: Sequence[str]) -> int:
     result["rounds"] = rounds
     result["scaling"] = {}
     for k in [int(x) for x in args.scaling.split(",") if x]:
-        out = run_lookout(cfg, k, args.warmup, args.seconds, args.set)
+        out = run_lookout(cfg, k, args.warmup, args.seconds, [*args.set, *FREE])
         result["scaling"][str(k)] = out
         print(
             f"scaling lookout x{k}: env {out['env_steps_per_s']:8.1f}/s  updates {out['updates_per_s']:6.1f}/s  "

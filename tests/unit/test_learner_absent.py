@@ -17,7 +17,13 @@ ABSENT_S = 0.2
 def _actor(tmp_path, absent_s: float = ABSENT_S) -> tuple[Actor, LocalBus, Inbox]:
     cfg = load(
         None,
-        ["env.task=seek", f"run.run_dir={tmp_path / 'run'}", "run.rerun=false", f"actor.learner_absent_s={absent_s}"],
+        [
+            "env.task=seek",
+            f"run.run_dir={tmp_path / 'run'}",
+            "run.rerun=false",
+            f"actor.learner_absent_s={absent_s}",
+            "learner.rate_limit=none",  # no learner grants credit here; absence is what is tested
+        ],
         environ={},
     )
     bus = LocalBus()

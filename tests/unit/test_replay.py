@@ -109,3 +109,51 @@ def test_memory_per_transition_is_about_one_frame():
     fields = r.storage_bytes() - r.frames.numel() - r.frame_written.numel() * 8
     frames_per_transition = r.frames.numel() / obs_bytes / 4096
     assert frames_per_transition <= 1.1 + FRAME_SLACK / 4096 and fields > 0
+
+
+def test_prefetched_batches_see_priorities_one_update_old():
+    from tensordict import TensorDict
+
+    r = Replay(cfg(capacity=256, batch=8), prefetch=True)
+    r.insert(batch(0, list(range(40)), list(range(1, 41))))
+    r.sample()  # the next batch is being drawn now, under uniform priorities
+    prio = torch.full((40,), 1e-6)
+    prio[5] = 100.0
+    r.update_priority(TensorDict({"index": torch.arange(40)}, batch_size=[40]), prio)
+    before, after = r.sample()["index"], r.sample()["index"]
+    r.close()
+    assert not bool((before == 5).all())  # drawn before the write-back (uniform: (1/40)^8)
+    assert bool((after == 5).all())  # drawn after it
+    assert bool((r.sample()["index"] == 5).all())  # closed: draws on the caller's thread
+
+
+def test_prefetch_under_concurrent_inserts_never_gathers_a_half_written_batch():
+    """The learner's thread inserts and writes priorities while the worker draws; every gathered
+    frame must be the one its transition names (frame i holds i % 251, s' = s + 1)."""
+    import threading
+
+    r = Replay(cfg(capacity=512, batch=16, factor=1.1), prefetch=True)
+    r.insert(batch(0, list(range(32)), list(range(1, 33))))
+    done = threading.Event()
+
+    def inserter():
+        k, seq = 33, 1
+        while not done.is_set():
+            r.insert(batch(k, list(range(k - 1, k + 15)), list(range(k, k + 16)), seq=seq))
+            k, seq = k + 16, seq + 1
+
+    t = threading.Thread(target=inserter)
+    t.start()
+    try:
+        for _ in range(300):
+            s = r.sample()
+            ok = s["_valid"]
+            obs = s["observation"][:, 0, 0, 0].long()
+            nxt = s["next", "observation"][:, 0, 0, 0].long()
+            assert torch.equal(nxt[ok], (obs[ok] + 1) % 251)
+            r.update_priority(s, torch.rand(len(s)) + 0.1)
+    finally:
+        done.set()
+        t.join(timeout=30)
+        r.close()
+    assert not t.is_alive() and len(r) == 512

@@ -105,7 +105,8 @@ def test_actor_priorities_equal_the_n_step_td_error_of_its_network(tmp_path):
     from lookout.actors.loop import Actor
     from lookout.messages import TransitionBatch
 
-    cfg = small_cfg(tmp_path, **{"actor.num_actors": 1})
+    # no learner on this bus grants credit: the actor runs free (rate_limit=none)
+    cfg = small_cfg(tmp_path, **{"actor.num_actors": 1, "learner.rate_limit": "none"})
     bus, got = LocalBus(), []
     bus.subscribe(
         keys.transitions(cfg.run.name, 0), lambda k, d: got.append(codec.decode(d, TransitionBatch, max_bytes=1 << 24))
