@@ -500,7 +500,9 @@ def main(argv: Sequence[str]) -> int:
         ups["lookout_held"] / ups["torchrl"] if ups.get("lookout_held") and ups.get("torchrl") else None
     )
     result["updates_ratio_lookout_held_torchrl_prefetch"] = (
-        ups["lookout_held"] / ups["torchrl_prefetch"] if ups.get("lookout_held") and ups.get("torchrl_prefetch") else None
+        ups["lookout_held"] / ups["torchrl_prefetch"]
+        if ups.get("lookout_held") and ups.get("torchrl_prefetch")
+        else None
     )
     result["ratio_lookout_limit_policy"] = (
         eps["lookout"] / eps["limit_policy"] if eps.get("lookout") and eps.get("limit_policy") else None
