@@ -40,7 +40,9 @@ def _learner(overrides: list[str], transitions: int):
     from lookout.transport import LocalBus
 
     run_dir = tempfile.mkdtemp(prefix="lookout-bench-learner-")
-    cfg = load(None, ["env.task=seek", f"run.run_dir={run_dir}", "run.rerun=false", *overrides], environ={})
+    # the fill below calls learner.receive() only, which grants no credit: the actor runs free
+    sets = ["env.task=seek", f"run.run_dir={run_dir}", "run.rerun=false", "learner.rate_limit=none", *overrides]
+    cfg = load(None, sets, environ={})
     bus = LocalBus()
     learner, actor = Learner(cfg, bus), Actor(cfg, 0, bus)
     while learner.c.transitions_accepted < transitions:
