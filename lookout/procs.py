@@ -73,6 +73,9 @@ def port_is_free(endpoint: str) -> bool:
     if port == 0:
         return True
     with socket.socket(socket.AF_INET6 if host.startswith("[") else socket.AF_INET) as s:
+        # as the router binds: a port whose last run's connections linger in TIME_WAIT (about a
+        # minute after a run ends) is free; one with a listener is not
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind((host.strip("[]"), port))
         except OSError:
