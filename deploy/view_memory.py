@@ -40,7 +40,9 @@ from typing import Any
 import numpy as np
 
 FORMAT = "lookout-sdm-views"
-VERSION = 1
+#: 2: views are blurred after equalisation (lookout.envs.routes.view_of), so a version-1 file's
+#: views would not compare with live ones
+VERSION = 2
 IMAGE_SHAPE = (64, 80)  # the paper's 5120-byte image (section 4), rows x columns
 #: a file may hold at most this many hard locations (64 x 80 bytes each, twice: ~200 MB)
 MAX_LOCATIONS = 20_000

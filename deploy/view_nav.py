@@ -162,7 +162,9 @@ class Navigator:
                 return self.done
         else:
             self.misses = 0
-        if r.seq == seq:  # restricted reads always are; unrestricted ones may recall another route
+        if r.in_radius and r.seq == seq:  # restricted reads always are; unrestricted ones may recall another route
+            # a read out of the radius is no evidence of progress: moving on on it would move the
+            # window ahead of the robot, where it can never read within the radius again
             self.cur = max(self.cur, r.index)
         state = "FOLLOWING"
         last = self.leg == len(self.legs) - 1

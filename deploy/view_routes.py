@@ -3,8 +3,9 @@
 
 :class:`RouteTeacher` teaches one route (one sequence id) frame by frame:
 
-- while **learning**, each frame is first read against the *other* sequences; ``connect_hits``
-  consecutive reads within the radius establish connection point **A** (an edge from this
+- while **learning**, each frame is first read against the *other* sequences; consecutive reads
+  within the radius that recall ``connect_hits`` distinct views of one other route, in order (each
+  in the index window ahead of the last), establish connection point **A** (an edge from this
   route's last stored view to the first view matched on the other route) and learning pauses
   (the route's indices skip one there, so its views before A and after B are not neighbours);
   otherwise the frame is stored with filtering (:meth:`ViewMemory.learn`);
@@ -128,11 +129,13 @@ class RouteTeacher:
             return ""
         others = [s for s in self.memory.sequences() if s != self.seq]
         r = self.memory.read(image, exclude_seq=self.seq) if self.detect and others else None
-        if r is not None and r.in_radius:
-            self._hits.append((frame, r))
-        else:
+        if r is None or not r.in_radius:
             self._hits = []
-        if len(self._hits) >= self.connect_hits:
+        elif self._hits and not self._follows(self._hits[-1][1], r):
+            self._hits = [(frame, r)]
+        else:
+            self._hits.append((frame, r))
+        if len({r.index for _, r in self._hits}) >= self.connect_hits:
             first_frame, first = self._hits[0]
             src = (self.seq, self.next_index - 1)
             self.connections.append(Connection("A", src, (first.seq, first.index), first_frame))
@@ -144,6 +147,11 @@ class RouteTeacher:
             return "A"
         self._store(item)
         return ""
+
+    def _follows(self, last: Recall, r: Recall) -> bool:
+        """A hit continues a run when it recalls the same route, in the index window ahead of the
+        last hit: a run of hits is a traversal of the other route."""
+        return r.seq == last.seq and last.index - self.window_back <= r.index <= last.index + self.window_ahead
 
     def _shadow(self, item: _Pending) -> str:
         assert self.paused_on is not None

@@ -43,15 +43,21 @@ CLEARANCE_M = 0.75  # obstacles' footprints stay this far from any route point
 SCENARIOS = ("country", "urban", "urban_changed")
 SPLITS = {"train": 0, "eval": 1}
 TEXTURE_W, TEXTURE_H = 512, 96
+#: Gaussian blur (sigma, pixels) of a view after equalisation. It keeps the layout of a scene and
+#: drops the texture detail that a 0.1 m parallax scrambles: on the training layouts it moved
+#: urban's same-place distances (p90 39.3 -> 16.6) below its different-place ones (p5 37.4 -> 21.4)
+VIEW_BLUR_SIGMA = 3.0
 
 
-def view_of(rgb: np.ndarray, shape: tuple[int, int] = (64, 80)) -> np.ndarray:
+def view_of(rgb: np.ndarray, shape: tuple[int, int] = (64, 80), blur: float = VIEW_BLUR_SIGMA) -> np.ndarray:
     """The stored view of a camera image: grey, ``shape`` (rows, cols), histogram-equalised (the
-    paper's operational layer equalises images; it makes views comparable under lighting changes)."""
+    paper's operational layer equalises images; it makes views comparable under lighting changes),
+    then blurred by ``blur`` (see VIEW_BLUR_SIGMA)."""
     grey = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY)
     if grey.shape != shape:
         grey = cv2.resize(grey, (shape[1], shape[0]), interpolation=cv2.INTER_AREA)
-    return cv2.equalizeHist(grey)
+    grey = cv2.equalizeHist(grey)
+    return cv2.GaussianBlur(grey, (0, 0), blur) if blur > 0 else grey
 
 
 N_MOTIONS = 9

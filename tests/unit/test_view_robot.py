@@ -12,6 +12,7 @@ from lookout.deploy.view_memory import ViewMemory
 from lookout.deploy.view_nav import Navigator
 from lookout.deploy.view_robot import Teaching, ViewPilot, load_taught, save_taught, teach_main
 from lookout.deploy.view_routes import RouteTeacher
+from lookout.envs.routes import view_of
 from lookout.messages import CameraFrame, DriveCommand, ViewNavStatus
 
 
@@ -58,7 +59,7 @@ def test_teaching_labels_frames_while_moving_and_ends_when_idle():
 def _memory() -> tuple[ViewMemory, list]:
     mem = ViewMemory(10.0)
     for i in range(4):
-        mem.append(scene(i)[:, :, 0], 1, i, 100 * i, "4")
+        mem.append(view_of(scene(i)), 1, i, 100 * i, "4")  # as the pilot sees the frame
     return mem, [(1, 0, 3)]
 
 

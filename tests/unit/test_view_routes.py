@@ -1,4 +1,4 @@
-"""Connection points while teaching (3 hits connect, 2 do not; 3 misses split) and the planner on
+"""Connection points while teaching (3 hits on distinct views in order connect, 2 do not; 3 misses split) and the planner on
 a hand-made graph (deploy/view_routes.py)."""
 
 from __future__ import annotations
@@ -66,6 +66,23 @@ def test_two_hits_do_not_connect_and_two_misses_do_not_split():
     t, events = teach(mem, 2, [w[0], v[2], v[3], v[4], w[1], w[2], v[5], v[6], w[3]])
     assert events.count("A") == 1 and "B" not in events  # two misses, then back on route 1
     assert not t.learning
+
+
+def test_hits_must_recall_distinct_views_in_order():
+    # three frames that all recall the same view of route 1 (a robot standing, or a far wall seen
+    # from a parallel path) are one view, not three: no connection
+    mem, v = route1()
+    w = views(8, seed=4)
+    t, events = teach(mem, 2, [w[0], v[4], v[4], v[4], v[4], w[1], w[2]])
+    assert "A" not in events and t.connections == []
+    # hits that jump around route 1 are not a traversal of it: no connection
+    mem, v = route1()
+    t, events = teach(mem, 2, [w[0], v[8], v[2], v[6], v[0], w[1]])
+    assert "A" not in events
+    # a run that restarts on the out-of-order hit connects once it has three views in order
+    mem, v = route1()
+    t, events = teach(mem, 2, [w[0], v[8], v[2], v[3], v[4], w[1]])
+    assert events[4] == "A" and t.connections[0].dst == (1, 2) and t.connections[0].frame == 2
 
 
 def test_detect_off_teaches_alone():
