@@ -70,6 +70,7 @@ class Recall:
     distance: float
     active: int
     image: np.ndarray
+    shift: int = 0  # a shift-tolerant read: the horizontal shift of the nearest location (see read)
 
     @property
     def in_radius(self) -> bool:
@@ -149,6 +150,20 @@ class ViewMemory:
         a = self.addresses if rows is None else self.addresses[rows]
         return np.abs(a.astype(np.int16) - x).sum(axis=1, dtype=np.int64) / self.pixels
 
+    def shifted_distances(self, image: np.ndarray, rows: np.ndarray, max_shift: int) -> tuple[np.ndarray, np.ndarray]:
+        """Per row, the least per-pixel L1 distance over horizontal shifts s in +-max_shift between
+        the central columns of ``image`` and the address moved by s (``image(x) ~ address(x - s)``),
+        and that s."""
+        h, w = self.image_shape
+        m = int(max_shift)
+        if not 0 < m < w // 2:
+            raise ValueError(f"max_shift must be in (0, {w // 2}), got {max_shift}")
+        x = self._flat(image).reshape(h, w)[:, m : w - m].astype(np.int16)
+        a = self.addresses[rows].reshape(-1, h, w).astype(np.int16)
+        d = np.stack([np.abs(a[:, :, m - s : w - m - s] - x).mean(axis=(1, 2)) for s in range(-m, m + 1)])
+        best = d.argmin(axis=0)
+        return d[best, np.arange(d.shape[1])], best - m
+
     def _rows(self, seq: int | None, window: tuple[int, int] | None, exclude_seq: int | None = None) -> np.ndarray:
         keep = np.ones(len(self), bool)
         if seq is not None:
@@ -166,14 +181,20 @@ class ViewMemory:
         seq: int | None = None,
         window: tuple[int, int] | None = None,
         exclude_seq: int | None = None,
+        max_shift: int = 0,
     ) -> Recall | None:
         """Read at ``image``; ``seq`` fixes the sequence coordinate, ``window`` = (lo, hi) the index
-        range, ``exclude_seq`` leaves one sequence out (the one being taught). None when no
-        location is addressable."""
+        range, ``exclude_seq`` leaves one sequence out (the one being taught). ``max_shift`` > 0:
+        a shift-tolerant read, the distance to each location is the least over horizontal shifts
+        (:meth:`shifted_distances`), so a view seen with the head turned a little still reads
+        within the radius, and the shift is returned. None when no location is addressable."""
         rows = self._rows(seq, window, exclude_seq)
         if rows.size == 0:
             return None
-        d = self.distances(image, rows)
+        if max_shift:
+            d, shifts = self.shifted_distances(image, rows, max_shift)
+        else:
+            d, shifts = self.distances(image, rows), np.zeros(rows.size, np.int64)
         near = int(np.argmin(d))
         active = rows[d <= self.radius]
         best = rows[near]
@@ -190,6 +211,7 @@ class ViewMemory:
             distance=float(d[near]),
             active=int(active.size),
             image=np.clip(np.rint(mean), 0, 255).astype(np.uint8).reshape(self.image_shape),
+            shift=int(shifts[near]),
         )
 
     # --- write ---

@@ -56,7 +56,7 @@ def best_shift(live: np.ndarray, stored: np.ndarray, max_shift: int = 8) -> int:
     return best
 
 
-def drift_correction(shift_px: int, width: int, fov_deg: float, gain: float) -> float:
+def drift_correction(shift_px: float, width: int, fov_deg: float, gain: float) -> float:
     """Yaw rate (rad/s, positive = left) that turns the scene back by ``shift_px``: a scene seen
     further right means the robot points further left than when taught, so it turns right."""
     return -gain * shift_px * math.radians(fov_deg) / width
@@ -70,7 +70,7 @@ class Decision:
     seq: int = -1
     index: int = -1
     distance: float = math.nan
-    shift: int = 0
+    shift: float = 0.0
     reason: str = ""
 
 
@@ -123,7 +123,7 @@ class Navigator:
         if not self.restrict:
             return self.mem.read(view)
         window = (max(lo, self.cur - self.sdm.window_back), min(hi, self.cur + self.sdm.window_ahead))
-        return self.mem.read(view, seq=seq, window=window)
+        return self.mem.read(view, seq=seq, window=window, max_shift=self.sdm.read_shift_px)
 
     def step(self, view: np.ndarray) -> Decision:
         if self.done is not None:
@@ -173,7 +173,12 @@ class Navigator:
             # (how the connection was found while teaching), until then keep to this one
             nseq, nlo, nhi = self.legs[self.leg + 1]
             r2 = (
-                self.mem.read(view, seq=nseq, window=(nlo, min(nhi, nlo + self.sdm.window_ahead)))
+                self.mem.read(
+                    view,
+                    seq=nseq,
+                    window=(nlo, min(nhi, nlo + self.sdm.window_ahead)),
+                    max_shift=self.sdm.read_shift_px,
+                )
                 if self.restrict
                 else r
             )
@@ -187,7 +192,7 @@ class Navigator:
             nxt = self.mem.read(r.image, seq=seq, window=(r.index + 1, r.index + 1))
             if nxt is not None:
                 target = nxt.image
-        shift = best_shift(view, target, self.sdm.max_shift_px)
+        shift = r.shift if self.sdm.read_shift_px else best_shift(view, target, self.sdm.max_shift_px)
         motion = r.motion
         if self.progress_motion and self.restrict and r.seq == seq and r.index < self.cur:
             # a recall behind the progress made (a near-duplicate view further back): execute the

@@ -450,6 +450,10 @@ class SdmConfig:
         "repeat: reads leaving the radius once the furthest view matched was taught within this many seconds of the goal view end the run ARRIVED, not LOST (0 = only once the goal view itself was matched)",
     )
     max_shift_px: int = doc(8, "lateral correction: horizontal shifts searched, +- pixels")
+    read_shift_px: int = doc(
+        8,
+        "repeat: shift-tolerant reads, the distance to a stored view is the least over horizontal shifts of +- this many pixels, and that shift drives the lateral correction (0 = plain L1 reads, the shift from a search of +- max_shift_px)",
+    )
     drift_gain: float = doc(2.0, "lateral correction: yaw rate per radian of image shift, 1/s")
     speed_mps: float = doc(0.3, "forward speed while teaching and repeating")
     turn_step_rps: float = doc(

@@ -65,3 +65,23 @@ def test_reads_leaving_the_radius_at_the_goals_last_views_arrive():
             assert nav.step(v).state == "FOLLOWING"
         assert nav.cur == 4  # 1 taught second before the goal view
         assert nav.step(far).state == want
+
+
+def test_shift_tolerant_read_recognises_a_turned_view_and_returns_its_shift():
+    mem = ViewMemory(radius=10.0)
+    views = [scene(k) for k in range(4)]
+    for i, v in enumerate(views):
+        mem.append(v, 1, i, 100 * i, "4")
+    turned = np.roll(views[2], 5, axis=1)  # the robot pointing left of the taught heading
+    plain = mem.read(turned, seq=1)
+    assert plain is not None and not plain.in_radius  # a plain L1 read loses the place
+    r = mem.read(turned, seq=1, max_shift=8)
+    assert r is not None and r.in_radius and r.index == 2 and r.distance == 0.0 and r.shift == 5
+    assert drift_correction(r.shift, 80, 40.0, 1.0) < 0  # and turns back right
+    d, s = mem.shifted_distances(views[1], np.arange(len(mem)), 8)
+    assert d[1] == 0.0 and s[1] == 0 and (d[[0, 2, 3]] > 10.0).all()
+    # the distance at shift s equals a brute-force mean over the central columns
+    live = np.roll(views[3], -3, axis=1)
+    d, s = mem.shifted_distances(live, np.array([3]), 8)
+    brute = np.abs(live[:, 8:72].astype(int) - views[3][:, 8 - s[0] : 72 - s[0]].astype(int)).mean()
+    assert s[0] == -3 and d[0] == brute == 0.0
