@@ -103,6 +103,8 @@ class Navigator:
         self.goal_worse = 0
         self.done: Decision | None = None
         self.reads = 0
+        self._recalled: tuple[int, int] | None = None  # the view recalled, and since when (reads)
+        self._recalled_at = 0
 
     @property
     def plan_text(self) -> str:
@@ -192,7 +194,20 @@ class Navigator:
             nxt = self.mem.read(r.image, seq=seq, window=(r.index + 1, r.index + 1))
             if nxt is not None:
                 target = nxt.image
-        shift = r.shift if self.sdm.read_shift_px else best_shift(view, target, self.sdm.max_shift_px)
+        if self.sdm.read_shift_px and self.sdm.shift_from_read:
+            shift = float(r.shift)
+        else:
+            shift = best_shift(view, target, self.sdm.max_shift_px)
+        expected = 0.0
+        if self.sdm.turn_lead and r.seq == seq:
+            # the robot moves on through the recalled view's stretch while it recalls it, turning
+            # at its motion: by now it should point that much further round than the view did
+            if self._recalled != (r.seq, r.index):
+                self._recalled, self._recalled_at = (r.seq, r.index), self.reads
+            t = (self.reads - self._recalled_at) * self.sdm.frame_period_s
+            t = min(t, self._taught_s(r.seq, r.index, r.index + 1))
+            expected = self.rates[r.motion] * t * view.shape[1] / math.radians(self.fov)
+            shift = shift - expected
         motion = r.motion
         if self.progress_motion and self.restrict and r.seq == seq and r.index < self.cur:
             # a recall behind the progress made (a near-duplicate view further back): execute the

@@ -450,6 +450,15 @@ class SdmConfig:
         "repeat: reads leaving the radius once the furthest view matched was taught within this many seconds of the goal view end the run ARRIVED, not LOST (0 = only once the goal view itself was matched)",
     )
     max_shift_px: int = doc(8, "lateral correction: horizontal shifts searched, +- pixels")
+    shift_from_read: bool = doc(
+        True,
+        "repeat: the drift correction uses the shift the shift-tolerant read found (L1 on the views); False: a separate search on patch-normalised views (best_shift)",
+    )
+    turn_lead: bool = doc(
+        False,
+        "repeat: the drift correction aims at the heading the recalled view's motion has reached since it was first recalled, not at the view's own heading (in a turn the robot is past the view it recalls)",
+    )
+    frame_period_s: float = doc(0.1, "repeat: seconds between the camera frames the navigator reads (turn_lead)")
     read_shift_px: int = doc(
         8,
         "repeat: shift-tolerant reads, the distance to a stored view is the least over horizontal shifts of +- this many pixels, and that shift drives the lateral correction (0 = plain L1 reads, the shift from a search of +- max_shift_px)",

@@ -3,14 +3,11 @@ routes task) over a real Zenoh router.
 
 A scripted teacher in the test (pure pursuit on the twin's odometry, commanding the motion
 alphabet) drives the twin along L1, then along L2, while ``lookout sdm teach`` records each route
-into one memory file. Then ``lookout sdm repeat --start L1:start --goal L2:end`` commands the
-robot: its DriveCommands carry one incarnation and increasing seq, its status goes from HOLDING to
-FOLLOWING with the plan over both routes, and SIGKILL of the repeat process leaves the twin's
-watchdog to stop the robot.
-
-Reaching the goal is not asserted: the navigator does not reach it reliably yet
-(docs/view-sequence-nav.md). Nothing is asserted on speed; every wait is a condition with a
-timeout.
+into one memory file. Then ``lookout sdm repeat --start L1:start --goal L2:end`` drives the robot
+to the end of L2: its DriveCommands carry one incarnation and increasing seq, its status goes
+FOLLOWING -> SWITCHING -> ARRIVED with the plan over both routes, and the twin's odometry ends
+within 0.5 m of L2's end. A second repeat is SIGKILLed while it commands, and the twin's watchdog
+stops the robot. Nothing is asserted on speed; every wait is a condition with a timeout.
 """
 
 from __future__ import annotations
@@ -26,7 +23,7 @@ import pytest
 from lookout import codec, keys
 from lookout.config import Config
 from lookout.deploy.view_robot import load_taught
-from lookout.envs.routes import PurePursuit, RoutePair, motion_index, motion_rates, route_pair
+from lookout.envs.routes import PurePursuit, RoutePair, motion_index, motion_rates, path_length, route_pair
 from lookout.gate import new_incarnation
 from lookout.messages import BridgeStatus, DriveCommand, DriveState, ViewNavStatus
 from lookout.transport import ZenohBus
@@ -37,8 +34,8 @@ pytestmark = [pytest.mark.process, pytest.mark.slow]
 
 RID = "sdm1"
 SEED = 0
-SPEED = 0.6  # m/s: teaching and repeating at twice the eval's speed keeps the test short
-RADIUS = 11.19  # the country radius lookout eval sdm-nav calibrated (docs/view-sequence-nav.md)
+SPEED = 0.3  # m/s, the eval's speed (at 0.6 the in-process repeat of this pair got LOST)
+RADIUS = 7.75  # the country radius lookout eval sdm-nav calibrated (docs/view-sequence-nav.md)
 SETS = [
     "--set",
     "env.task=routes",
@@ -73,11 +70,7 @@ class Teacher(threading.Thread):
     def pose(self) -> tuple[float, float, float] | None:
         with self.lock:
             s = self.state
-        if s is None:
-            return None
-        x0, y0, t0 = self.pose0
-        c, n = math.cos(t0), math.sin(t0)
-        return x0 + c * s.x - n * s.y, y0 + n * s.x + c * s.y, t0 + s.yaw
+        return None if s is None else odometry_pose(s, self.path)
 
     def run(self) -> None:
         sdm = self.cfg.sdm
@@ -110,6 +103,23 @@ def start_twin(procs, router: str, start: str, name: str):
     return twin
 
 
+def start_repeat(procs, router: str, memory, name: str):
+    return procs.start(
+        name,
+        lookout_cmd(
+            "sdm", "repeat", "--robot-id", RID, "--router", router, "--memory", str(memory),
+            "--start", "L1:start", "--goal", "L2:end", *SETS,
+        ),
+    )  # fmt: skip
+
+
+def odometry_pose(state: DriveState, path: np.ndarray) -> tuple[float, float, float]:
+    """The twin's odometry (from the start pose of ``path``) in the arena's frame."""
+    x0, y0, t0 = RoutePair.start_pose(path)
+    c, n = math.cos(t0), math.sin(t0)
+    return x0 + c * state.x - n * state.y, y0 + n * state.x + c * state.y, t0 + state.yaw
+
+
 def teach_route(procs, router, bus, rec, name, memory, cfg, path) -> str:
     """The twin at the start of ``path``, lookout sdm teach, the scripted teacher along it; the
     teach process's log once it saved the route."""
@@ -135,8 +145,8 @@ def teach_route(procs, router, bus, rec, name, memory, cfg, path) -> str:
     return log
 
 
-@pytest.mark.timeout(120)
-def test_teach_two_routes_then_repeat_commands_and_the_watchdog_stops_a_killed_repeat(procs, router, tmp_path):
+@pytest.mark.timeout(420)
+def test_teach_two_routes_repeat_arrives_and_the_watchdog_stops_a_killed_repeat(procs, router, tmp_path):
     cfg = Config()
     cfg.sdm.speed_mps = SPEED
     pair = route_pair("train", SEED)
@@ -175,28 +185,11 @@ def test_teach_two_routes_then_repeat_commands_and_the_watchdog_stops_a_killed_r
         assert again.wait(30) == 1 and "already taught" in again.log()
         assert memory.read_bytes() == before
 
-        # --- repeat from the start of L1 to the end of L2 ---
+        # --- repeat from the start of L1 to the end of L2: FOLLOWING -> SWITCHING -> ARRIVED ---
         since = time.time()
         twin = start_twin(procs, router, "L1", "sim-repeat")
         wait_until(lambda: rec.get(k_state, since), 60, lambda: "twin state: " + twin.log()[-2000:])
-        repeat = procs.start(
-            "repeat",
-            lookout_cmd(
-                "sdm",
-                "repeat",
-                "--robot-id",
-                RID,
-                "--router",
-                router,
-                "--memory",
-                str(memory),
-                "--start",
-                "L1:start",
-                "--goal",
-                "L2:end",
-                *SETS,
-            ),
-        )
+        repeat = start_repeat(procs, router, memory, "repeat")
         sts = wait_until(
             lambda: [s for s in rec.get(k_status, since) if s.state == "FOLLOWING"][:1],
             40,
@@ -207,15 +200,33 @@ def test_teach_two_routes_then_repeat_commands_and_the_watchdog_stops_a_killed_r
         assert len({c.incarnation for c in cmds}) == 1
         seqs = [c.seq for c in cmds]
         assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
-        wait_until(
-            lambda: any(s.linear > 0.05 for s in rec.get(k_state, since)), 30, "the robot moves under the repeat"
+        final = wait_until(
+            lambda: [s for s in rec.get(k_status, since) if s.state in ("LOST", "ARRIVED")][:1],
+            4 * path_length(pair.route("L2")) / SPEED,
+            lambda: "the repeat ends: " + repeat.log()[-3000:],
         )
+        assert repeat.wait(20) == 0 and final[0].state == "ARRIVED", (final[0], repeat.log()[-3000:])
         states = [s.state for s in rec.get(k_status, since)]
-        assert set(states) <= {"HOLDING", "FOLLOWING", "SWITCHING", "LOST", "ARRIVED"}, states
+        assert set(states) <= {"HOLDING", "FOLLOWING", "SWITCHING", "ARRIVED"}, states
+        order = [st for i, st in enumerate(states) if st != "HOLDING" and (i == 0 or states[i - 1] != st)]
+        assert order[0] == "FOLLOWING" and "SWITCHING" in order and order[-1] == "ARRIVED", order
         status_seqs = [s.status_seq for s in rec.get(k_status, since)]
         assert status_seqs == sorted(status_seqs)
+        x, y, _ = odometry_pose(rec.get(k_state, since)[-1], pair.route("L1"))
+        gx, gy = pair.route("L2")[-1]
+        assert math.hypot(x - gx, y - gy) < 0.5, ((x, y), (gx, gy))  # at the end of L2
+        twin.stop()
 
-        # --- SIGKILL the repeat while it commands: the twin's watchdog stops the robot ---
+        # --- repeat again, SIGKILLed while it commands ---
+        since = time.time()
+        twin = start_twin(procs, router, "L1", "sim-kill")
+        wait_until(lambda: rec.get(k_state, since), 60, lambda: "twin state: " + twin.log()[-2000:])
+        repeat = start_repeat(procs, router, memory, "repeat-kill")
+        wait_until(
+            lambda: any(s.linear > 0.05 for s in rec.get(k_state, since)), 40, "the robot moves under the repeat"
+        )
+
+        # --- SIGKILL: the twin's watchdog stops the robot ---
         final = [s for s in rec.get(k_status, since) if s.state in ("LOST", "ARRIVED")]
         if not final:
             stops0 = max((b.watchdog_stops for b in rec.get(k_bridge, since)), default=0)
@@ -231,7 +242,7 @@ def test_teach_two_routes_then_repeat_commands_and_the_watchdog_stops_a_killed_r
                 lambda: (s := rec.get(k_state, killed)) and abs(s[-1].linear) < 1e-3, 20, "the robot stands still"
             )
             assert not rec.get(k_drive, killed + 0.5)  # nothing commands it any more
-        else:  # it stopped on its own (LOST or ARRIVED): one zero command, then silence
+        else:
             pytest.fail(f"the repeat ended before the kill: {final[0]}")
     finally:
         bus.close()
