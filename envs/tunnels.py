@@ -491,7 +491,7 @@ def scene_frames(n: int, seed: int = 0) -> np.ndarray:
             for i in range(per):
                 if k >= n:
                     break
-                out[k] = np.asarray(obs).transpose(1, 2, 0)
+                out[k] = np.asarray(obs)[:3].transpose(1, 2, 0)  # RGB: seek adds a last-action channel
                 k += 1
                 obs, _, term, trunc, _ = env.step(int(rng.integers(env.action_space.n)))
                 if term or trunc or i % 40 == 39:

@@ -35,3 +35,12 @@ def test_ground_truth_is_deterministic_per_seed_and_the_cache_is_validated(tmp_p
     # SubT's ground-truth format: one frame index per line
     T.write_subt(tmp_path / "gt.txt", i1)
     assert np.array_equal(np.loadtxt(tmp_path / "gt.txt", dtype=int), i1)
+
+
+def test_scene_frames_are_rgb_from_every_scene():
+    """The autoencoder's training frames (lookout prepare --task tunnels): RGB from each of the other
+    scenes, whatever extra channels a scene's observation carries (seek's last action)."""
+    frames = T.scene_frames(6, seed=0)
+    assert frames.shape == (6, T.SIZE, T.SIZE, 3) and frames.dtype == np.uint8
+    per_scene = frames.reshape(len(T.SCENE_TASKS), -1, T.SIZE, T.SIZE, 3)
+    assert all(f.std() > 0 for f in per_scene)  # rendered scenes, not blank frames
