@@ -150,17 +150,27 @@ class ViewMemory:
         a = self.addresses if rows is None else self.addresses[rows]
         return np.abs(a.astype(np.int16) - x).sum(axis=1, dtype=np.int64) / self.pixels
 
-    def shifted_distances(self, image: np.ndarray, rows: np.ndarray, max_shift: int) -> tuple[np.ndarray, np.ndarray]:
+    def shifted_distances(
+        self, image: np.ndarray, rows: np.ndarray, max_shift: int, trim: float = 0.0
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Per row, the least per-pixel L1 distance over horizontal shifts s in +-max_shift between
         the central columns of ``image`` and the address moved by s (``image(x) ~ address(x - s)``),
-        and that s."""
+        and that s. ``trim``: the distance leaves out that fraction of the columns, the ones that
+        differ most, so that something standing in part of the view (a parked car) does not move
+        the whole view out of the radius or drag the shift."""
         h, w = self.image_shape
         m = int(max_shift)
         if not 0 < m < w // 2:
             raise ValueError(f"max_shift must be in (0, {w // 2}), got {max_shift}")
+        if not 0.0 <= trim < 1.0:
+            raise ValueError(f"trim must be in [0, 1), got {trim}")
         x = self._flat(image).reshape(h, w)[:, m : w - m].astype(np.int16)
         a = self.addresses[rows].reshape(-1, h, w).astype(np.int16)
-        d = np.stack([np.abs(a[:, :, m - s : w - m - s] - x).mean(axis=(1, 2)) for s in range(-m, m + 1)])
+        keep = max(1, int(round((w - 2 * m) * (1.0 - trim))))
+        d = np.empty((2 * m + 1, rows.size))
+        for k, s in enumerate(range(-m, m + 1)):
+            cols = np.abs(a[:, :, m - s : w - m - s] - x).mean(axis=1)  # (rows, columns)
+            d[k] = (np.sort(cols, axis=1)[:, :keep] if keep < cols.shape[1] else cols).mean(axis=1)
         best = d.argmin(axis=0)
         return d[best, np.arange(d.shape[1])], best - m
 
@@ -182,6 +192,7 @@ class ViewMemory:
         window: tuple[int, int] | None = None,
         exclude_seq: int | None = None,
         max_shift: int = 0,
+        trim: float = 0.0,
     ) -> Recall | None:
         """Read at ``image``; ``seq`` fixes the sequence coordinate, ``window`` = (lo, hi) the index
         range, ``exclude_seq`` leaves one sequence out (the one being taught). ``max_shift`` > 0:
@@ -192,7 +203,7 @@ class ViewMemory:
         if rows.size == 0:
             return None
         if max_shift:
-            d, shifts = self.shifted_distances(image, rows, max_shift)
+            d, shifts = self.shifted_distances(image, rows, max_shift, trim)
         else:
             d, shifts = self.distances(image, rows), np.zeros(rows.size, np.int64)
         near = int(np.argmin(d))

@@ -125,7 +125,7 @@ class Navigator:
         if not self.restrict:
             return self.mem.read(view)
         window = (max(lo, self.cur - self.sdm.window_back), min(hi, self.cur + self.sdm.window_ahead))
-        return self.mem.read(view, seq=seq, window=window, max_shift=self.sdm.read_shift_px)
+        return self.mem.read(view, seq=seq, window=window, max_shift=self.sdm.read_shift_px, trim=self.sdm.read_trim)
 
     def step(self, view: np.ndarray) -> Decision:
         if self.done is not None:
@@ -180,6 +180,7 @@ class Navigator:
                     seq=nseq,
                     window=(nlo, min(nhi, nlo + self.sdm.window_ahead)),
                     max_shift=self.sdm.read_shift_px,
+                    trim=self.sdm.read_trim,
                 )
                 if self.restrict
                 else r

@@ -450,6 +450,10 @@ class SdmConfig:
         "repeat: reads leaving the radius once the furthest view matched was taught within this many seconds of the goal view end the run ARRIVED, not LOST (0 = only once the goal view itself was matched)",
     )
     max_shift_px: int = doc(8, "lateral correction: horizontal shifts searched, +- pixels")
+    read_trim: float = doc(
+        0.25,
+        "shift-tolerant reads: the distance leaves out this fraction of the columns, those that differ most (an occluder in part of the view)",
+    )
     shift_from_read: bool = doc(
         True,
         "repeat: the drift correction uses the shift the shift-tolerant read found (L1 on the views); False: a separate search on patch-normalised views (best_shift)",

@@ -85,3 +85,16 @@ def test_shift_tolerant_read_recognises_a_turned_view_and_returns_its_shift():
     d, s = mem.shifted_distances(live, np.array([3]), 8)
     brute = np.abs(live[:, 8:72].astype(int) - views[3][:, 8 - s[0] : 72 - s[0]].astype(int)).mean()
     assert s[0] == -3 and d[0] == brute == 0.0
+
+
+def test_trimmed_read_ignores_an_occluder_in_part_of_the_view():
+    mem = ViewMemory(radius=10.0)
+    views = [scene(k) for k in range(4)]
+    for i, v in enumerate(views):
+        mem.append(v, 1, i, 100 * i, "4")
+    occluded = np.roll(views[1], 2, axis=1)
+    occluded[:, 50:62] = 255  # a car parked in 12 of the 64 compared columns, after teaching
+    assert not mem.read(occluded, seq=1, max_shift=8).in_radius
+    r = mem.read(occluded, seq=1, max_shift=8, trim=0.25)
+    assert r.in_radius and r.index == 1 and r.shift == 2 and r.distance == 0.0
+    assert not mem.read(scene(50), seq=1, max_shift=8, trim=0.25).in_radius  # another place still is not
