@@ -117,6 +117,8 @@ def test_prefetched_batches_see_priorities_one_update_old():
     r = Replay(cfg(capacity=256, batch=8), prefetch=True)
     r.insert(batch(0, list(range(40)), list(range(1, 41))))
     r.sample()  # the next batch is being drawn now, under uniform priorities
+    assert r._next is not None
+    r._next.result(timeout=30)  # wait until it is drawn: the write-back below comes after, whatever the timing
     prio = torch.full((40,), 1e-6)
     prio[5] = 100.0
     r.update_priority(TensorDict({"index": torch.arange(40)}, batch_size=[40]), prio)
