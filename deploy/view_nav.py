@@ -5,7 +5,8 @@ the ``lookout sdm teach`` / ``lookout sdm repeat`` processes on the robot topics
 for each live view it reads the memory with the leg's sequence fixed and an index window around
 its last match (``restrict=False``: the whole memory, the no-disambiguation baseline), executes the
 motion stored with the view it recalls, and corrects lateral drift from the horizontal shift that
-best aligns the live view with the recalled one (:func:`best_shift`, :func:`drift_correction`).
+best aligns the live view with the recalled one (the shift-tolerant read's own shift, or
+:func:`best_shift` with ``sdm.shift_from_read`` off; :func:`drift_correction`).
 States: FOLLOWING; SWITCHING (the step it moves to the next leg); LOST after ``sdm.lost_reads``
 consecutive reads out of the radius (it stops: never drives blind); ARRIVED once the goal view is
 matched and the distance to it stops falling.
@@ -125,6 +126,10 @@ class Navigator:
         if not self.restrict:
             return self.mem.read(view)
         window = (max(lo, self.cur - self.sdm.window_back), min(hi, self.cur + self.sdm.window_ahead))
+        return self._read_on(view, seq, window)
+
+    def _read_on(self, view: np.ndarray, seq: int, window: tuple[int, int]) -> Recall | None:
+        """A repeat's read: the sequence fixed, an index window, shift-tolerant and trimmed."""
         return self.mem.read(view, seq=seq, window=window, max_shift=self.sdm.read_shift_px, trim=self.sdm.read_trim)
 
     def step(self, view: np.ndarray) -> Decision:
@@ -174,17 +179,7 @@ class Navigator:
             # at the end of a leg: move to the next one once its first views read within the radius
             # (how the connection was found while teaching), until then keep to this one
             nseq, nlo, nhi = self.legs[self.leg + 1]
-            r2 = (
-                self.mem.read(
-                    view,
-                    seq=nseq,
-                    window=(nlo, min(nhi, nlo + self.sdm.window_ahead)),
-                    max_shift=self.sdm.read_shift_px,
-                    trim=self.sdm.read_trim,
-                )
-                if self.restrict
-                else r
-            )
+            r2 = self._read_on(view, nseq, (nlo, min(nhi, nlo + self.sdm.window_ahead))) if self.restrict else r
             if r2 is not None and r2.in_radius and (r2.seq == nseq or not self.restrict):
                 self.leg += 1
                 self.cur = r2.index if r2.seq == nseq else nlo
@@ -199,7 +194,6 @@ class Navigator:
             shift = float(r.shift)
         else:
             shift = best_shift(view, target, self.sdm.max_shift_px)
-        expected = 0.0
         if self.sdm.turn_lead and r.seq == seq:
             # the robot moves on through the recalled view's stretch while it recalls it, turning
             # at its motion: by now it should point that much further round than the view did
@@ -207,8 +201,7 @@ class Navigator:
                 self._recalled, self._recalled_at = (r.seq, r.index), self.reads
             t = (self.reads - self._recalled_at) * self.sdm.frame_period_s
             t = min(t, self._taught_s(r.seq, r.index, r.index + 1))
-            expected = self.rates[r.motion] * t * view.shape[1] / math.radians(self.fov)
-            shift = shift - expected
+            shift -= self.rates[r.motion] * t * view.shape[1] / math.radians(self.fov)
         motion = r.motion
         if self.progress_motion and self.restrict and r.seq == seq and r.index < self.cur:
             # a recall behind the progress made (a near-duplicate view further back): execute the
