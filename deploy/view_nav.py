@@ -123,8 +123,8 @@ class Navigator:
 
     def _read(self, view: np.ndarray) -> Recall | None:
         seq, lo, hi = self.legs[self.leg]
-        if not self.restrict:
-            return self.mem.read(view)
+        if not self.restrict:  # the same read over the whole memory: only the restriction differs
+            return self.mem.read(view, max_shift=self.sdm.read_shift_px, trim=self.sdm.read_trim)
         window = (max(lo, self.cur - self.sdm.window_back), min(hi, self.cur + self.sdm.window_ahead))
         return self._read_on(view, seq, window)
 
