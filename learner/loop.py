@@ -79,6 +79,7 @@ class Learner:
         torch.set_num_threads(1)
         self.cfg, self.bus = cfg, bus
         self.stop = stop if stop is not None else StopFlag(install_signals=False)
+        self.idle_sleep_s = 0.002  # a step with nothing to learn from yields the core to the actors
         self.run_dir = Path(cfg.resolve_run_dir().run.run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.obs_shape, self.num_actions = env_spec(cfg)
@@ -454,8 +455,8 @@ class Learner:
             if self.c.updates - self.c.policy_version >= self.cfg.learner.publish_interval:
                 self.publish_weights()
         else:
-            if not received:
-                time.sleep(0.002)
+            if not received and self.idle_sleep_s:
+                time.sleep(self.idle_sleep_s)
             if self.c.updates:  # held back by the ratio, not waiting for learning to start
                 self.c.data_wait_s += time.monotonic() - t
 

@@ -552,6 +552,10 @@ class ActiveConfig:
     grid_step: float = doc(0.5, "metres between free-floor grid nodes")
     points_per_view: int = doc(1024, "points per view after farthest-point sampling")
     window: int = doc(4, "k: point-cloud frames in the sliding window (tokens of the transformer)")
+    seen_bits: bool = doc(
+        True,
+        "tokens carry which views were collected (per move, its target node's share; per yaw, this node's); off: the paper's state, which cannot tell a new view from a repeat",
+    )
     episode_steps: int = doc(100, "steps per collection episode")
     reward: str = doc(
         "proposed",

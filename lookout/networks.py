@@ -170,8 +170,12 @@ class FactoredDuelingTransformer(nn.Module):
     Observation uint8 (B, 1, k, T), one row per window slot, oldest first, newest last. Columns
     (:data:`COLS` gives the offsets): F quantised view features (``z = (q - 128) / 32``), pose x
     and y (0..255 over the home's extent), the yaw one-hot (8 columns, 0 / 255), a slot-valid
-    byte (early in an episode the window is not full) and the 9 position-feasibility bytes of that
-    view's node (stay is always feasible). So T = F + 20.
+    byte (early in an episode the window is not full), the 9 position-feasibility bytes of that
+    view's node (stay is always feasible), and what had been collected when the view was taken:
+    per position action the fraction of its target node's 8 views already collected (0..255), and
+    per yaw whether the view at this node is (0 / 255). So T = F + 37. The reward pays only for
+    views not collected before, so without the last 17 the state would not tell a new view from a
+    repeat (docs/active-objects.md: "collected bits").
 
     Encoder (eq. 1): token = Linear(features) + Linear(pose, yaw, feasibility) + a learned
     embedding of the slot's age (0 = newest, so a window that is not full yet sees the same
@@ -193,7 +197,7 @@ class FactoredDuelingTransformer(nn.Module):
     __constants__ = ["YAWS", "POSITIONS", "FEATURE_ZERO", "FEATURE_STEP", "INFEASIBLE_MARGIN"]
     YAWS = 8
     POSITIONS = 9  # 8 moves + stay (the last)
-    EXTRA_COLS = 20  # x, y, 8 yaw one-hot, valid, 9 feasibility
+    EXTRA_COLS = 37  # x, y, 8 yaw one-hot, valid, 9 feasibility, 9 + 8 collected
     FEATURE_ZERO = 128.0
     FEATURE_STEP = 1.0 / 32.0  # z in [-4, 3.97] at 1/32 resolution
     INFEASIBLE_MARGIN = 1e-3
@@ -202,7 +206,16 @@ class FactoredDuelingTransformer(nn.Module):
     def cols(feature_dim: int) -> dict[str, int]:
         """Column offsets of one token row for ``feature_dim`` features."""
         f = int(feature_dim)
-        return {"features": 0, "x": f, "y": f + 1, "yaw": f + 2, "valid": f + 10, "feasible": f + 11, "width": f + 20}
+        return {
+            "features": 0,
+            "x": f,
+            "y": f + 1,
+            "yaw": f + 2,
+            "valid": f + 10,
+            "feasible": f + 11,
+            "seen": f + 20,  # 9 position actions, then 8 yaws
+            "width": f + 37,
+        }
 
     def __init__(
         self,
@@ -236,9 +249,9 @@ class FactoredDuelingTransformer(nn.Module):
         self.feature_dim, self.window, self.d_model = f, k, int(d_model)
         self.context, self.dueling = bool(context), bool(dueling)
         c = self.cols(f)
-        self.c_pose, self.c_valid, self.c_feasible = c["x"], c["valid"], c["feasible"]
+        self.c_pose, self.c_valid, self.c_feasible, self.c_seen = c["x"], c["valid"], c["feasible"], c["seen"]
         self.feature_in = nn.Linear(f, d_model)
-        self.pose_in = nn.Linear(2 + self.YAWS + self.POSITIONS, d_model)
+        self.pose_in = nn.Linear(2 + self.YAWS + 2 * self.POSITIONS + self.YAWS, d_model)
         self.slot = nn.Parameter(torch.randn(k, d_model) * 0.02)  # row i: a token i steps older than the newest
         layer = nn.TransformerEncoderLayer(d_model, heads, dim_feedforward=2 * d_model, dropout=0.0, batch_first=True)
         # nested tensors off: the fast path would change the padded rows' outputs between train and eval
@@ -264,12 +277,12 @@ class FactoredDuelingTransformer(nn.Module):
         )
 
     def decode(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """uint8 (B, 1, k, T) -> (features z (B, k, F), pose (B, k, 19) in [0, 1], valid (B, k) bool,
+        """uint8 (B, 1, k, T) -> (features z (B, k, F), pose + feasible + collected (B, k, 36) in [0, 1], valid (B, k) bool,
         feasible positions of the newest view (B, 9) bool, stay always True)."""
         x = obs[:, 0].to(torch.float32)
         feats = (x[:, :, : self.feature_dim] - self.FEATURE_ZERO) * self.FEATURE_STEP
         pose = x[:, :, self.c_pose : self.c_valid] / 255.0
-        pose = torch.cat([pose, x[:, :, self.c_feasible : self.c_feasible + self.POSITIONS] / 255.0], dim=2)
+        pose = torch.cat([pose, x[:, :, self.c_feasible : self.c_seen + self.POSITIONS + self.YAWS] / 255.0], dim=2)
         valid = x[:, :, self.c_valid] > 127.0
         feasible = x[:, -1, self.c_feasible : self.c_feasible + self.POSITIONS] > 127.0
         stay = torch.zeros_like(feasible)

@@ -13,8 +13,11 @@ steps in one home, so the views collected fine-tune the detector best (paper §I
 - Observation: uint8 (1, k, T), the tokens of the last k collected views, oldest first, newest
   last, laid out as :class:`lookout.networks.FactoredDuelingTransformer` reads them
   (``FactoredDuelingTransformer.cols``): features, pose x / y, yaw one-hot, slot valid, the 9
-  feasibility bits of the view's node. Slots before the first view of an episode are zero
-  (invalid).
+  feasibility bits of the view's node, and what had been collected once the view was: per
+  position action the fraction of its target node's 8 views (an infeasible move's target is this
+  node, where it stays), per yaw whether this node's view is. ``active.seen_bits=false`` leaves
+  those 17 zero (the paper's state, which cannot tell a new view from a repeat). Slots before the
+  first view of an episode are zero (invalid).
 - Features are standardised per home (each dimension's mean and std over that home's views; the
   encoder is frozen and unsupervised statistics carry no labels) and quantised at the network's
   fixed step: ``q = round(z / FEATURE_STEP + FEATURE_ZERO)``, clipped to 0..255 (|z| > 4 saturates).
@@ -138,6 +141,8 @@ class ActiveObjectsEnv(gym.Env):
         self.observation_space = gym.spaces.Box(0, 255, (1, self.window, self.token_width), np.uint8)
         self.action_space = gym.spaces.Discrete(NUM_ACTIONS)
         self.reward_fn = make_reward(a)
+        self.seen_bits = bool(a.seen_bits)
+        self.seen = np.zeros(0, bool)  # per view of the current home: collected this episode
         self.home_index = -1
         self.cur: HomeTokens = self.homes[0]
         self.frame = np.zeros(self.observation_space.shape, np.uint8)
@@ -160,6 +165,7 @@ class ActiveObjectsEnv(gym.Env):
         if not (0 <= node < home.num_nodes and 0 <= yaw < YAWS):
             raise ValueError(f"start node {node} / yaw {yaw} out of range (home {home.home}: {home.num_nodes} nodes)")
         self.reward_fn.reset(self.cur.table)
+        self.seen = np.zeros(home.num_views, bool)
         self.frame[:] = 0
         self.clamped = 0
         v = home.view(node, yaw)
@@ -196,9 +202,22 @@ class ActiveObjectsEnv(gym.Env):
 
     # --- helpers ---
     def _collect(self, v: int) -> tuple[float, dict[str, float]]:
+        out = self.reward_fn.step(v)
+        self.seen[v] = True
         self.frame[0, :-1] = self.frame[0, 1:]
         self.frame[0, -1] = self.cur.rows[v]
-        return self.reward_fn.step(v)
+        if self.seen_bits:
+            self.frame[0, -1, self.cur.cols["seen"] : self.cur.cols["width"]] = self._seen_bytes(v // YAWS)
+        return out
+
+    def _seen_bytes(self, node: int) -> np.ndarray:
+        """The 17 collected bytes of a token at ``node`` (Net.cols: 9 position actions, 8 yaws)."""
+        home = self.cur.home
+        seen = self.seen.reshape(home.num_nodes, YAWS)
+        targets = np.append(home.neighbors[node], node)
+        targets = np.where(targets >= 0, targets, node)
+        frac = seen[targets].mean(axis=1)
+        return np.concatenate([np.rint(frac * 255.0), seen[node] * 255.0]).astype(np.uint8)
 
     def _info(self, v: int, terms: dict[str, float]) -> dict[str, Any]:
         st = self.st
@@ -240,3 +259,11 @@ def greedy(policy) -> Callable[[np.ndarray, EnvState], int]:
             return int(policy(torch.from_numpy(obs[None])).argmax(dim=1)[0])
 
     return act
+
+
+def epsilon_greedy(policy, epsilon: float, rng: np.random.Generator) -> Callable[[np.ndarray, EnvState], int]:
+    """:func:`greedy`, but a uniform joint action with probability ``epsilon`` (drawn from ``rng``)."""
+    if not 0.0 <= epsilon <= 1.0:
+        raise ValueError(f"epsilon must be in [0, 1], got {epsilon}")
+    g = greedy(policy)
+    return lambda obs, state: int(rng.integers(NUM_ACTIONS)) if rng.random() < epsilon else g(obs, state)

@@ -10,12 +10,18 @@
   along a shortest path; a new target once it is reached or visited; with everything visited, the
   node farthest from the current one. Camera along the motion.
 
+Not a baseline of the paper: ``reward_oracle`` (:class:`RewardOracle`) takes, at every step, the
+action whose next view earns the most of the env's own reward (eq. 6 for ``proposed``), from
+ground truth no robot has. It bounds what a one-step-greedy policy on that reward collects, and
+so tests whether the reward tracks the detector's gain at all (docs/active-objects.md).
+
 A robot with no feasible move at all stays and turns its camera one step, so it still collects.
 Use :func:`bind` to run one with :meth:`ActiveObjectsEnv.run_episode`.
 """
 
 from __future__ import annotations
 
+import copy
 from collections import deque
 from collections.abc import Callable, Iterable
 
@@ -108,6 +114,27 @@ class MaxDistance:
         if dist.max() <= 0:
             return -1
         return int(rng.choice(np.flatnonzero(dist == dist.max())))
+
+
+class RewardOracle:
+    """``reward_oracle``: the joint action whose view earns the most of ``reward_fn`` now (ties
+    broken by the rng); ``reward_fn`` is the env's own, read, never changed."""
+
+    def __init__(self, reward_fn) -> None:
+        self.reward_fn = reward_fn
+
+    def __call__(self, state: EnvState, rng: np.random.Generator) -> int:
+        nb = state.home.neighbors[state.node]
+        best, actions = -np.inf, []
+        for a in range(NUM_ACTIONS):
+            a_p, a_a = divmod(a, YAWS)
+            node = int(nb[a_p]) if a_p < MOVES and nb[a_p] >= 0 else state.node
+            r, _ = copy.deepcopy(self.reward_fn).step(state.home.view(node, a_a))
+            if r > best + 1e-12:
+                best, actions = r, [a]
+            elif r >= best - 1e-12:
+                actions.append(a)
+        return int(rng.choice(actions))
 
 
 def make_heuristic(name: str) -> Heuristic:

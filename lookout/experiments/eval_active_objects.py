@@ -13,7 +13,7 @@ Per Table I split and seed:
       semantic_curiosity  active.reward=semantic_curiosity (Chaplot et al. 2020)
       divergency_3d       active.reward=divergency_3d (the stand-in for R3ED's 3D divergency)
 
-- every learned greedy policy and every heuristic (random, unidirectional, max_distance) collects
+- every learned policy (epsilon-greedy at ``EVAL_EPSILON``) and every heuristic (random, unidirectional, max_distance) collects
   for ``active.episode_steps`` steps in the split's test home from the same start node and yaw
   (drawn from the seed); V_1 is fine-tuned on the distinct views collected
   (pipeline.finetune_and_eval) and scored on the test home: mAP@0.25 / @0.5 over all its views
@@ -50,6 +50,8 @@ LEARNED: dict[str, dict] = {
     "semantic_curiosity": {"active.reward": "semantic_curiosity"},
     "divergency_3d": {"active.reward": "divergency_3d"},
 }
+#: not the paper's: one-step greedy on the env's reward from ground truth (heuristics.RewardOracle)
+ORACLE = "reward_oracle"
 POLICIES = (
     "pretrain",
     "random",
@@ -60,6 +62,7 @@ POLICIES = (
     "proposed",
     "no_context",
     "no_dueling",
+    ORACLE,
 )
 METRICS = ("mAP25", "mAP50")
 #: Table II of the paper, mAP@0.25 per split 1..4 (mAP@0.5 is printed only for pretrain / random / proposed)
@@ -86,6 +89,14 @@ TRAIN_STEPS = 2500
 #: learned to stay (1-21 distinct views of 100); lambda_k = 1 gave 62-70, lambda_k = 3 4-10
 #: (docs/active-objects.md)
 LAMBDAS = (ActiveConfig.lambda_k, ActiveConfig.lambda_e, ActiveConfig.lambda_p)
+#: learner settings of the learned policies, chosen like the lambdas (train on split 1's home 5,
+#: greedy on held-out home 6, 3 seeds): the config's 8 samples per insert and a target copy every
+#: 200 updates gave ~310 updates and 1.5 target copies in TRAIN_STEPS, 31 distinct views per
+#: episode; these give ~1,250 updates and 56 (docs/active-objects.md)
+LEARNER = {"learner.samples_per_insert": 32.0, "learner.target_update_interval": 50}
+#: a learned policy collects epsilon-greedy in the test home, as DQN is evaluated on Atari: pure
+#: greedy repeats its own loops (56 distinct views on home 6 against 76 at 0.05, 75 at 0.15)
+EVAL_EPSILON = 0.05
 
 
 # --- pure parts (tested in tests/unit/test_eval_active_objects.py) ---
@@ -167,6 +178,10 @@ def intervals(cells: dict[str, dict[tuple[int, int], dict]]) -> dict[str, dict]:
             out[f"proposed_minus_best_heuristic.{metric}"] = bootstrap_interval(
                 paired(cells, "proposed", HEURISTIC_NAMES, metric)
             )
+        if all(p in cells and cells[p] for p in (ORACLE, *HEURISTIC_NAMES)):
+            out[f"{ORACLE}_minus_best_heuristic.{metric}"] = bootstrap_interval(
+                paired(cells, ORACLE, HEURISTIC_NAMES, metric)
+            )
         if all(p in cells and cells[p] for p in ("proposed", "no_context")):
             out[f"proposed_minus_no_context.{metric}"] = bootstrap_interval(
                 paired(cells, "proposed", "no_context", metric)
@@ -215,7 +230,7 @@ def table(r: dict) -> str:
         m25 = " ".join(f"{p['mAP25'][f'split{s}']:6.2f}" for s in splits)
         m50 = " ".join(f"{p['mAP50'][f'split{s}']:6.2f}" for s in splits)
         views = f"{p['distinct_views']['mean']:5.1f}" if "distinct_views" in p else f"{'-':>5s}"
-        paper = " ".join(f"{PAPER_MAP25[name][s - 1]:6.2f}" for s in splits)
+        paper = " ".join(f"{PAPER_MAP25[name][s - 1]:6.2f}" if name in PAPER_MAP25 else f"{'-':>6s}" for s in splits)
         lines.append(
             f"{name:20s} {m25} {p['mAP25']['mean']:6.2f} {p['mAP25']['std']:5.2f} | {m50} "
             f"{p['mAP50']['mean']:6.2f} | {views} | paper {paper}"
@@ -245,6 +260,7 @@ def train_policy(cfg, name: str, split: int, seed: int, env_steps: int, run_dir:
             "run.env_steps": env_steps,
             "run.run_dir": str(run_dir),
             "run.rerun": False,
+            **LEARNER,
             **LEARNED[name],
         }
     )
@@ -269,11 +285,14 @@ def collect(env, act, seed: int, start: tuple[int, int]) -> dict:
     return {"views": views, "nodes": nodes, "clamped": int(env.clamped), "home": int(home.home)}
 
 
-def evaluate_split(cfg, split: int, seeds: int, train_steps: int, tmp: Path) -> tuple[dict, dict, dict]:
-    """cells[policy][(split, seed)], training stats[policy][split-seed], one trajectory per policy (seed 0)."""
+def evaluate_split(
+    cfg, split: int, seeds: int, train_steps: int, tmp: Path, learned: bool = True
+) -> tuple[dict, dict, dict]:
+    """cells[policy][(split, seed)], training stats[policy][split-seed], one trajectory per policy
+    (seed 0); ``learned=False`` leaves the learned policies out."""
     from lookout.envs.active_objects import pipeline
-    from lookout.envs.active_objects.env import ActiveObjectsEnv, greedy
-    from lookout.envs.active_objects.heuristics import bind, make_heuristic
+    from lookout.envs.active_objects.env import ActiveObjectsEnv, epsilon_greedy
+    from lookout.envs.active_objects.heuristics import RewardOracle, bind, make_heuristic
     from lookout.envs.active_objects.views import SPLITS, YAWS
 
     a = cfg.active
@@ -290,12 +309,17 @@ def evaluate_split(cfg, split: int, seeds: int, train_steps: int, tmp: Path) -> 
         for name in HEURISTIC_NAMES:
             env = ActiveObjectsEnv(test_cfg, tables=[(hv, tab)])
             runs[name] = collect(env, bind(make_heuristic(name), np.random.default_rng([split, seed, 1])), seed, start)
-        for name in LEARNED:
+        env = ActiveObjectsEnv(test_cfg, tables=[(hv, tab)])
+        runs[ORACLE] = collect(
+            env, bind(RewardOracle(env.reward_fn), np.random.default_rng([split, seed, 3])), seed, start
+        )
+        for name in LEARNED if learned else ():
             net, st = train_policy(cfg, name, split, seed, train_steps, tmp / f"s{split}-{seed}-{name}")
             train[name][f"{split}-{seed}"] = st
             # the learned policy reads the env it was trained with (window, context) in the test home
             env = ActiveObjectsEnv(test_cfg.replace(**LEARNED[name]), tables=[(hv, tab)])
-            runs[name] = collect(env, greedy(net), seed, start)
+            act = epsilon_greedy(net, EVAL_EPSILON, np.random.default_rng([split, seed, 2]))
+            runs[name] = collect(env, act, seed, start)
         pre = None
         for name, run in runs.items():
             r = pipeline.finetune_and_eval(a, split, run["views"], seed=seed)
@@ -367,6 +391,11 @@ def main(argv: Sequence[str]) -> int:
         p.add_argument("--png", default="", help="write the plot here ('' = next to --json)")
         p.add_argument("--train-steps", type=int, default=TRAIN_STEPS, help="env steps of each learned policy")
         p.add_argument(
+            "--no-learned",
+            action="store_true",
+            help="pretrain, the heuristics and the reward oracle only (no training)",
+        )
+        p.add_argument(
             "--lambdas",
             default=",".join(str(x) for x in LAMBDAS),
             help="lambda_k,lambda_e,lambda_p of eq. 6 for the proposed reward and its ablations (frozen choice)",
@@ -400,7 +429,7 @@ def main(argv: Sequence[str]) -> int:
     with tempfile.TemporaryDirectory(prefix="active-eval-") as tmp:
         for split in splits:
             pipeline.prepare_split(cfg.active, split)  # loads what lookout prepare built (builds what is missing)
-            c, t, tr = evaluate_split(cfg, split, args.seeds, args.train_steps, Path(tmp))
+            c, t, tr = evaluate_split(cfg, split, args.seeds, args.train_steps, Path(tmp), learned=not args.no_learned)
             for p in POLICIES:
                 cells[p].update(c[p])
             for p in LEARNED:
@@ -413,7 +442,8 @@ def main(argv: Sequence[str]) -> int:
         "seeds": args.seeds,
         "train_steps": args.train_steps,
         "config": {k: getattr(cfg.active, k) for k in ("window", "lambda_k", "lambda_e", "lambda_p", "episode_steps")}
-        | {"learning_starts": cfg.learner.learning_starts, "samples_per_insert": cfg.learner.samples_per_insert},
+        | {"learning_starts": cfg.learner.learning_starts, "eval_epsilon": EVAL_EPSILON}
+        | {k.split(".")[1]: v for k, v in LEARNER.items()},
         "policies": policies,
         "training": train,
         "intervals": ci,

@@ -15,6 +15,7 @@ def run_serial(cfg: Config, max_iterations: int = 1_000_000, learner_steps_per_i
     ``max_iterations``; returns the learner after its final checkpoint and summary."""
     bus = LocalBus()
     learner = Learner(cfg, bus)
+    learner.idle_sleep_s = 0.0  # the actors step in this thread: waiting would only stall them
     actors = [Actor(cfg, k, bus) for k in range(cfg.actor.num_actors)]
     learner.run_complete = False
     for _ in range(max_iterations):

@@ -245,6 +245,59 @@ def test_observation_round_trip_through_the_network_decode():
         assert pose[0, slot, 2 + v % YAWS].item() == 1.0
 
 
+def _seen(obs: np.ndarray, slot: int = -1) -> tuple[list[int], list[int]]:
+    c = FactoredDuelingTransformer.cols(F_DIM)
+    row = obs[0, slot, c["seen"] : c["width"]]
+    return row[:9].tolist(), row[9:].tolist()
+
+
+def test_tokens_say_what_was_collected():
+    """Per position action: the share of its target node's 8 views collected (an infeasible move
+    targets this node); per yaw: whether this node's view was. The reward pays for new views only,
+    so the state must tell them from repeats."""
+    env = _env()
+    corner, east = _node(0, 0), _node(1, 0)
+    obs, _ = env.reset(seed=0, options={"node": corner, "yaw": 0})
+    pos, yaw = _seen(obs)
+    # only the start view: the corner's own share is 1/8 for stay and for every infeasible move
+    one = round(255 / 8)
+    for d in range(MOVES):
+        assert pos[d] == (0 if env.state().home.neighbors[corner, d] >= 0 else one)
+    assert pos[MOVES] == one and yaw == [255] + [0] * 7
+    obs, *_ = env.step(joint_action(MOVES, 3))  # stay, look along yaw 3
+    pos, yaw = _seen(obs)
+    assert pos[MOVES] == round(2 * 255 / 8) and yaw == [255, 0, 0, 255, 0, 0, 0, 0]
+    obs, _, _, _, info = env.step(joint_action(0, 5))  # east
+    assert info["node"] == east
+    pos, yaw = _seen(obs)
+    assert yaw == [0, 0, 0, 0, 0, 255, 0, 0]  # the new node's own views
+    assert pos[4] == round(2 * 255 / 8)  # west leads back to the corner
+    assert pos[MOVES] == one
+    assert _seen(obs, slot=-2)[1] == [255, 0, 0, 255, 0, 0, 0, 0]  # older tokens keep their own
+    obs, *_ = env.step(joint_action(4, 3))  # back west onto a collected view: a repeat
+    assert _seen(obs)[1] == [255, 0, 0, 255, 0, 0, 0, 0]
+    # the paper's state: the bytes stay zero
+    off = _env(seen_bits=False)
+    obs, _ = off.reset(seed=0, options={"node": corner, "yaw": 0})
+    obs, *_ = off.step(joint_action(MOVES, 3))
+    assert not any(_seen(obs)[0]) and not any(_seen(obs)[1])
+
+
+def test_epsilon_greedy():
+    env = _env()
+    torch.manual_seed(0)
+    net = build_policy(_cfg(), env.observation_space.shape, 72).eval()
+    obs, _ = env.reset(seed=1)
+    g = active_env.greedy(net)(obs, env.state())
+    rng = np.random.default_rng(0)
+    assert all(active_env.epsilon_greedy(net, 0.0, rng)(obs, env.state()) == g for _ in range(5))
+    drawn = {active_env.epsilon_greedy(net, 1.0, rng)(obs, env.state()) for _ in range(200)}
+    assert len(drawn) > 50 and drawn <= set(range(NUM_ACTIONS))
+    for bad in (-0.1, 1.5):
+        with pytest.raises(ValueError, match="epsilon"):
+            active_env.epsilon_greedy(net, bad, rng)
+
+
 def test_run_episode_with_the_greedy_network_never_clamps():
     env = _env()
     torch.manual_seed(0)
@@ -489,3 +542,19 @@ def test_make_heuristic():
     assert [callable(H.make_heuristic(n)) for n in H.HEURISTICS] == [True] * 3
     with pytest.raises(ValueError, match="unknown heuristic"):
         H.make_heuristic("spiral")
+
+
+def test_reward_oracle_takes_the_best_next_view_and_changes_nothing():
+    import copy
+
+    env = _env()
+    env.reset(seed=0, options={"node": _node(1, 1), "yaw": 0})
+    oracle = H.RewardOracle(env.reward_fn)
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        seen_before = set(env.reward_fn.seen)
+        best = max(copy.deepcopy(env).step(a)[1] for a in range(NUM_ACTIONS))
+        a = oracle(env.state(), rng)
+        assert env.reward_fn.seen == seen_before  # read, not changed
+        _, r, *_ = env.step(a)
+        assert r == pytest.approx(best)

@@ -1,0 +1,96 @@
+"""The held-out check that chose the active-objects eval's learner settings and eval epsilon
+(docs/active-objects.md, "Learner settings"): train on split 1's training home 5, then collect
+on its other training home 6 from 4 fixed starts at epsilon 0 / 0.05 / 0.15. No test home is
+involved. Each argument is one setting, ``key=value`` pairs joined by ``;`` (``steps`` and
+``seeds`` are this script's own; the rest are config keys)::
+
+    python -m lookout.experiments.active_tuning "" "learner.samples_per_insert=32.0;learner.target_update_interval=50"
+"""
+
+from __future__ import annotations
+
+import ast
+import sys
+import time
+
+import numpy as np
+
+EPSILONS = (0.0, 0.05, 0.15)
+
+
+def parse_setting(text: str) -> dict:
+    out: dict = {}
+    for item in filter(None, text.split(";")):
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ValueError(f"setting {item!r} is not key=value")
+        out[key.strip()] = ast.literal_eval(value.strip())
+    return out
+
+
+def main(argv: list[str]) -> int:
+    import torch
+
+    from lookout.config import Config
+    from lookout.envs.active_objects import pipeline
+    from lookout.envs.active_objects.env import ActiveObjectsEnv, epsilon_greedy
+    from lookout.envs.active_objects.heuristics import bind, make_heuristic
+    from lookout.experiments.serial import run_serial
+
+    torch.set_num_threads(1)
+    base = Config().replace(
+        **{"env.task": "active_objects", "actor.num_actors": 1, "learner.algorithm": "active_dueling"}
+    )
+    hv, tab = pipeline.load_home_and_table(base.active, 1, 6)
+    rng = np.random.default_rng(9)
+    starts = [(int(rng.integers(hv.num_nodes)), int(rng.integers(8))) for _ in range(4)]
+
+    def score(cfg, act) -> tuple[float, float]:
+        out = []
+        for i, (node, yaw) in enumerate(starts):
+            env = ActiveObjectsEnv(cfg.replace(**{"active.home": 6}), tables=[(hv, tab)])
+            obs, _ = env.reset(seed=i, options={"node": node, "yaw": yaw})
+            ret, done, info = 0.0, False, {}
+            while not done:
+                obs, r, term, trunc, info = env.step(act(obs, env.state()))
+                ret, done = ret + r, term or trunc
+            out.append((info["collected"], ret))
+        return tuple(np.mean(out, axis=0))  # type: ignore[return-value]
+
+    for name in ("max_distance", "random"):
+        d, r = score(base, bind(make_heuristic(name), np.random.default_rng(0)))
+        print(f"{name}: distinct {d:.1f} return {r:.1f}", flush=True)
+    for text in argv:
+        kv = parse_setting(text)
+        steps, seeds = int(kv.pop("steps", 2500)), int(kv.pop("seeds", 3))
+        rows = []
+        for seed in range(seeds):
+            cfg = base.replace(
+                **{
+                    "active.split": 1,
+                    "active.home": 5,
+                    "run.seed": seed,
+                    "run.env_steps": steps,
+                    "run.run_dir": f"runs/active-tuning/{seed}",
+                    "run.rerun": False,
+                    **kv,
+                }
+            )
+            torch.manual_seed(seed)
+            t0 = time.perf_counter()
+            learner = run_serial(cfg, learner_steps_per_iteration=8)
+            row = [learner.c.updates, time.perf_counter() - t0]
+            net = learner.algo.policy.eval()
+            for eps in EPSILONS:
+                row += score(cfg, epsilon_greedy(net, eps, np.random.default_rng(seed)))
+            rows.append(row)
+        m = np.mean(rows, axis=0)
+        cols = " | ".join(
+            f"eps {e}: distinct {m[2 + 2 * i]:.1f} return {m[3 + 2 * i]:.1f}" for i, e in enumerate(EPSILONS)
+        )
+        print(f"{text or 'defaults'}: {steps} steps, updates {m[0]:.0f}, {m[1]:.1f} s | {cols}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
