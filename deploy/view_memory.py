@@ -58,6 +58,31 @@ class MemoryFileError(ValueError):
     """A memory file that cannot be used: unreadable, corrupt, or not a view memory of this shape."""
 
 
+def shift_search(
+    image: np.ndarray, stack: np.ndarray, max_shift: int, trim: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """The one horizontal shift search of the memory and the navigator: per image of ``stack``
+    (n, h, w), the least mean absolute difference over shifts s in +-max_shift between the central
+    columns of ``image`` (h, w) and that image moved by s (``image(x) ~ stack(x - s)``), and that s.
+    Of equal distances the smallest |s| wins. ``trim`` leaves out that fraction of the columns,
+    the ones that differ most."""
+    h, w = image.shape
+    m = int(max_shift)
+    if not 0 < m < w // 2:
+        raise ValueError(f"max_shift must be in (0, {w // 2}), got {max_shift}")
+    if not 0.0 <= trim < 1.0:
+        raise ValueError(f"trim must be in [0, 1), got {trim}")
+    x = image[:, m : w - m]
+    keep = max(1, int(round((w - 2 * m) * (1.0 - trim))))
+    shifts = np.array(sorted(range(-m, m + 1), key=lambda s: (abs(s), s)))
+    d = np.empty((len(shifts), stack.shape[0]))
+    for k, s in enumerate(shifts):
+        cols = np.abs(stack[:, :, m - s : w - m - s] - x).mean(axis=1)  # (n, columns)
+        d[k] = (np.sort(cols, axis=1)[:, :keep] if keep < cols.shape[1] else cols).mean(axis=1)
+    best = d.argmin(axis=0)
+    return d[best, np.arange(d.shape[1])], shifts[best]
+
+
 @dataclass(frozen=True)
 class Recall:
     """What a read returns. ``distance`` is per pixel from the query to the nearest location
@@ -159,20 +184,8 @@ class ViewMemory:
         differ most, so that something standing in part of the view (a parked car) does not move
         the whole view out of the radius or drag the shift."""
         h, w = self.image_shape
-        m = int(max_shift)
-        if not 0 < m < w // 2:
-            raise ValueError(f"max_shift must be in (0, {w // 2}), got {max_shift}")
-        if not 0.0 <= trim < 1.0:
-            raise ValueError(f"trim must be in [0, 1), got {trim}")
-        x = self._flat(image).reshape(h, w)[:, m : w - m].astype(np.int16)
-        a = self.addresses[rows].reshape(-1, h, w).astype(np.int16)
-        keep = max(1, int(round((w - 2 * m) * (1.0 - trim))))
-        d = np.empty((2 * m + 1, rows.size))
-        for k, s in enumerate(range(-m, m + 1)):
-            cols = np.abs(a[:, :, m - s : w - m - s] - x).mean(axis=1)  # (rows, columns)
-            d[k] = (np.sort(cols, axis=1)[:, :keep] if keep < cols.shape[1] else cols).mean(axis=1)
-        best = d.argmin(axis=0)
-        return d[best, np.arange(d.shape[1])], best - m
+        x = self._flat(image).reshape(h, w).astype(np.int16)
+        return shift_search(x, self.addresses[rows].reshape(-1, h, w).astype(np.int16), max_shift, trim)
 
     def _rows(self, seq: int | None, window: tuple[int, int] | None, exclude_seq: int | None = None) -> np.ndarray:
         keep = np.ones(len(self), bool)

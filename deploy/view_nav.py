@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from lookout.config import SdmConfig
-from lookout.deploy.view_memory import MOTIONS, Recall, ViewMemory
+from lookout.deploy.view_memory import MOTIONS, Recall, ViewMemory, shift_search
 from lookout.deploy.view_routes import Leg
 from lookout.envs.routes import motion_rates as env_rates
 
@@ -47,14 +47,8 @@ def best_shift(live: np.ndarray, stored: np.ndarray, max_shift: int = 8) -> int:
     """The horizontal shift s (pixels, +- max_shift) with live(x) ~ stored(x - s), by the sum of
     absolute differences on patch-normalised images: s > 0 means the scene appears further right
     than when taught."""
-    a, b = patch_normalised(live), patch_normalised(stored)
-    w, m = a.shape[1], max_shift
-    best, best_sad = 0, math.inf
-    for s in range(-m, m + 1):
-        sad = float(np.abs(a[:, m : w - m] - b[:, m - s : w - m - s]).mean())
-        if sad < best_sad - 1e-9 or (abs(sad - best_sad) <= 1e-9 and abs(s) < abs(best)):
-            best, best_sad = s, sad
-    return best
+    _, shift = shift_search(patch_normalised(live), patch_normalised(stored)[None], max_shift)
+    return int(shift[0])
 
 
 def drift_correction(shift_px: float, width: int, fov_deg: float, gain: float) -> float:

@@ -135,11 +135,11 @@ class RouteTeacher:
             self._hits = [(frame, r)]
         else:
             self._hits.append((frame, r))
-        if len({r.index for _, r in self._hits}) >= self.connect_hits:
+        if len({h.index for _, h in self._hits}) >= self.connect_hits:
             first_frame, first = self._hits[0]
             src = (self.seq, self.next_index - 1)
             self.connections.append(Connection("A", src, (first.seq, first.index), first_frame))
-            self.paused_on, self.last_match = first.seq, max(r.index for _, r in self._hits if r.seq == first.seq)
+            self.paused_on, self.last_match = first.seq, max(h.index for _, h in self._hits if h.seq == first.seq)
             self._hits, self._misses = [], []
             self._close()
             # an index gap: the views on either side of the shared stretch are not neighbours
@@ -148,15 +148,19 @@ class RouteTeacher:
         self._store(item)
         return ""
 
+    def _window(self, index: int) -> tuple[int, int]:
+        """The indices, inclusive, where the next view of a route traversed up to ``index`` may be."""
+        return index - self.window_back, index + self.window_ahead
+
     def _follows(self, last: Recall, r: Recall) -> bool:
         """A hit continues a run when it recalls the same route, in the index window ahead of the
         last hit: a run of hits is a traversal of the other route."""
-        return r.seq == last.seq and last.index - self.window_back <= r.index <= last.index + self.window_ahead
+        lo, hi = self._window(last.index)
+        return r.seq == last.seq and lo <= r.index <= hi
 
     def _shadow(self, item: _Pending) -> str:
         assert self.paused_on is not None
-        lo, hi = self.last_match - self.window_back, self.last_match + self.window_ahead
-        r = self.memory.read(item.image, seq=self.paused_on, window=(lo, hi))
+        r = self.memory.read(item.image, seq=self.paused_on, window=self._window(self.last_match))
         if r is not None and r.in_radius:
             self.last_match = max(self.last_match, r.index)
             self._misses, self._last_hit = [], item
