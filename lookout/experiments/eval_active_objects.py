@@ -344,7 +344,7 @@ def plot(r: dict, path: str, homes: dict) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = [n for n in POLICIES if n in r["policies"]]
+    names = [n for n in POLICIES if r["policies"].get(n)]  # --no-learned leaves the learned ones empty
     splits = r["splits"]
     traj = r["trajectories"]
     ncols = max(1, len(traj["paths"]))
