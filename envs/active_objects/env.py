@@ -142,7 +142,6 @@ class ActiveObjectsEnv(gym.Env):
         self.action_space = gym.spaces.Discrete(NUM_ACTIONS)
         self.reward_fn = make_reward(a)
         self.seen_bits = bool(a.seen_bits)
-        self.seen = np.zeros(0, bool)  # per view of the current home: collected this episode
         self.home_index = -1
         self.cur: HomeTokens = self.homes[0]
         self.frame = np.zeros(self.observation_space.shape, np.uint8)
@@ -165,7 +164,6 @@ class ActiveObjectsEnv(gym.Env):
         if not (0 <= node < home.num_nodes and 0 <= yaw < YAWS):
             raise ValueError(f"start node {node} / yaw {yaw} out of range (home {home.home}: {home.num_nodes} nodes)")
         self.reward_fn.reset(self.cur.table)
-        self.seen = np.zeros(home.num_views, bool)
         self.frame[:] = 0
         self.clamped = 0
         v = home.view(node, yaw)
@@ -203,7 +201,6 @@ class ActiveObjectsEnv(gym.Env):
     # --- helpers ---
     def _collect(self, v: int) -> tuple[float, dict[str, float]]:
         out = self.reward_fn.step(v)
-        self.seen[v] = True
         self.frame[0, :-1] = self.frame[0, 1:]
         self.frame[0, -1] = self.cur.rows[v]
         if self.seen_bits:
@@ -213,7 +210,9 @@ class ActiveObjectsEnv(gym.Env):
     def _seen_bytes(self, node: int) -> np.ndarray:
         """The 17 collected bytes of a token at ``node`` (Net.cols: 9 position actions, 8 yaws)."""
         home = self.cur.home
-        seen = self.seen.reshape(home.num_nodes, YAWS)
+        seen = np.zeros(home.num_views, bool)
+        seen[list(self.reward_fn.seen)] = True  # the reward's record of the collected set
+        seen = seen.reshape(home.num_nodes, YAWS)
         targets = np.append(home.neighbors[node], node)
         targets = np.where(targets >= 0, targets, node)
         frac = seen[targets].mean(axis=1)
