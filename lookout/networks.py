@@ -175,9 +175,9 @@ class FactoredDuelingTransformer(nn.Module):
     per position action the fraction of its target node's 8 views already collected (0..255), and
     per yaw whether the view at this node is (0 / 255). So T = F + 37. The reward pays only for
     views not collected before, so without the last 17 the state would not tell a new view from a
-    repeat (docs/active-objects.md: "collected bits").
+    repeat (docs/active-objects.md, "Env").
 
-    Encoder (eq. 1): token = Linear(features) + Linear(pose, yaw, feasibility) + a learned
+    Encoder (eq. 1): token = Linear(features) + Linear(pose, yaw, feasibility, collected) + a learned
     embedding of the slot's age (0 = newest, so a window that is not full yet sees the same
     embeddings as a shorter one), then ``nn.TransformerEncoder`` with the invalid slots masked
     out; the newest token's output is the state. ``context=False`` (ablation w/o context): the
