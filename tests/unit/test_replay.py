@@ -73,7 +73,9 @@ def test_unknown_frame_is_rejected_and_nothing_is_inserted():
 
 
 def test_overwritten_frames_are_detected_and_weighted_zero():
-    r = Replay(cfg(capacity=4096, factor=0.0))  # a frame ring of FRAME_SLACK slots only
+    # a frame ring of FRAME_SLACK slots only; no prefetch: a draw in flight on the worker thread
+    # would count its stale samples at a time of its own (the test raced it and failed on CI)
+    r = Replay(cfg(capacity=4096, factor=0.0), prefetch=False)
     # one transition whose frames will be overwritten, then 8 new frames per transition
     r.insert(batch(0, [0], [1]))
     for k in range(2, FRAME_SLACK + 200, 8):
