@@ -90,12 +90,13 @@ TRAIN_STEPS = 2500
 #: (docs/active-objects.md)
 LAMBDAS = (ActiveConfig.lambda_k, ActiveConfig.lambda_e, ActiveConfig.lambda_p)
 #: learner settings of the learned policies, chosen like the lambdas (train on split 1's home 5,
-#: greedy on held-out home 6, 3 seeds): the config's 8 samples per insert and a target copy every
-#: 200 updates gave ~310 updates and 1.5 target copies in TRAIN_STEPS, 31 distinct views per
-#: episode; these give ~1,250 updates and 56 (docs/active-objects.md)
+#: collect on held-out home 6; lookout.experiments.active_tuning): the config's 8 samples per
+#: insert and a target copy every 200 updates give ~330 updates and 1.5 target copies in
+#: TRAIN_STEPS; these ~1,280 and 25, and a few more distinct views (docs/active-objects.md)
 LEARNER = {"learner.samples_per_insert": 32.0, "learner.target_update_interval": 50}
 #: a learned policy collects epsilon-greedy in the test home, as DQN is evaluated on Atari: pure
-#: greedy repeats its own loops (56 distinct views on home 6 against 76 at 0.05, 75 at 0.15)
+#: greedy repeats its own loops (home 6, 8 seeds: 46.6 distinct views greedy, 58.5 at 0.05, 68.9
+#: at 0.15; 0.05 was the first, smaller check's choice and the full run's)
 EVAL_EPSILON = 0.05
 
 
