@@ -67,6 +67,13 @@ class EnvState:
     last_move: int  # the last move direction that changed the node, -1 before any
 
 
+def position_targets(home: HomeViews, node: int) -> np.ndarray:
+    """The node each of the 9 position actions leads to from ``node`` (the env's one motion rule):
+    a move's neighbour; ``node`` itself for stay and for an infeasible move, executed as stay."""
+    t = np.append(home.neighbors[node], node)
+    return np.where(t >= 0, t, node)
+
+
 class HomeTokens:
     """One home's per-view token rows (everything but the slot-valid byte), precomputed once."""
 
@@ -180,13 +187,12 @@ class ActiveObjectsEnv(gym.Env):
             raise ValueError(f"action must be an integer 0..{NUM_ACTIONS - 1}, got {action!r}") from None
         a_p, a_a = split_action(a)
         st = self.st
-        node = st.node
         if a_p != STAY:
-            nxt = int(st.home.neighbors[node, a_p])
-            if nxt < 0:
+            if st.home.neighbors[st.node, a_p] < 0:
                 self.clamped += 1  # a collision: the move is executed as stay
             else:
-                node, st.last_move = nxt, a_p
+                st.last_move = a_p
+        node = int(position_targets(st.home, st.node)[a_p])
         st.node, st.yaw, st.step = node, a_a, st.step + 1
         st.visited.add(node)
         v = st.home.view(node, a_a)
@@ -213,9 +219,7 @@ class ActiveObjectsEnv(gym.Env):
         seen = np.zeros(home.num_views, bool)
         seen[list(self.reward_fn.seen)] = True  # the reward's record of the collected set
         seen = seen.reshape(home.num_nodes, YAWS)
-        targets = np.append(home.neighbors[node], node)
-        targets = np.where(targets >= 0, targets, node)
-        frac = seen[targets].mean(axis=1)
+        frac = seen[position_targets(home, node)].mean(axis=1)
         return np.concatenate([np.rint(frac * 255.0), seen[node] * 255.0]).astype(np.uint8)
 
     def _info(self, v: int, terms: dict[str, float]) -> dict[str, Any]:

@@ -27,7 +27,7 @@ from collections.abc import Callable, Iterable
 
 import numpy as np
 
-from lookout.envs.active_objects.env import STAY, EnvState
+from lookout.envs.active_objects.env import STAY, EnvState, position_targets
 from lookout.envs.active_objects.views import MOVES, NUM_ACTIONS, YAWS, joint_action
 
 Heuristic = Callable[[EnvState, np.random.Generator], int]
@@ -124,12 +124,15 @@ class RewardOracle:
         self.reward_fn = reward_fn
 
     def __call__(self, state: EnvState, rng: np.random.Generator) -> int:
-        nb = state.home.neighbors[state.node]
+        targets = position_targets(state.home, state.node)
+        reward: dict[int, float] = {}  # per view: a clamped move sees what stay sees
         best, actions = -np.inf, []
         for a in range(NUM_ACTIONS):
             a_p, a_a = divmod(a, YAWS)
-            node = int(nb[a_p]) if a_p < MOVES and nb[a_p] >= 0 else state.node
-            r, _ = copy.deepcopy(self.reward_fn).step(state.home.view(node, a_a))
+            v = state.home.view(int(targets[a_p]), a_a)
+            if v not in reward:
+                reward[v] = copy.deepcopy(self.reward_fn).step(v)[0]
+            r = reward[v]
             if r > best + 1e-12:
                 best, actions = r, [a]
             elif r >= best - 1e-12:
