@@ -65,6 +65,7 @@ class EnvState:
     visited: set[int]  # nodes stood on this episode (the start included)
     views: list[int]  # views collected, in order (the start view first; repeats included)
     last_move: int  # the last move direction that changed the node, -1 before any
+    ret: float = 0.0  # the episode's return so far (the start view earns none)
 
 
 def position_targets(home: HomeViews, node: int) -> np.ndarray:
@@ -198,6 +199,7 @@ class ActiveObjectsEnv(gym.Env):
         v = st.home.view(node, a_a)
         st.views.append(v)
         reward, terms = self._collect(v)
+        st.ret += float(reward)
         truncated = st.step >= self.episode_steps
         return self.frame.copy(), float(reward), False, truncated, self._info(v, terms)
 

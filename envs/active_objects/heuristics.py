@@ -21,7 +21,6 @@ Use :func:`bind` to run one with :meth:`ActiveObjectsEnv.run_episode`.
 
 from __future__ import annotations
 
-import copy
 from collections import deque
 from collections.abc import Callable, Iterable
 
@@ -131,7 +130,7 @@ class RewardOracle:
             a_p, a_a = divmod(a, YAWS)
             v = state.home.view(int(targets[a_p]), a_a)
             if v not in reward:
-                reward[v] = copy.deepcopy(self.reward_fn).step(v)[0]
+                reward[v] = self.reward_fn.peek(v)
             r = reward[v]
             if r > best + 1e-12:
                 best, actions = r, [a]

@@ -121,7 +121,9 @@ def symmetric_kl(p: np.ndarray, q: np.ndarray) -> float:
 
 class EpisodeReward:
     """One episode's reward: ``reset(table)`` at the episode start, ``step(v)`` per collected view
-    -> (reward, terms). Subclasses implement :meth:`new_view`; repeats earn 0 here."""
+    -> (reward, terms), ``peek(v)`` what ``step(v)`` would pay, changing nothing. Subclasses
+    implement :meth:`terms` (a new view's terms, from the state so far, pure) and :meth:`absorb`
+    (add the view to that state); repeats earn 0 here."""
 
     name = ""
     term_names: tuple[str, ...] = ("reward",)
@@ -144,12 +146,24 @@ class EpisodeReward:
             terms = dict.fromkeys(self.term_names, 0.0)
             terms["repeat"] = 1.0
             return 0.0, terms
+        terms = self.terms(v)
         self.seen.add(v)
-        terms = self.new_view(v)
+        self.absorb(v)
         terms["repeat"] = 0.0
         return terms["reward"], terms
 
-    def new_view(self, v: int) -> dict[str, float]:
+    def peek(self, v: int) -> float:
+        """The reward ``step(v)`` would pay now; nothing changes."""
+        if self.table is None:
+            raise ValueError("reset(table) before peek(v)")
+        if not 0 <= v < len(self.table.features):
+            raise ValueError(f"view {v} out of range 0..{len(self.table.features) - 1}")
+        return 0.0 if v in self.seen else self.terms(v)["reward"]
+
+    def terms(self, v: int) -> dict[str, float]:
+        raise NotImplementedError
+
+    def absorb(self, v: int) -> None:
         raise NotImplementedError
 
 
@@ -167,11 +181,13 @@ class ProposedReward(EpisodeReward):
         super().reset(table)
         self.counts = np.zeros(table.class_counts.shape[1], np.int64)
 
-    def new_view(self, v: int) -> dict[str, float]:
+    def terms(self, v: int) -> dict[str, float]:
         assert self.table is not None
-        terms = proposed_terms(self.table, v, self.counts, self.lambdas, self.score_threshold)
+        return proposed_terms(self.table, v, self.counts, self.lambdas, self.score_threshold)
+
+    def absorb(self, v: int) -> None:
+        assert self.table is not None
         self.counts = self.counts + self.table.class_counts[v]
-        return terms
 
 
 class SemanticCuriosityReward(EpisodeReward):
@@ -183,15 +199,21 @@ class SemanticCuriosityReward(EpisodeReward):
         # per object, how often each class was V_1's argmax in the earlier collected views
         self.votes = np.zeros(table.object_probs.shape[1:], np.int64)
 
-    def new_view(self, v: int) -> dict[str, float]:
+    def _predictions(self, v: int) -> tuple[np.ndarray, np.ndarray]:
         assert self.table is not None
         objs = visible_objects(self.table, v)
-        pred = self.table.object_probs[v, objs].argmax(axis=1)
+        return objs, self.table.object_probs[v, objs].argmax(axis=1)
+
+    def terms(self, v: int) -> dict[str, float]:
+        objs, pred = self._predictions(v)
         earlier = self.votes[objs]
         seen = earlier.sum(axis=1) > 0
         inconsistent = int((seen & (pred != earlier.argmax(axis=1))).sum())
-        self.votes[objs, pred] += 1
         return {"inconsistent": float(inconsistent), "reward": float(inconsistent)}
+
+    def absorb(self, v: int) -> None:
+        objs, pred = self._predictions(v)
+        self.votes[objs, pred] += 1
 
 
 class Divergency3DReward(EpisodeReward):
@@ -204,16 +226,19 @@ class Divergency3DReward(EpisodeReward):
         self.prob_sum = np.zeros((m, c), np.float64)
         self.views = np.zeros(m, np.int64)
 
-    def new_view(self, v: int) -> dict[str, float]:
+    def terms(self, v: int) -> dict[str, float]:
         assert self.table is not None
         total = 0.0
         for m in visible_objects(self.table, v):
-            p = self.table.object_probs[v, m]
             if self.views[m] > 0:
-                total += symmetric_kl(p, self.prob_sum[m] / self.views[m])
-            self.prob_sum[m] += p
-            self.views[m] += 1
+                total += symmetric_kl(self.table.object_probs[v, m], self.prob_sum[m] / self.views[m])
         return {"divergence": total, "reward": total}
+
+    def absorb(self, v: int) -> None:
+        assert self.table is not None
+        objs = visible_objects(self.table, v)
+        self.prob_sum[objs] += self.table.object_probs[v, objs]
+        self.views[objs] += 1
 
 
 def make_reward(active) -> EpisodeReward:

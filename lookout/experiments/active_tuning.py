@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import ast
 import sys
-import time
 
 import numpy as np
 
@@ -29,13 +28,15 @@ def parse_setting(text: str) -> dict:
 
 
 def main(argv: list[str]) -> int:
+    from pathlib import Path
+
     import torch
 
     from lookout.config import Config
     from lookout.envs.active_objects import pipeline
     from lookout.envs.active_objects.env import ActiveObjectsEnv, epsilon_greedy
     from lookout.envs.active_objects.heuristics import bind, make_heuristic
-    from lookout.experiments.serial import run_serial
+    from lookout.experiments.eval_active_objects import train_policy
 
     torch.set_num_threads(1)
     base = Config().replace(
@@ -46,15 +47,12 @@ def main(argv: list[str]) -> int:
     starts = [(int(rng.integers(hv.num_nodes)), int(rng.integers(8))) for _ in range(4)]
 
     def score(cfg, act) -> tuple[float, float]:
+        """Mean distinct views and return over the 4 starts in home 6."""
         out = []
         for i, (node, yaw) in enumerate(starts):
             env = ActiveObjectsEnv(cfg.replace(**{"active.home": 6}), tables=[(hv, tab)])
-            obs, _ = env.reset(seed=i, options={"node": node, "yaw": yaw})
-            ret, done, info = 0.0, False, {}
-            while not done:
-                obs, r, term, trunc, info = env.step(act(obs, env.state()))
-                ret, done = ret + r, term or trunc
-            out.append((info["collected"], ret))
+            views = env.run_episode(act, seed=i, options={"node": node, "yaw": yaw})
+            out.append((len(set(views)), env.state().ret))
         return tuple(np.mean(out, axis=0))  # type: ignore[return-value]
 
     for name in ("max_distance", "random"):
@@ -65,22 +63,9 @@ def main(argv: list[str]) -> int:
         steps, seeds = int(kv.pop("steps", 2500)), int(kv.pop("seeds", 3))
         rows = []
         for seed in range(seeds):
-            cfg = base.replace(
-                **{
-                    "active.split": 1,
-                    "active.home": 5,
-                    "run.seed": seed,
-                    "run.env_steps": steps,
-                    "run.run_dir": f"runs/active-tuning/{seed}",
-                    "run.rerun": False,
-                    **kv,
-                }
-            )
-            torch.manual_seed(seed)
-            t0 = time.perf_counter()
-            learner = run_serial(cfg, learner_steps_per_iteration=8)
-            row = [learner.c.updates, time.perf_counter() - t0]
-            net = learner.algo.policy.eval()
+            cfg = base.replace(**kv)
+            net, st = train_policy(base, kv, 1, seed, steps, Path(f"runs/active-tuning/{seed}"), home=5)
+            row = [st["updates"], st["seconds"]]
             for eps in EPSILONS:
                 row += score(cfg, epsilon_greedy(net, eps, np.random.default_rng(seed)))
             rows.append(row)

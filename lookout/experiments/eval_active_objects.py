@@ -246,8 +246,9 @@ def table(r: dict) -> str:
 # --- the parts that run ---
 
 
-def train_policy(cfg, name: str, split: int, seed: int, env_steps: int, run_dir: Path):
-    """Train one learned policy in serial mode on the split's training homes; (network, stats)."""
+def train_policy(cfg, settings: dict, split: int, seed: int, env_steps: int, run_dir: Path, home: int = 0):
+    """Train one learned policy in serial mode on the split's training homes (``home`` 0: all of
+    them), with config ``settings`` on top of ``cfg``; (network, stats)."""
     import torch
 
     from lookout.experiments.serial import run_serial
@@ -256,13 +257,12 @@ def train_policy(cfg, name: str, split: int, seed: int, env_steps: int, run_dir:
         **{
             "env.task": "active_objects",
             "active.split": split,
-            "active.home": 0,
+            "active.home": home,
             "run.seed": seed,
             "run.env_steps": env_steps,
             "run.run_dir": str(run_dir),
             "run.rerun": False,
-            **LEARNER,
-            **LEARNED[name],
+            **settings,
         }
     )
     torch.manual_seed(seed)
@@ -275,7 +275,7 @@ def train_policy(cfg, name: str, split: int, seed: int, env_steps: int, run_dir:
         "seconds": round(seconds, 1),
         "final_return_mean": float(np.mean(learner.recent_returns)) if learner.recent_returns else None,
     }
-    log.info("split %d seed %d %s: %s", split, seed, name, stats)
+    log.info("split %d home %d seed %d %s: %s", split, home, seed, settings, stats)
     return learner.algo.policy.eval(), stats
 
 
@@ -315,7 +315,9 @@ def evaluate_split(
             env, bind(RewardOracle(env.reward_fn), np.random.default_rng([split, seed, 3])), seed, start
         )
         for name in LEARNED if learned else ():
-            net, st = train_policy(cfg, name, split, seed, train_steps, tmp / f"s{split}-{seed}-{name}")
+            net, st = train_policy(
+                cfg, {**LEARNER, **LEARNED[name]}, split, seed, train_steps, tmp / f"s{split}-{seed}-{name}"
+            )
             train[name][f"{split}-{seed}"] = st
             # the learned policy reads the env it was trained with (window, context) in the test home
             env = ActiveObjectsEnv(test_cfg.replace(**LEARNED[name]), tables=[(hv, tab)])

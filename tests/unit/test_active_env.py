@@ -413,7 +413,10 @@ def test_proposed_reward_on_a_hand_view_set():
     # view 0: n = 3; agreement = IoU(u, u) for class 0 + IoU(half, u) for class 1 (the 0.2 box is dropped)
     assert R.agreement(table, 0, 0.5) == pytest.approx(1.0 + 1 / 3)
     assert R.agreement(table, 0, 0.1) == pytest.approx(2.0)  # the low box now matches class 1 exactly
+    peeked = [rew.peek(v) for v in range(3)]
     r, t = rew.step(0)
+    assert r == peeked[0]
+    assert rew.peek(1) == peeked[1] and rew.peek(0) == 0.0  # view 0 is collected now
     h0 = -(2 / 3 * math.log(2 / 3) + 1 / 3 * math.log(1 / 3))
     assert (t["n_t"], t["r_k"]) == (3.0, pytest.approx(0.3))
     assert t["r_e"] == pytest.approx(le * h0)
@@ -432,6 +435,8 @@ def test_proposed_reward_on_a_hand_view_set():
     assert R.entropy(rew.counts) == pytest.approx(h1)
     with pytest.raises(ValueError):
         rew.step(3)
+    with pytest.raises(ValueError):
+        rew.peek(3)
 
 
 def test_semantic_curiosity_on_hand_probs():
@@ -446,9 +451,13 @@ def test_semantic_curiosity_on_hand_probs():
     table = _hand_table([[0]] * 5, probs=p)
     rew = R.SemanticCuriosityReward()
     rew.reset(table)
-    got = [rew.step(v)[0] for v in range(5)]
+    got = []
+    for v in range(5):
+        ahead = [rew.peek(u) for u in range(5)]  # what each view would pay now: changes nothing
+        got.append(rew.step(v)[0])
+        assert ahead[v] == got[-1]
     assert got == [0.0, 0.0, 1.0, 1.0, 1.0]
-    assert rew.step(2)[0] == 0.0  # a repeat
+    assert rew.peek(2) == rew.step(2)[0] == 0.0  # a repeat
 
 
 def test_divergency_3d_on_hand_probs():
@@ -466,7 +475,10 @@ def test_divergency_3d_on_hand_probs():
         return float(np.sum(x * np.log(x / y)) + np.sum(y * np.log(y / x)))
 
     assert rew.step(0)[0] == 0.0  # first sighting
-    assert rew.step(1)[0] == pytest.approx(skl(b.astype(np.float32), a.astype(np.float32)), rel=1e-5)
+    want = skl(b.astype(np.float32), a.astype(np.float32))
+    assert rew.peek(1) == pytest.approx(want, rel=1e-5)
+    assert rew.peek(1) == rew.step(1)[0]  # the peek changed nothing, and is what the step pays
+    assert rew.peek(1) == 0.0  # a repeat now
     mean = (a.astype(np.float32) + b.astype(np.float32)) / 2
     assert rew.step(2)[0] == pytest.approx(skl(a.astype(np.float32), mean), rel=1e-5)
     assert R.symmetric_kl(a, a) == pytest.approx(0.0, abs=1e-12)
