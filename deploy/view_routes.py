@@ -135,7 +135,7 @@ class RouteTeacher:
             self._hits = [(frame, r)]
         else:
             self._hits.append((frame, r))
-        if len({h.index for _, h in self._hits}) >= self.connect_hits:
+        if _records([h.index for _, h in self._hits]) >= self.connect_hits:
             first_frame, first = self._hits[0]
             src = (self.seq, self.next_index - 1)
             self.connections.append(Connection("A", src, (first.seq, first.index), first_frame))
@@ -214,6 +214,16 @@ class RouteTeacher:
         if self._last is not None and self.paused_on is None and not self._last.stored:
             self._store(self._last, force=True)
         self._close()
+
+
+def _records(indices: list[int]) -> int:
+    """How many of ``indices`` lie ahead of every one before them: the distinct views of a run of
+    hits taken in the other route's order (a route passing the other way recalls them backwards)."""
+    best, n = -1, 0
+    for i in indices:
+        if i > best:
+            best, n = i, n + 1
+    return n
 
 
 # --- the topological map ---

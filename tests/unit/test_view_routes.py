@@ -83,6 +83,15 @@ def test_hits_must_recall_distinct_views_in_order():
     mem, v = route1()
     t, events = teach(mem, 2, [w[0], v[8], v[2], v[3], v[4], w[1]])
     assert events[4] == "A" and t.connections[0].dst == (1, 2) and t.connections[0].frame == 2
+    # a route passing the other way recalls route 1's views backwards, each within the window
+    # behind the last: three distinct views, but not in order, so no connection
+    mem, v = route1()
+    t, events = teach(mem, 2, [w[0], v[7], v[6], v[5], v[6], w[1]])
+    assert "A" not in events
+    # a step back inside a forward run does not count, and does not break it
+    mem, v = route1()
+    t, events = teach(mem, 2, [w[0], v[3], v[4], v[3], v[5], w[1]])
+    assert events[4] == "A" and t.connections[0].dst == (1, 3)
 
 
 def test_detect_off_teaches_alone():
