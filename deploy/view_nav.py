@@ -100,6 +100,38 @@ class Navigator:
         self.reads = 0
         self._recalled: tuple[int, int] | None = None  # the view recalled, and since when (reads)
         self._recalled_at = 0
+        # timed: the recalled view's nearest read so far (seq, index, distance, read, taught ms,
+        # shift, phi, last read), the last view passed (seq, taught ms, read), the heading estimate
+        self._track: list | None = None
+        self._anchor: tuple[int, float, int] = (-1, 0.0, 0)
+        self._est_base = 0.0
+        self._phi = 0.0  # the turn commanded beyond the taught motions so far, in pixels of scene
+
+    def _timed(self, r: Recall, seq: int, lo: int, hi: int) -> tuple[str, float]:
+        tr = self._track
+        if tr is None or (tr[0], tr[1]) != (r.seq, r.index):
+            # the reads moved on: the last view recalled was passed at its nearest read, unless that
+            # was its last read (still closing in) or it is no newer than the last view passed
+            if (
+                tr is not None
+                and tr[0] == seq
+                and tr[3] < tr[7]
+                and (self._anchor[0] != seq or tr[4] > self._anchor[1])
+            ):
+                self._anchor = (seq, tr[4], tr[3])
+                self._est_base = tr[5] - tr[6]
+            self._track = [r.seq, r.index, r.distance, self.reads, r.timestamp, float(r.shift), self._phi, self.reads]
+        else:
+            tr[7] = self.reads
+            if r.distance < tr[2]:
+                tr[2:7] = [r.distance, self.reads, r.timestamp, float(r.shift), self._phi]
+        if self._anchor[0] != seq:
+            return r.motion, float(r.shift)
+        tau = self._anchor[1] + (self.reads - self._anchor[2]) * self.sdm.frame_period_s * 1000.0
+        m = self.mem.meta
+        rows = np.flatnonzero((m[:, 0] == seq) & (m[:, 1] >= lo) & (m[:, 1] <= hi) & (m[:, 2] <= tau))
+        motion = MOTIONS[int(m[rows[np.argmax(m[rows, 2])], 3])] if rows.size else r.motion
+        return motion, self._est_base + self._phi
 
     @property
     def plan_text(self) -> str:
@@ -188,7 +220,7 @@ class Navigator:
             shift = float(r.shift)
         else:
             shift = best_shift(view, target, self.sdm.max_shift_px)
-        if self.sdm.turn_lead and r.seq == seq:
+        if self.sdm.turn_lead and r.seq == seq and not self.sdm.timed:
             # the robot moves on through the recalled view's stretch while it recalls it, turning
             # at its motion: by now it should point that much further round than the view did
             if self._recalled != (r.seq, r.index):
@@ -197,6 +229,8 @@ class Navigator:
             t = min(t, self._taught_s(r.seq, r.index, r.index + 1))
             shift -= self.rates[r.motion] * t * view.shape[1] / math.radians(self.fov)
         motion = r.motion
+        if self.sdm.timed and self.restrict and r.seq == seq:
+            motion, shift = self._timed(r, seq, lo, hi)
         if self.progress_motion and self.restrict and r.seq == seq and r.index < self.cur:
             # a recall behind the progress made (a near-duplicate view further back): execute the
             # motion taught at the furthest view matched, never an older one
@@ -214,4 +248,9 @@ class Navigator:
                     "ARRIVED", 0.0, 0.0, r.seq, r.index, r.distance, reason="goal view passed its nearest"
                 )
                 return self.done
+        if self.sdm.timed:
+            # the turn commanded beyond the taught motion moves the scene by as many pixels
+            self._phi += (
+                (angular - self.rates[motion]) * self.sdm.frame_period_s * view.shape[1] / math.radians(self.fov)
+            )
         return Decision(state, self.sdm.speed_mps, angular, r.seq, r.index, r.distance, shift)

@@ -462,6 +462,10 @@ class SdmConfig:
         False,
         "repeat: the drift correction aims at the heading the recalled view's motion has reached since it was first recalled, not at the view's own heading (in a turn the robot is past the view it recalls)",
     )
+    timed: bool = doc(
+        False,
+        "repeat: execute the motion of the stored view whose taught stretch holds the taught time reached (the last view passed, at its nearest read, plus the time since), and take the correction's shift from that view's nearest read, less the turn commanded since (past a view, its magnification reads as a turn)",
+    )
     frame_period_s: float = doc(0.1, "repeat: seconds between the camera frames the navigator reads (turn_lead)")
     read_shift_px: int = doc(
         8,

@@ -98,3 +98,37 @@ def test_trimmed_read_ignores_an_occluder_in_part_of_the_view():
     r = mem.read(occluded, seq=1, max_shift=8, trim=0.25)
     assert r.in_radius and r.index == 1 and r.shift == 2 and r.distance == 0.0
     assert not mem.read(scene(50), seq=1, max_shift=8, trim=0.25).in_radius  # another place still is not
+
+
+def test_timed_runs_the_motion_of_the_taught_time_and_corrects_from_the_view_passed():
+    """sdm.timed: the motion executed is that of the stored view whose taught stretch holds the
+    taught time reached (the last view passed, at its nearest read, plus the reads since), not
+    the recalled view's; the correction's shift is the passed view's at its nearest read."""
+    mem = ViewMemory(radius=10.0)
+    # pixel noise, not blocks: only the true shift aligns the views (blocks tie under the trim)
+    v = [np.random.default_rng(20 + k).integers(0, 256, SHAPE).astype(np.uint8) for k in range(3)]
+    for i, (img, m) in enumerate(zip(v, "462", strict=True)):
+        mem.append(img, 1, i, 1000 * i, m)  # 1 s apart, motions 4 (straight), 6 (left), 2 (right)
+    legs = [(1, 0, 2)]
+
+    def run(sdm: SdmConfig, frames: list[np.ndarray]) -> list[float]:
+        nav = Navigator(mem, legs, sdm)
+        return [nav.step(f).angular for f in frames]
+
+    sdm = SdmConfig(timed=True, frame_period_s=0.1, arrive_s=0.0)
+    rates = {m: (int(m) - 4) * sdm.turn_step_rps for m in "462"}
+    live1 = np.roll(v[1], 3, axis=1)  # at view 1 the scene is 3 px right: pointing 3 px left
+    frames = [v[0]] * 3 + [live1] * 8 + [v[2]]
+    got = run(sdm, frames)
+    # reads 1-3 at view 0 (nearest at read 1); from read 4 view 1 is recalled: view 0 was passed
+    # at read 1, so the taught time is 300 ms at read 4 -> view 0's motion, not view 1's
+    assert got[3] == rates["4"]
+    assert got[9] == rates["4"]  # read 10: 900 ms
+    assert got[10] == rates["6"]  # read 11: 1000 ms, view 1's stretch (still recalling view 1)
+    # read 12 recalls view 2 (shift 0): view 1 was passed at read 4 (its nearest, shift +3), so
+    # the taught time is 1000 + 800 ms -> view 1's motion, corrected by view 1's +3 px
+    assert abs(got[11] - (rates["6"] + drift_correction(3.0, 80, 40.0, sdm.drift_gain))) < 1e-9
+    # without it, each read runs the recalled view's own motion and shift
+    plain = run(SdmConfig(frame_period_s=0.1, arrive_s=0.0), frames)
+    assert plain[3] == rates["6"] + drift_correction(3.0, 80, 40.0, 2.0)
+    assert plain[11] == rates["2"]
