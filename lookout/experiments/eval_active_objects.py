@@ -94,10 +94,11 @@ LAMBDAS = (ActiveConfig.lambda_k, ActiveConfig.lambda_e, ActiveConfig.lambda_p)
 #: insert and a target copy every 200 updates give ~330 updates and 1.5 target copies in
 #: TRAIN_STEPS; these ~1,280 and 25, and a few more distinct views (docs/active-objects.md)
 LEARNER = {"learner.samples_per_insert": 32.0, "learner.target_update_interval": 50}
-#: a learned policy collects epsilon-greedy in the test home, as DQN is evaluated on Atari: pure
-#: greedy repeats its own loops (home 6, 8 seeds: 46.6 distinct views greedy, 58.5 at 0.05, 68.9
-#: at 0.15; 0.05 was the first, smaller check's choice and the full run's)
-EVAL_EPSILON = 0.05
+#: a learned policy collects epsilon-greedy in the test home: pure greedy repeats its own loops.
+#: Chosen on held-out training home 6 (trained on home 5; lookout.experiments.active_tuning, 8
+#: seeds): 46.6 distinct views greedy, 58.5 at 0.05, 68.9 at 0.15 (a first 3-seed check had
+#: picked 0.05, the full run of 2026-12-24 used it)
+EVAL_EPSILON = 0.15
 
 
 # --- pure parts (tested in tests/unit/test_eval_active_objects.py) ---
