@@ -69,6 +69,23 @@ class Decision:
     reason: str = ""
 
 
+@dataclass
+class _Nearest:
+    """``sdm.timed``: the nearest read so far of the view being recalled."""
+
+    seq: int
+    index: int
+    distance: float
+    read: int  # the read count at the nearest read
+    stamp: float  # the view's taught time, ms
+    shift: float  # the read's shift there
+    phi: float  # Navigator._phi there
+    last_read: int = -1
+
+    def __post_init__(self) -> None:
+        self.last_read = self.read
+
+
 class Navigator:
     """Follows ``legs`` through ``memory`` (module docstring), one live view per :meth:`step`."""
 
@@ -100,31 +117,31 @@ class Navigator:
         self.reads = 0
         self._recalled: tuple[int, int] | None = None  # the view recalled, and since when (reads)
         self._recalled_at = 0
-        # timed: the recalled view's nearest read so far (seq, index, distance, read, taught ms,
-        # shift, phi, last read), the last view passed (seq, taught ms, read), the heading estimate
-        self._track: list | None = None
+        # timed: the recalled view's nearest read so far; the last view passed (seq, taught ms,
+        # read); the heading estimate is _est_base + _phi
+        self._track: _Nearest | None = None
         self._anchor: tuple[int, float, int] = (-1, 0.0, 0)
         self._est_base = 0.0
         self._phi = 0.0  # the turn commanded beyond the taught motions so far, in pixels of scene
 
     def _timed(self, r: Recall, seq: int, lo: int, hi: int) -> tuple[str, float]:
         tr = self._track
-        if tr is None or (tr[0], tr[1]) != (r.seq, r.index):
+        if tr is None or (tr.seq, tr.index) != (r.seq, r.index):
             # the reads moved on: the last view recalled was passed at its nearest read, unless that
             # was its last read (still closing in) or it is no newer than the last view passed
             if (
                 tr is not None
-                and tr[0] == seq
-                and tr[3] < tr[7]
-                and (self._anchor[0] != seq or tr[4] > self._anchor[1])
+                and tr.seq == seq
+                and tr.read < tr.last_read
+                and (self._anchor[0] != seq or tr.stamp > self._anchor[1])
             ):
-                self._anchor = (seq, tr[4], tr[3])
-                self._est_base = tr[5] - tr[6]
-            self._track = [r.seq, r.index, r.distance, self.reads, r.timestamp, float(r.shift), self._phi, self.reads]
+                self._anchor = (seq, tr.stamp, tr.read)
+                self._est_base = tr.shift - tr.phi
+            self._track = _Nearest(r.seq, r.index, r.distance, self.reads, r.timestamp, float(r.shift), self._phi)
         else:
-            tr[7] = self.reads
-            if r.distance < tr[2]:
-                tr[2:7] = [r.distance, self.reads, r.timestamp, float(r.shift), self._phi]
+            tr.last_read = self.reads
+            if r.distance < tr.distance:
+                tr.distance, tr.read, tr.shift, tr.phi = r.distance, self.reads, float(r.shift), self._phi
         if self._anchor[0] != seq:
             return r.motion, float(r.shift)
         tau = self._anchor[1] + (self.reads - self._anchor[2]) * self.sdm.frame_period_s * 1000.0

@@ -466,7 +466,7 @@ class SdmConfig:
         False,
         "repeat: execute the motion of the stored view whose taught stretch holds the taught time reached (the last view passed, at its nearest read, plus the time since), and take the correction's shift from that view's nearest read, less the turn commanded since (past a view, its magnification reads as a turn)",
     )
-    frame_period_s: float = doc(0.1, "repeat: seconds between the camera frames the navigator reads (turn_lead)")
+    frame_period_s: float = doc(0.1, "repeat: seconds between the camera frames the navigator reads (turn_lead, timed)")
     read_shift_px: int = doc(
         8,
         "repeat: shift-tolerant reads, the distance to a stored view is the least over horizontal shifts of +- this many pixels, and that shift drives the lateral correction (0 = plain L1 reads, the shift from a search of +- max_shift_px)",
