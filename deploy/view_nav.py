@@ -80,10 +80,7 @@ class _Nearest:
     stamp: float  # the view's taught time, ms
     shift: float  # the read's shift there
     phi: float  # Navigator._phi there
-    last_read: int = -1
-
-    def __post_init__(self) -> None:
-        self.last_read = self.read
+    last_read: int  # the read count at the latest read of this view
 
 
 class Navigator:
@@ -137,7 +134,9 @@ class Navigator:
             ):
                 self._anchor = (seq, tr.stamp, tr.read)
                 self._est_base = tr.shift - tr.phi
-            self._track = _Nearest(r.seq, r.index, r.distance, self.reads, r.timestamp, float(r.shift), self._phi)
+            self._track = _Nearest(
+                r.seq, r.index, r.distance, self.reads, r.timestamp, float(r.shift), self._phi, self.reads
+            )
         else:
             tr.last_read = self.reads
             if r.distance < tr.distance:
