@@ -56,8 +56,8 @@ class InterestNode:
         self.robot_id = robot_id
         self.threshold, self.smoothing = threshold, smoothing
         self.fleet_writes, self.max_map_bytes = fleet_writes, max_map_bytes
-        mem = model.memory
-        self.dims = {"C": mem.c, "H": mem.h, "W": mem.w}
+        # fleet maps are whole code maps, whatever tiles the memory keys on
+        self.dims = {"C": model.memory.c, "H": model.map_size, "W": model.map_size}
         self.smoothed: float | None = None
         self.flagged = False
         self.fleet_maps = self.fleet_rejected = 0
@@ -148,18 +148,7 @@ def main(argv: Sequence[str]) -> int:
     if not path.exists():
         log.error("no interest encoder at %s: run `lookout prepare --task tunnels` first", path)
         return 2
-    model = InterestModel(
-        load_autoencoder(path),
-        InterestOptions(
-            memory_size=ic.memory_size,
-            gamma_r=ic.gamma_r,
-            gamma_w=ic.gamma_w,
-            usage=ic.usage,
-            translation=ic.translation,
-            online_write=ic.online_write,
-            seed=cfg.run.seed,
-        ),
-    )
+    model = InterestModel(load_autoencoder(path), InterestOptions.of(ic, cfg.run.seed))
     recording = None
     if args.rerun:
         import rerun as rr

@@ -499,6 +499,13 @@ class InterestConfig:
     online_write: bool = doc(
         True, "write each frame after reading it (losing interest); off: the memory only changes by fleet maps"
     )
+    patch: int = doc(
+        1,
+        "side of the code-map tiles the memory keys on (divides 12; cubes are C x patch x patch); 12 = one whole-map key per frame, as the issue has it",
+    )
+    write_rate: float = doc(
+        0.3, "in (0, 1]: each cube moves rate x the batch mean of w (key - cube) per written frame (1 = the anchor)"
+    )
     threshold: float = doc(0.25, "a frame is flagged interesting when its smoothed level is >= this")
     smoothing: float = doc(0.6, "weight of the newest level in the smoothed level (exponential moving average)")
     fleet_writes: int = doc(3, "times a fleet 'uninteresting' feature map is written into the memory")

@@ -21,7 +21,7 @@ import copy
 import math
 import os
 import pickle
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -47,20 +47,25 @@ def _tan_weights(sim: torch.Tensor, gamma: float) -> torch.Tensor:
 def circular_similarity(key: torch.Tensor, memory: torch.Tensor, memory_f: torch.Tensor | None = None) -> torch.Tensor:
     """Normalised circular cross-correlation of ``key`` (C, H, W) with each cube of ``memory``
     (N, C, H, W) over every 2-D shift, by FFT: ``out[i, s] = sum_x key[x] M_i[x + s] / (|key| |M_i|)``,
-    clamped to [-1, 1]. A cube that is ``key`` rolled by s (``torch.roll(key, s)``) scores 1 at s.
-    ``memory_f``: the memory's rfftn over (H, W), when the caller keeps it."""
-    h, w = key.shape[-2:]
-    k = torch.fft.rfftn(key, dim=(-2, -1))
+    clamped to [-1, 1], shape (N, H, W). A cube that is ``key`` rolled by s (``torch.roll(key, s)``)
+    scores 1 at s. A batch of keys (P, C, H, W) gives (P, N, H, W). ``memory_f``: the memory's rfftn
+    over (H, W), when the caller keeps it."""
+    single = key.dim() == 3
+    keys = key.unsqueeze(0) if single else key
+    h, w = keys.shape[-2:]
+    k = torch.fft.rfftn(keys, dim=(-2, -1))
     m = torch.fft.rfftn(memory, dim=(-2, -1)) if memory_f is None else memory_f
-    # the channel sum is taken in the frequency domain (the transform is linear): one inverse FFT per cube
-    g = torch.fft.irfftn((torch.conj(k).unsqueeze(0) * m).sum(dim=1), s=(h, w), dim=(-2, -1))
-    norm = key.norm() * memory.flatten(1).norm(dim=1)
-    return (g / norm.clamp_min(_NORM_EPS).view(-1, 1, 1)).clamp(-1.0, 1.0)
+    # the channel sum is taken in the frequency domain (the transform is linear): one inverse FFT per pair
+    g = torch.fft.irfftn(torch.einsum("pchk,nchk->pnhk", torch.conj(k), m), s=(h, w), dim=(-2, -1))
+    norm = keys.flatten(1).norm(dim=1).unsqueeze(1) * memory.flatten(1).norm(dim=1).unsqueeze(0)
+    g = (g / norm.clamp_min(_NORM_EPS).unsqueeze(-1).unsqueeze(-1)).clamp(-1.0, 1.0)
+    return g[0] if single else g
 
 
 def cosine_to_cubes(key: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
-    """Cosine similarity of the flattened key with each flattened cube, (N,)."""
-    return F.cosine_similarity(memory.flatten(1), key.flatten().unsqueeze(0), dim=1, eps=_NORM_EPS)
+    """Cosine similarity of the flattened key with each flattened cube: (N,), or (P, N) for (P, C, H, W) keys."""
+    keys = key.flatten(-3)
+    return F.cosine_similarity(keys.unsqueeze(-2), memory.flatten(1), dim=-1, eps=_NORM_EPS)
 
 
 def map_interest(code: torch.Tensor, read: torch.Tensor) -> float:
@@ -71,10 +76,32 @@ def map_interest(code: torch.Tensor, read: torch.Tensor) -> float:
     return float((1.0 - torch.where(both_zero, torch.ones_like(cos), cos)).mean())
 
 
+def split_map(code: torch.Tensor, patch: int) -> torch.Tensor:
+    """(C, H, W) -> the (H/patch * W/patch, C, patch, patch) tiles of the map, row by row (the anchor's
+    Split2d); ``merge_map`` puts them back."""
+    c, h, w = code.shape
+    if h % patch or w % patch:
+        raise ValueError(f"patch {patch} does not tile a {h} x {w} map")
+    tiles = code.unfold(1, patch, patch).unfold(2, patch, patch)  # C, H/p, W/p, p, p
+    return tiles.permute(1, 2, 0, 3, 4).reshape(-1, c, patch, patch)
+
+
+def merge_map(tiles: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    p, c, ph, pw = tiles.shape
+    return tiles.view(h // ph, w // pw, c, ph, pw).permute(2, 0, 3, 1, 4).reshape(c, h, w)
+
+
 class VisualMemory:
     """N cubes (C, H, W). ``read`` is translation invariant (the best circular shift of each cube by
     FFT, unless ``translation`` is off: plain cosine, no shift); ``write`` blends the key into the
-    cubes that resemble it, damped by how much each cube was used (unless ``usage`` is off)."""
+    cubes that resemble it, damped by how much each cube was used (unless ``usage`` is off).
+
+    Keys come one at a time (C, H, W) or as a batch (P, C, H, W): the tiles of one frame's map. A
+    batch is read key by key and written as the anchor writes one (its ``(memory + knowledge).mean(0)``):
+    each cube moves by the mean over the batch of ``w_p (key_p - M)``, times ``rate``. So a cube takes
+    in a scene in proportion to the share of the frame it covers: a wall that fills the view is
+    familiar after a few frames, an object on a few tiles stays new for longer. One key at rate 1 is
+    the issue's ``M <- (1 - w) M + w key``."""
 
     def __init__(
         self,
@@ -87,12 +114,15 @@ class VisualMemory:
         gamma_w: float = 5.0,
         usage: bool = True,
         translation: bool = True,
+        rate: float = 1.0,
         seed: int = 0,
     ):
         if min(n, c, h, w) < 1:
             raise ValueError("memory dims must be >= 1")
+        if not 0.0 < rate <= 1.0:
+            raise ValueError(f"write rate must be in (0, 1], got {rate}")
         self.n, self.c, self.h, self.w = n, c, h, w
-        self.gamma_r, self.gamma_w = gamma_r, gamma_w
+        self.gamma_r, self.gamma_w, self.rate = gamma_r, gamma_w, rate
         self.use_usage, self.translation = usage, translation
         gen = torch.Generator().manual_seed(seed)
         # small random cubes (the anchor's kaiming-uniform start): an empty memory finds nothing familiar
@@ -119,58 +149,73 @@ class VisualMemory:
         return copy.deepcopy(self)
 
     def address(self, key: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(read weights (N,), best similarity per cube (N,), its shift (N, 2) as (dy, dx))."""
+        """(read weights (N,), best similarity per cube (N,), its shift (N, 2) as (dy, dx)); a batch
+        of keys (P, C, H, W) gives (P, N), (P, N), (P, N, 2)."""
         if self.translation:
             g = circular_similarity(key, self.memory, self._spectrum())
-            best, idx = g.flatten(1).max(dim=1)
-            shifts = torch.stack((idx // self.w, idx % self.w), dim=1)
+            best, idx = g.flatten(-2).max(dim=-1)
+            shifts = torch.stack((idx // self.w, idx % self.w), dim=-1)
         else:
             best = cosine_to_cubes(key, self.memory)
-            shifts = torch.zeros(self.n, 2, dtype=torch.long)
+            shifts = torch.zeros(*best.shape, 2, dtype=torch.long)
         return _tan_weights(best, self.gamma_r), best, shifts
 
     def read(self, key: torch.Tensor) -> torch.Tensor:
-        """sum_i w_i roll(M_i, -shift_i): each cube moved onto the key, blended by the read weights."""
-        w, _, shifts = self.address(key)
+        """sum_i w_i roll(M_i, -shift_i): each cube moved onto the key, blended by the read weights
+        (per key of a batch)."""
+        single = key.dim() == 3
+        w, _, shifts = self.address(key.unsqueeze(0) if single else key)
         if not self.translation:
-            return torch.einsum("n,nchw->chw", w, self.memory)
+            out = torch.einsum("pn,nchw->pchw", w, self.memory)
+            return out[0] if single else out
         # roll(M_i, -s_i) is M_i's spectrum times exp(2 pi i k.s_i / size): the blend of the moved
         # cubes is one weighted sum of spectra and one inverse FFT
-        ky = torch.arange(self.h).view(1, -1, 1) / self.h
-        kx = torch.arange(self.w // 2 + 1).view(1, 1, -1) / self.w
-        sy, sx = shifts[:, 0].view(-1, 1, 1), shifts[:, 1].view(-1, 1, 1)
-        phase = torch.polar(w.view(-1, 1, 1).expand(-1, self.h, self.w // 2 + 1), 2 * math.pi * (ky * sy + kx * sx))
-        read_f = torch.einsum("nhk,nchk->chk", phase, self._spectrum())
-        return torch.fft.irfftn(read_f, s=(self.h, self.w), dim=(-2, -1))
+        ky = torch.arange(self.h).view(1, 1, -1, 1) / self.h
+        kx = torch.arange(self.w // 2 + 1).view(1, 1, 1, -1) / self.w
+        sy, sx = shifts[..., 0].unsqueeze(-1).unsqueeze(-1), shifts[..., 1].unsqueeze(-1).unsqueeze(-1)
+        mag = w.unsqueeze(-1).unsqueeze(-1).expand(-1, -1, self.h, self.w // 2 + 1)
+        phase = torch.polar(mag, 2 * math.pi * (ky * sy + kx * sx))
+        read_f = torch.einsum("pnhk,nchk->pchk", phase, self._spectrum())
+        out = torch.fft.irfftn(read_f, s=(self.h, self.w), dim=(-2, -1))
+        return out[0] if single else out
 
     def write_weights(self, key: torch.Tensor) -> torch.Tensor:
-        """The write weights of ``key`` after usage damping (without changing the memory)."""
+        """The write weights of ``key`` (N,), or of each key of a batch (P, N), after usage damping
+        (without changing the memory)."""
         w = _tan_weights(cosine_to_cubes(key, self.memory), self.gamma_w)
         if self.use_usage:
             # a cube already used a lot takes less of a key that it is not the best match for, so
             # one long scene does not overwrite everything the memory holds
             damp = w < self.usage
             w = torch.where(damp, w * (1.0 - self.usage), w)
-            w = w / w.sum().clamp_min(_NORM_EPS)
+            w = w / w.sum(dim=-1, keepdim=True).clamp_min(_NORM_EPS)
         return w
 
     def write(self, key: torch.Tensor) -> torch.Tensor:
-        """M <- (1 - w) M + w key; usage <- w + (1 - w) usage. Returns the weights used."""
-        w = self.write_weights(key)
+        """M <- M + rate * mean_p w_p (key_p - M); usage <- w + (1 - w) usage, with w the batch's
+        mean weights. One key: M <- (1 - w) M + w key at rate 1. Returns the weights used."""
+        single = key.dim() == 3
+        keys = key.unsqueeze(0) if single else key
+        w = self.write_weights(keys)  # (P, N)
         if self.use_usage:
-            self.usage = w + (1.0 - w) * self.usage
+            wm = w.mean(dim=0)
+            self.usage = wm + (1.0 - wm) * self.usage
+        scale = self.rate / len(keys)
+        total = w.sum(dim=0)
         # cubes whose weight is below float resolution would not change: only the others are blended
-        rows = torch.nonzero(w > _WRITE_MIN).flatten()
-        wv = w[rows].view(-1, 1, 1, 1)
+        rows = torch.nonzero(total > _WRITE_MIN).flatten()
+        wr, tr = w[:, rows], (scale * total[rows]).view(-1, 1, 1, 1)
         # in place: the memory owns its tensors (clone() copies them)
-        self._memory[rows] = (1.0 - wv) * self._memory[rows] + wv * key.unsqueeze(0)
+        self._memory[rows] = (1.0 - tr) * self._memory[rows] + scale * torch.einsum("pn,pchw->nchw", wr, keys)
         self._writes += 1
         if self._writes % _SPECTRUM_REFRESH == 0:
             self._memory_f = None  # recomputed from the cubes: float error of the blends does not pile up
         elif self._memory_f is not None:  # the same blend of the spectra (linear), instead of N forward FFTs
-            kf = torch.fft.rfftn(key, dim=(-2, -1)).unsqueeze(0)
-            self._memory_f[rows] = (1.0 - wv) * self._memory_f[rows] + wv * kf
-        return w
+            kf = torch.fft.rfftn(keys, dim=(-2, -1))
+            self._memory_f[rows] = (1.0 - tr) * self._memory_f[rows] + scale * torch.einsum(
+                "pn,pchk->nchk", wr.to(kf.dtype), kf
+            )
+        return w[0] if single else w
 
     def interest(self, key: torch.Tensor) -> float:
         return map_interest(key, self.read(key))
@@ -284,28 +329,43 @@ class InterestOptions:
     usage: bool = True
     translation: bool = True
     online_write: bool = True
+    #: side of the map tiles that are the memory's keys (cubes are C x patch x patch); the map's side
+    #: (12) makes one key per frame, the issue's whole-map cube
+    patch: int = 1
+    write_rate: float = 0.3
     seed: int = 0
+
+    @classmethod
+    def of(cls, section, seed: int, **changes) -> InterestOptions:
+        """The options a config's ``interest`` section sets (same field names), for ``seed``."""
+        names = [f.name for f in fields(cls) if f.name != "seed"]
+        return replace(cls(**{n: getattr(section, n) for n in names}, seed=seed), **changes)
 
 
 class InterestModel:
     """Encoder + memory: ``short_term(frames)`` writes event-free frames, ``online(frame)`` scores a
-    new frame (read, then write unless ``online_write`` is off)."""
+    new frame (read, then write unless ``online_write`` is off). The memory's keys are the
+    ``patch`` x ``patch`` tiles of the code map (the anchor's Split2d); the interest is taken over the
+    merged map."""
 
     def __init__(self, autoencoder: ConvAutoencoder, options: InterestOptions | None = None):
         self.ae = autoencoder.eval()
         self.opt = options or InterestOptions()
         c = autoencoder.channels
-        s = FRAME_SIZE // 8
+        self.map_size = s = FRAME_SIZE // 8
         o = self.opt
+        if o.patch < 1 or s % o.patch:
+            raise ValueError(f"interest patch {o.patch} must divide the {s} x {s} code map")
         self.memory = VisualMemory(
             o.memory_size,
             c,
-            s,
-            s,
+            o.patch,
+            o.patch,
             gamma_r=o.gamma_r,
             gamma_w=o.gamma_w,
             usage=o.usage,
             translation=o.translation,
+            rate=o.write_rate,
             seed=o.seed,
         )
 
@@ -322,12 +382,21 @@ class InterestModel:
                 raise ValueError("short_term needs frames or codes")
             codes = self.encode(frames)
         for code in codes:
-            self.memory.write(code)
+            self.write(code)
+
+    def write(self, code: torch.Tensor) -> None:
+        """Write one (C, 12, 12) code map into the memory, tile by tile."""
+        self.memory.write(split_map(code, self.opt.patch))
+
+    def interest(self, code: torch.Tensor) -> float:
+        """The level of one code map against the memory (nothing written)."""
+        read = self.memory.read(split_map(code, self.opt.patch))
+        return map_interest(code, merge_map(read, self.map_size, self.map_size))
 
     def online_code(self, code: torch.Tensor) -> float:
-        level = self.memory.interest(code)
+        level = self.interest(code)
         if self.opt.online_write:
-            self.memory.write(code)
+            self.write(code)
         return level
 
     def online(self, frame: np.ndarray) -> float:
@@ -337,4 +406,4 @@ class InterestModel:
     def mark_uninteresting(self, code: torch.Tensor, times: int = 1) -> None:
         """Write a feature map someone else has seen enough of (the fleet channel)."""
         for _ in range(times):
-            self.memory.write(code)
+            self.write(code)

@@ -190,26 +190,14 @@ def run(cfg, sequences: int, num_seeds: int, length_m: float, gt_dir: str = "") 
         for q in (q for v in seqs.values() for q in v):
             q.min_pixels = ic.min_pixels
         log.info("seed %d: %d sequences ready in %.0f s", seed, sum(len(v) for v in seqs.values()), time.time() - t0)
-        base = InterestModel(
-            ae, InterestOptions(memory_size=ic.memory_size, gamma_r=ic.gamma_r, gamma_w=ic.gamma_w, seed=seed)
-        )
+        base = InterestModel(ae, InterestOptions.of(ic, seed))
         train_codes = torch.cat([base.encode(q.frames) for q in seqs["train"]])
         bank = torch.nn.functional.normalize(train_codes[::4].flatten(1), dim=1)
         short: dict[str, InterestModel] = {}
         for name, (usage, translation, _) in MEMORY_METHODS.items():
             if name == "no_online_write":
                 continue
-            m = InterestModel(
-                ae,
-                InterestOptions(
-                    memory_size=ic.memory_size,
-                    gamma_r=ic.gamma_r,
-                    gamma_w=ic.gamma_w,
-                    usage=usage,
-                    translation=translation,
-                    seed=seed,
-                ),
-            )
+            m = InterestModel(ae, InterestOptions.of(ic, seed, usage=usage, translation=translation))
             m.short_term(codes=train_codes)
             short[name] = m
         short["no_online_write"] = short["full"]

@@ -118,3 +118,48 @@ def test_online_loses_interest_in_a_frame_that_stays_and_autoencoder_round_trip(
     path.write_bytes(b"not a model")
     with pytest.raises(ValueError):
         load_autoencoder(path)
+
+
+def test_a_batch_write_moves_each_cube_by_the_batch_mean_of_its_single_key_updates():
+    # the anchor's write of a batch: M <- M + rate * mean_p w_p (key_p - M), all w_p from the same memory
+    gen = torch.Generator().manual_seed(5)
+    m = VisualMemory(6, 3, 2, 2, usage=False, rate=0.4, seed=2)
+    keys = torch.randn(5, 3, 2, 2, generator=gen)
+    mem0 = m.memory.clone()
+    each = torch.stack([m.write_weights(k) for k in keys])  # (P, N), nothing written yet
+    got = m.write(keys)
+    assert torch.allclose(got, each, atol=1e-6)
+    want = mem0 + 0.4 * torch.stack(
+        [(each[:, i].view(-1, 1, 1, 1) * (keys - mem0[i])).mean(dim=0) for i in range(6)]
+    )
+    assert torch.allclose(m.memory, want, atol=1e-6)
+    # the kept spectrum followed the cubes: a read equals one from a memory built fresh from them
+    fresh = VisualMemory(6, 3, 2, 2, usage=False, seed=0)
+    fresh.memory = m.memory.clone()
+    assert torch.allclose(m.read(keys), fresh.read(keys), atol=1e-5)
+
+
+def test_tile_keys_make_the_interest_blind_to_where_a_tile_sits_in_the_map():
+    # with the map's tiles as keys, moving the whole map by a multiple of the tile moves nothing the
+    # memory compares: the level of the shifted map equals the original's
+    torch.manual_seed(0)
+    ae = ConvAutoencoder(channels=8, width=8)
+    model = InterestModel(ae, InterestOptions(memory_size=10, patch=3, online_write=False))
+    gen = torch.Generator().manual_seed(6)
+    model.short_term(codes=torch.relu(torch.randn(20, 8, 12, 12, generator=gen)))
+    code = torch.relu(torch.randn(8, 12, 12, generator=gen))
+    shifted = torch.roll(code, shifts=(3, -6), dims=(-2, -1))
+    assert math.isclose(model.interest(code), model.interest(shifted), rel_tol=1e-5)
+    # the whole-map key (patch 12) is not: its read is a blend of whole cubes
+    whole = InterestModel(ae, InterestOptions(memory_size=10, patch=12, online_write=False, translation=False))
+    whole.short_term(codes=torch.relu(torch.randn(20, 8, 12, 12, generator=gen)))
+    assert not math.isclose(whole.interest(code), whole.interest(shifted), rel_tol=1e-3)
+
+
+def test_bad_tiles_and_write_rates_are_refused():
+    ae = ConvAutoencoder(channels=8, width=8)
+    with pytest.raises(ValueError, match="patch"):
+        InterestModel(ae, InterestOptions(patch=5))
+    for rate in (0.0, 1.5):
+        with pytest.raises(ValueError, match="rate"):
+            VisualMemory(4, 2, 2, 2, rate=rate)
