@@ -508,7 +508,9 @@ class InterestConfig:
     )
     threshold: float = doc(0.25, "a frame is flagged interesting when its smoothed level is >= this")
     smoothing: float = doc(0.6, "weight of the newest level in the smoothed level (exponential moving average)")
-    fleet_writes: int = doc(3, "times a fleet 'uninteresting' feature map is written into the memory")
+    fleet_writes: int = doc(
+        10, "times a fleet 'uninteresting' feature map is written into the memory (at write rate 1)"
+    )
     max_map_bytes: int = doc(1 << 20, "fleet feature-map messages larger than this are rejected unread")
     ae_frames: int = doc(
         3000, "lookout prepare: frames rendered from the seek / line_tracking / obstacle_avoidance scenes"

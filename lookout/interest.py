@@ -191,16 +191,17 @@ class VisualMemory:
             w = w / w.sum(dim=-1, keepdim=True).clamp_min(_NORM_EPS)
         return w
 
-    def write(self, key: torch.Tensor) -> torch.Tensor:
+    def write(self, key: torch.Tensor, rate: float | None = None) -> torch.Tensor:
         """M <- M + rate * mean_p w_p (key_p - M); usage <- w + (1 - w) usage, with w the batch's
-        mean weights. One key: M <- (1 - w) M + w key at rate 1. Returns the weights used."""
+        mean weights. One key: M <- (1 - w) M + w key at rate 1. ``rate``: this write's, instead of
+        the memory's. Returns the weights used."""
         single = key.dim() == 3
         keys = key.unsqueeze(0) if single else key
         w = self.write_weights(keys)  # (P, N)
         if self.use_usage:
             wm = w.mean(dim=0)
             self.usage = wm + (1.0 - wm) * self.usage
-        scale = self.rate / len(keys)
+        scale = (self.rate if rate is None else rate) / len(keys)
         total = w.sum(dim=0)
         # cubes whose weight is below float resolution would not change: only the others are blended
         rows = torch.nonzero(total > _WRITE_MIN).flatten()
@@ -384,9 +385,9 @@ class InterestModel:
         for code in codes:
             self.write(code)
 
-    def write(self, code: torch.Tensor) -> None:
+    def write(self, code: torch.Tensor, rate: float | None = None) -> None:
         """Write one (C, 12, 12) code map into the memory, tile by tile."""
-        self.memory.write(split_map(code, self.opt.patch))
+        self.memory.write(split_map(code, self.opt.patch), rate)
 
     def interest(self, code: torch.Tensor) -> float:
         """The level of one code map against the memory (nothing written)."""
@@ -404,6 +405,7 @@ class InterestModel:
         return self.online_code(self.encode(frame)[0])
 
     def mark_uninteresting(self, code: torch.Tensor, times: int = 1) -> None:
-        """Write a feature map someone else has seen enough of (the fleet channel)."""
+        """Write a feature map someone else has seen enough of (the fleet channel), at the full rate:
+        a deliberate mark, not a passing glance."""
         for _ in range(times):
-            self.write(code)
+            self.write(code, rate=1.0)

@@ -129,9 +129,7 @@ def test_a_batch_write_moves_each_cube_by_the_batch_mean_of_its_single_key_updat
     each = torch.stack([m.write_weights(k) for k in keys])  # (P, N), nothing written yet
     got = m.write(keys)
     assert torch.allclose(got, each, atol=1e-6)
-    want = mem0 + 0.4 * torch.stack(
-        [(each[:, i].view(-1, 1, 1, 1) * (keys - mem0[i])).mean(dim=0) for i in range(6)]
-    )
+    want = mem0 + 0.4 * torch.stack([(each[:, i].view(-1, 1, 1, 1) * (keys - mem0[i])).mean(dim=0) for i in range(6)])
     assert torch.allclose(m.memory, want, atol=1e-6)
     # the kept spectrum followed the cubes: a read equals one from a memory built fresh from them
     fresh = VisualMemory(6, 3, 2, 2, usage=False, seed=0)
