@@ -20,8 +20,9 @@ Systems, each launched as its own process, the way its users launch it:
   and the same snapshots; ``python -m lookout.experiments.bench_learn`` is that process.
 
 A snapshot is due at every multiple of ``--checkpoint-every-s`` and at the budget; a system that
-has no policy yet at a tick (start-up) gives none for it, and one that has none by the budget
-gives its first one as a late last point, at the wall time it came. Wall times are measured from
+has no policy yet at a tick (start-up) gives none for it, and one that has none by the budget (or,
+for ``lookout train``, whose actors have not stepped by then) gives its first one as a late last
+point, at the wall time it came. Wall times are measured from
 the launcher's ``time.time()`` just before the process starts.
 
 After each run (so evaluation never takes CPU from training) every snapshot is scored by the
@@ -371,9 +372,19 @@ def run_lookout(
             snapshot(tick)
         _sleep_until(launched + budget_s)
         deadline = time.time() + late_s
-        while not snapshot(budget_s):  # no policy by the budget: the first one, as a late last point
+
+        def stepped() -> bool:
+            s = stats()
+            return s is not None and s.env_steps > 0
+
+        # a start-up that took the whole budget (a loaded machine, a tiny budget) makes the last point
+        # late, as the peer's first batch does: the system is scored once its actors have stepped and
+        # its learner answers, never as an untouched start
+        while not (stepped() and snapshot(budget_s)):
             if time.time() > deadline or train.poll() is not None:
-                raise RuntimeError(f"lookout train gave no weights by {budget_s + late_s:.0f} s; log {train.log_path}")
+                raise RuntimeError(
+                    f"lookout train gave no stepped weights by {budget_s + late_s:.0f} s; log {train.log_path}"
+                )
             time.sleep(0.5)
         stats()
     finally:
