@@ -87,6 +87,7 @@ def split_map(code: torch.Tensor, patch: int) -> torch.Tensor:
 
 
 def merge_map(tiles: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """The inverse of :func:`split_map`: (P, C, p, p) tiles -> the (C, h, w) map."""
     p, c, ph, pw = tiles.shape
     return tiles.view(h // ph, w // pw, c, ph, pw).permute(2, 0, 3, 1, 4).reshape(c, h, w)
 
@@ -97,8 +98,8 @@ class VisualMemory:
     cubes that resemble it, damped by how much each cube was used (unless ``usage`` is off).
 
     Keys come one at a time (C, H, W) or as a batch (P, C, H, W): the tiles of one frame's map. A
-    batch is read key by key and written as the anchor writes one (its ``(memory + knowledge).mean(0)``):
-    each cube moves by the mean over the batch of ``w_p (key_p - M)``, times ``rate``. So a cube takes
+    batch is read key by key and written as an earlier version of the anchor's ``memory.py`` wrote one
+    (its ``(memory + knowledge).mean(0)``): each cube moves by the mean over the batch of ``w_p (key_p - M)``, times ``rate``. So a cube takes
     in a scene in proportion to the share of the frame it covers: a wall that fills the view is
     familiar after a few frames, an object on a few tiles stays new for longer. One key at rate 1 is
     the issue's ``M <- (1 - w) M + w key``."""
@@ -195,13 +196,16 @@ class VisualMemory:
         """M <- M + rate * mean_p w_p (key_p - M); usage <- w + (1 - w) usage, with w the batch's
         mean weights. One key: M <- (1 - w) M + w key at rate 1. ``rate``: this write's, instead of
         the memory's. Returns the weights used."""
+        rate = self.rate if rate is None else rate
+        if not 0.0 < rate <= 1.0:
+            raise ValueError(f"write rate must be in (0, 1], got {rate}")
         single = key.dim() == 3
         keys = key.unsqueeze(0) if single else key
         w = self.write_weights(keys)  # (P, N)
         if self.use_usage:
             wm = w.mean(dim=0)
             self.usage = wm + (1.0 - wm) * self.usage
-        scale = (self.rate if rate is None else rate) / len(keys)
+        scale = rate / len(keys)
         total = w.sum(dim=0)
         # cubes whose weight is below float resolution would not change: only the others are blended
         rows = torch.nonzero(total > _WRITE_MIN).flatten()

@@ -158,6 +158,11 @@ def test_bad_tiles_and_write_rates_are_refused():
     ae = ConvAutoencoder(channels=8, width=8)
     with pytest.raises(ValueError, match="patch"):
         InterestModel(ae, InterestOptions(patch=5))
+    m = VisualMemory(4, 2, 2, 2)
+    before = m.memory.clone()
     for rate in (0.0, 1.5):
         with pytest.raises(ValueError, match="rate"):
             VisualMemory(4, 2, 2, 2, rate=rate)
+        with pytest.raises(ValueError, match="rate"):
+            m.write(torch.ones(2, 2, 2), rate=rate)
+    assert torch.equal(m.memory, before)  # a refused write changes nothing
