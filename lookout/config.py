@@ -741,6 +741,9 @@ class Config:
             (0.0 <= self.nav.corridor_min_corner_deg <= 90.0, "nav.corridor_min_corner_deg must be in [0, 90]"),
             (self.env.episode_steps >= 0, "env.episode_steps must be >= 0"),
             (self.run.env_steps >= 0, "run.env_steps must be >= 0"),
+            (self.interest.patch in (1, 2, 3, 4, 6, 12), "interest.patch must divide the 12 x 12 code map"),
+            (0.0 < self.interest.write_rate <= 1.0, "interest.write_rate must be in (0, 1]"),
+            (self.interest.fleet_writes >= 0, "interest.fleet_writes must be >= 0"),
             (self.learner.min_updates >= 0, "learner.min_updates must be >= 0"),
             (
                 not self.learner.max_updates or self.learner.min_updates <= self.learner.max_updates,

@@ -31,6 +31,8 @@ def test_overrides_env_and_flags():
         ("run.rerun=maybe", "expected a boolean"),
         ("learner.gamma=1.5", "gamma"),
         ("transport.router_endpoint=localhost", "explicit endpoint"),
+        ("interest.patch=5", "interest.patch must divide"),
+        ("interest.write_rate=0", "interest.write_rate"),
         ("justtext", "section.field=value"),
     ],
 )
