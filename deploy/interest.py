@@ -54,11 +54,14 @@ class InterestNode:
     ):
         self.model = model
         self.robot_id = robot_id
-        self.threshold, self.smoothing = threshold, smoothing
+        from lookout.interest import LevelSmoother
+
+        self.threshold = threshold
+        self.smoother = LevelSmoother(smoothing)
         self.fleet_writes, self.max_map_bytes = fleet_writes, max_map_bytes
         # fleet maps are whole code maps, whatever tiles the memory keys on
         self.dims = {"C": model.memory.c, "H": model.map_size, "W": model.map_size}
-        self.smoothed: float | None = None
+        self.smoothed = 0.0
         self.flagged = False
         self.fleet_maps = self.fleet_rejected = 0
         self.last_rejection = ""
@@ -95,9 +98,8 @@ class InterestNode:
             else cv2.resize(rgb, (FRAME_SIZE, FRAME_SIZE), interpolation=cv2.INTER_AREA)
         )
         code = self.model.encode(small)[0]
-        level = min(2.0, max(0.0, self.model.online_code(code)))
-        a = self.smoothing
-        self.smoothed = level if self.smoothed is None else a * level + (1 - a) * self.smoothed
+        level = self.model.online_code(code)
+        self.smoothed = self.smoother(level)
         self.flagged = self.smoothed >= self.threshold
         if self.rec is not None:
             self._record(seq, level, small)
@@ -108,6 +110,7 @@ class InterestNode:
             level=level,
             smoothed=min(2.0, self.smoothed),
             flagged=self.flagged,
+            threshold=self.threshold,
             fleet_maps=self.fleet_maps,
             fleet_rejected=self.fleet_rejected,
             last_rejection=self.last_rejection,
@@ -137,7 +140,16 @@ def _args(p) -> None:
 def main(argv: Sequence[str]) -> int:
     import torch
 
-    from lookout.interest import InterestModel, InterestOptions, default_encoder_path, load_autoencoder
+    from lookout.interest import (
+        InterestModel,
+        InterestOptions,
+        MemoryFileError,
+        default_encoder_path,
+        default_memory_path,
+        file_digest,
+        load_autoencoder,
+        load_memory,
+    )
     from lookout.transport import Inbox, Latest, ZenohBus
 
     args, cfg = parse_config("interest", argv, _args, description=__doc__)
@@ -149,13 +161,23 @@ def main(argv: Sequence[str]) -> int:
         log.error("no interest encoder at %s: run `lookout prepare --task tunnels` first", path)
         return 2
     model = InterestModel(load_autoencoder(path), InterestOptions.of(ic, cfg.run.seed))
+    threshold = ic.threshold
+    if ic.memory_path != "empty":
+        mpath = Path(ic.memory_path) if ic.memory_path else default_memory_path()
+        try:
+            cal = load_memory(mpath, model, ic.smoothing, file_digest(path))
+        except MemoryFileError as e:
+            log.error("%s (`lookout prepare --task tunnels` makes it; interest.memory_path=empty starts empty)", e)
+            return 2
+        threshold = threshold or cal.threshold
+        log.info("short-term memory %s, calibrated threshold %.4f (%s)", mpath, cal.threshold, cal.report.get("val_f1"))
     recording = None
     if args.rerun:
         import rerun as rr
 
         recording = rr.RecordingStream("lookout-interest", recording_id=rid)
         recording.save(args.rerun)
-    node = InterestNode(model, rid, ic.threshold, ic.smoothing, ic.fleet_writes, ic.max_map_bytes, ic.top_k, recording)
+    node = InterestNode(model, rid, threshold, ic.smoothing, ic.fleet_writes, ic.max_map_bytes, ic.top_k, recording)
     stop = StopFlag()
     t_end = time.monotonic() + args.duration if args.duration > 0 else float("inf")
     with ZenohBus(cfg.transport.router_endpoint, timeout_s=cfg.transport.connect_timeout_s) as bus:

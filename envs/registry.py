@@ -271,13 +271,24 @@ def _prepare_victim(cfg: Config) -> str:
 
 
 def _prepare_tunnels(cfg: Config) -> str:
-    """The interestingness pipeline's long-term stage: the conv autoencoder, trained on frames of
-    the other scenes and cached (envs/tunnels.py; lookout interest and lookout eval interestingness load it)."""
-    from lookout.envs.tunnels import load_or_train_encoder
+    """The interestingness pipeline's long-term stage, the conv autoencoder trained on frames of the
+    other scenes, and the robot's short-term memory with its calibrated flag threshold; both cached
+    (envs/tunnels.py; lookout interest and lookout eval interestingness load them)."""
+    from lookout.envs.tunnels import load_or_calibrate_memory, load_or_train_encoder
 
     ic = cfg.interest
-    _, path, report = load_or_train_encoder(ic.encoder_path, frames=ic.ae_frames, steps=ic.ae_steps, seed=cfg.run.seed)
-    return f"tunnels: interest autoencoder ready ({path}{'; trained: ' + str(report) if report else ''})"
+    ae, path, report = load_or_train_encoder(ic.encoder_path, frames=ic.ae_frames, steps=ic.ae_steps, seed=cfg.run.seed)
+    lines = [f"tunnels: interest autoencoder ready ({path}{'; trained: ' + str(report) if report else ''})"]
+    if ic.memory_path != "empty":
+        cal, mpath, fresh = load_or_calibrate_memory(ic, cfg.run.seed, ae, path, ic.memory_path)
+        r = cal.report
+        lines.append(
+            f"tunnels: interest memory {'calibrated' if fresh else 'ready'} ({mpath}): threshold {cal.threshold:.4f}"
+            f" on the smoothed level; validation tunnel F1 {r['val_f1']['f1']:.3f}"
+            f" (P {r['val_f1']['precision']:.3f}, R {r['val_f1']['recall']:.3f}),"
+            f" {100 * r['val_flagged_fraction']:.1f} % of its frames flagged"
+        )
+    return "\n".join(lines)
 
 
 def _prepare_active_objects(cfg: Config) -> str:

@@ -23,6 +23,7 @@ from __future__ import annotations
 import fcntl
 import hashlib
 import json
+import logging
 import math
 import os
 import zipfile
@@ -30,6 +31,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+log = logging.getLogger("lookout.tunnels")
 
 SIZE = 96  # frames are SIZE x SIZE RGB
 STEP_M = 0.1  # one frame per 0.1 m of travel
@@ -520,3 +523,76 @@ def load_or_train_encoder(path: str | Path = "", *, frames: int = 3000, steps: i
         model, report = train_autoencoder(scene_frames(frames, seed), steps=steps, seed=seed)
         save_autoencoder(model, path)
         return model, path, report
+
+
+# --- the robot's calibrated memory: the short-term stage and the flag threshold ---
+
+
+def calibrate_memory(
+    ae,
+    options,
+    smoothing: float,
+    seed: int,
+    cache_dir: str | Path | None = None,
+    min_pixels: int = MIN_PIXELS,
+    length_m: float = 0.0,
+):
+    """The short-term memory the robot starts from and the threshold it flags at.
+
+    The memory is written with seed ``seed``'s three event-free training tunnels (the eval's
+    short-term stage). The threshold is the best frame-level F1 on interest-1 of the validation
+    tunnel, taken on what the robot flags on: the smoothed level of online read-then-write from that
+    memory. Returns (model, threshold, report)."""
+    from lookout.interest import InterestModel, best_threshold, frame_prf
+
+    st = streams(seed, 0, length_m)
+    train = [load_or_render(sp, cache_dir) for sp in st["train"]]
+    val = load_or_render(st["val"][0], cache_dir)
+    val.min_pixels = min_pixels
+    gt = mask(val.interest1(), len(val.frames))
+    model = InterestModel(ae, options)
+    for q in train:
+        model.short_term(q.frames)
+    levels = model.flag_levels(model.encode(val.frames), smoothing)
+    thr = best_threshold(gt, levels)
+    report = {
+        "seed": seed,
+        "train_frames": int(sum(len(q.frames) for q in train)),
+        "val_frames": len(val.frames),
+        "val_interest1_frames": int(gt.sum()),
+        "val_f1": frame_prf(gt, levels, thr),
+        "val_flagged_fraction": float((levels >= thr).mean()),
+    }
+    return model, thr, report
+
+
+def load_or_calibrate_memory(ic, seed: int, ae, ae_path: str | Path, path: str | Path = "", length_m: float = 0.0):
+    """The calibrated memory file at ``path`` (default ``~/.cache/lookout/interest_memory.pt``) for
+    the config section ``ic`` and encoder ``ae_path``; calibrated and saved when absent, invalid, or
+    made for another encoder or other settings. Returns (calibration, path, fresh)."""
+    from lookout.interest import (
+        InterestModel,
+        InterestOptions,
+        MemoryFileError,
+        default_memory_path,
+        file_digest,
+        load_memory,
+        save_memory,
+    )
+
+    path = Path(path) if path else default_memory_path()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    options = InterestOptions.of(ic, seed)
+    digest = file_digest(ae_path)
+    with open(path.with_name(path.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if path.exists():
+            try:
+                return load_memory(path, InterestModel(ae, options), ic.smoothing, digest), path, False
+            except MemoryFileError as e:
+                log.info("recalibrating the interest memory: %s", e)
+        model, thr, report = calibrate_memory(
+            ae, options, ic.smoothing, seed, ic.tunnels_cache or None, ic.min_pixels, length_m
+        )
+        save_memory(path, model, thr, ic.smoothing, digest, report)
+        return load_memory(path, InterestModel(ae, options), ic.smoothing, digest), path, True

@@ -506,7 +506,14 @@ class InterestConfig:
     write_rate: float = doc(
         0.3, "in (0, 1]: each cube moves rate x the batch mean of w (key - cube) per written frame (1 = the anchor)"
     )
-    threshold: float = doc(0.25, "a frame is flagged interesting when its smoothed level is >= this")
+    memory_path: str = doc(
+        "",
+        "lookout interest starts from this calibrated short-term memory and its threshold ('' = ~/.cache/lookout/interest_memory.pt, made by lookout prepare --task tunnels; 'empty' = an empty memory, with interest.threshold)",
+    )
+    threshold: float = doc(
+        0.0,
+        "a frame is flagged interesting when its smoothed level is >= this (0 = the memory file's calibrated threshold)",
+    )
     smoothing: float = doc(0.6, "weight of the newest level in the smoothed level (exponential moving average)")
     fleet_writes: int = doc(
         10, "times a fleet 'uninteresting' feature map is written into the memory (at write rate 1)"
@@ -743,6 +750,12 @@ class Config:
             (self.run.env_steps >= 0, "run.env_steps must be >= 0"),
             (self.interest.patch in (1, 2, 3, 4, 6, 12), "interest.patch must divide the 12 x 12 code map"),
             (0.0 < self.interest.write_rate <= 1.0, "interest.write_rate must be in (0, 1]"),
+            (0.0 <= self.interest.threshold <= 2.0, "interest.threshold must be in [0, 2] (0 = the memory file's)"),
+            (
+                self.interest.memory_path != "empty" or self.interest.threshold > 0,
+                "interest.memory_path=empty needs an interest.threshold > 0 (there is no calibrated one)",
+            ),
+            (0.0 < self.interest.smoothing <= 1.0, "interest.smoothing must be in (0, 1]"),
             (self.interest.fleet_writes >= 0, "interest.fleet_writes must be >= 0"),
             (self.learner.min_updates >= 0, "learner.min_updates must be >= 0"),
             (

@@ -18,6 +18,8 @@ use the same code.
 from __future__ import annotations
 
 import copy
+import hashlib
+import json
 import math
 import os
 import pickle
@@ -396,7 +398,8 @@ class InterestModel:
     def interest(self, code: torch.Tensor) -> float:
         """The level of one code map against the memory (nothing written)."""
         read = self.memory.read(split_map(code, self.opt.patch))
-        return map_interest(code, merge_map(read, self.map_size, self.map_size))
+        # 1 - cos lies in [0, 2]; the clamp only removes float error (the message's bounds)
+        return min(2.0, max(0.0, map_interest(code, merge_map(read, self.map_size, self.map_size))))
 
     def online_code(self, code: torch.Tensor) -> float:
         level = self.interest(code)
@@ -408,8 +411,161 @@ class InterestModel:
         """The interest of one uint8 (96, 96, 3) frame, then (online_write) remembered."""
         return self.online_code(self.encode(frame)[0])
 
+    def fork(self) -> InterestModel:
+        """The same encoder with a copy of the memory: what is written to the fork leaves this one as it is."""
+        m = copy.copy(self)
+        m.memory = self.memory.clone()
+        return m
+
+    def flag_levels(self, codes: torch.Tensor, smoothing: float) -> np.ndarray:
+        """What the robot flags on over a stream of code maps (B, C, 12, 12): the smoothed online
+        level, starting from this memory (scored on a fork, so this one is unchanged)."""
+        m, smooth = self.fork(), LevelSmoother(smoothing)
+        return np.asarray([smooth(m.online_code(c)) for c in codes], dtype=float)
+
     def mark_uninteresting(self, code: torch.Tensor, times: int = 1) -> None:
         """Write a feature map someone else has seen enough of (the fleet channel), at the full rate:
         a deliberate mark, not a passing glance."""
         for _ in range(times):
             self.write(code, rate=1.0)
+
+
+# --- the flag: the smoothed level against a threshold, calibrated where the ground truth is known ---
+
+
+class LevelSmoother:
+    """The exponential moving average the robot flags on: ``a`` x the newest level + (1 - a) x the
+    last smoothed one (the first level is taken as it is)."""
+
+    def __init__(self, a: float):
+        if not 0.0 < a <= 1.0:
+            raise ValueError(f"smoothing must be in (0, 1], got {a}")
+        self.a = a
+        self.value: float | None = None
+
+    def __call__(self, level: float) -> float:
+        self.value = level if self.value is None else self.a * level + (1.0 - self.a) * self.value
+        return self.value
+
+    def run(self, levels) -> np.ndarray:
+        return np.asarray([self(float(x)) for x in levels], dtype=float)
+
+
+def frame_prf(gt_mask: np.ndarray, scores: np.ndarray, threshold: float) -> dict[str, float]:
+    """Frame-level precision, recall, F1 of ``score >= threshold`` against a boolean ground truth."""
+    flag = np.asarray(scores) >= threshold
+    gt_mask = np.asarray(gt_mask, dtype=bool)
+    tp = float((flag & gt_mask).sum())
+    p = tp / flag.sum() if flag.sum() else 0.0
+    r = tp / gt_mask.sum() if gt_mask.sum() else 0.0
+    f = 2 * p * r / (p + r) if p + r else 0.0
+    return {"precision": p, "recall": r, "f1": f, "flagged": int(flag.sum()), "positives": int(gt_mask.sum())}
+
+
+def best_threshold(gt_mask: np.ndarray, scores: np.ndarray, candidates: int = 200) -> float:
+    """The threshold (a score quantile) with the best frame-level F1: picked on the validation tunnel."""
+    qs = np.unique(np.quantile(np.asarray(scores, dtype=float), np.linspace(0.0, 1.0, candidates)))
+    f1 = [frame_prf(gt_mask, scores, t)["f1"] for t in qs]
+    return float(qs[int(np.argmax(f1))])
+
+
+# --- the calibrated memory file: what lookout prepare --task tunnels leaves for lookout interest ---
+
+_MEMORY_FORMAT = "lookout-interest-memory-1"
+MAX_MEMORY_FILE_BYTES = 64 * 2**20  # 100 cubes of (32, 1, 1) are 13 kB; a whole-map memory 1.8 MB
+
+
+class MemoryFileError(ValueError):
+    """A calibrated memory file that cannot be used: unreadable, foreign, or made for another
+    encoder or other settings (the message says which, and what to run)."""
+
+
+def default_memory_path() -> Path:
+    """Where ``lookout prepare --task tunnels`` leaves the short-term memory and its threshold."""
+    return Path(os.path.expanduser("~/.cache/lookout/interest_memory.pt"))
+
+
+def file_digest(path: str | Path) -> str:
+    """sha256 of a file: ties a memory file to the encoder whose codes it holds."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _settings(opt: InterestOptions, smoothing: float) -> dict:
+    """What shaped a calibrated memory and its threshold (the seed only drew the starting cubes)."""
+    d = {f.name: getattr(opt, f.name) for f in fields(opt) if f.name != "seed"}
+    d["smoothing"] = smoothing
+    return d
+
+
+@dataclass
+class Calibration:
+    """A calibrated memory's threshold on the smoothed level, and how it was chosen."""
+
+    threshold: float
+    report: dict
+
+
+def save_memory(
+    path: str | Path, model: InterestModel, threshold: float, smoothing: float, encoder_digest: str, report: dict
+) -> None:
+    """Save ``model``'s memory (cubes and usage) with the threshold calibrated for it; atomic."""
+    if not (math.isfinite(threshold) and 0.0 <= threshold <= 2.0):
+        raise ValueError(f"threshold must be in [0, 2], got {threshold}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "format": _MEMORY_FORMAT,
+        "settings": _settings(model.opt, smoothing),
+        "encoder": encoder_digest,
+        "threshold": float(threshold),
+        "report": report,
+    }
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    mem = model.memory
+    torch.save({"meta": json.dumps(meta), "memory": mem.memory.clone(), "usage": mem.usage.clone()}, tmp)
+    tmp.replace(path)  # atomic: a reader never sees half a file
+
+
+def load_memory(path: str | Path, model: InterestModel, smoothing: float, encoder_digest: str) -> Calibration:
+    """Put a saved memory into ``model`` and return its calibration. Refused (MemoryFileError,
+    ``model`` unchanged) when the file is oversized, unreadable, not a memory file, holds cubes of
+    another shape or non-finite values, or was made for another encoder or other settings."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+    except OSError as e:
+        raise MemoryFileError(f"{path}: no calibrated interest memory ({e.strerror})") from None
+    if size > MAX_MEMORY_FILE_BYTES:
+        raise MemoryFileError(f"{path}: {size} bytes, more than a memory file's {MAX_MEMORY_FILE_BYTES}")
+    try:
+        blob = torch.load(path, weights_only=True, map_location="cpu")
+        meta = json.loads(blob["meta"]) if isinstance(blob, dict) and isinstance(blob.get("meta"), str) else None
+    except (RuntimeError, EOFError, OSError, pickle.UnpicklingError, ValueError, KeyError) as e:
+        raise MemoryFileError(f"{path}: unreadable memory file ({type(e).__name__})") from None
+    if not isinstance(meta, dict) or meta.get("format") != _MEMORY_FORMAT:
+        raise MemoryFileError(f"{path}: not a Lookout interest memory")
+    rerun = "rerun `lookout prepare --task tunnels` with this config"
+    if meta.get("encoder") != encoder_digest:
+        raise MemoryFileError(f"{path}: calibrated with another encoder file; {rerun}")
+    want = _settings(model.opt, smoothing)
+    if meta.get("settings") != want:
+        got = meta.get("settings") if isinstance(meta.get("settings"), dict) else {}
+        diff = sorted(k for k in want if got.get(k) != want[k])
+        raise MemoryFileError(f"{path}: calibrated with other interest settings ({', '.join(diff)}); {rerun}")
+    mem, cubes, usage = model.memory, blob.get("memory"), blob.get("usage")
+    shape = (mem.n, mem.c, mem.h, mem.w)
+    if not (isinstance(cubes, torch.Tensor) and cubes.dtype == torch.float32 and tuple(cubes.shape) == shape):
+        raise MemoryFileError(f"{path}: cubes are not float32 {shape}")
+    if not (isinstance(usage, torch.Tensor) and usage.dtype == torch.float32 and tuple(usage.shape) == (mem.n,)):
+        raise MemoryFileError(f"{path}: usage is not float32 ({mem.n},)")
+    if not (torch.isfinite(cubes).all() and ((usage >= 0) & (usage <= 1)).all()):
+        raise MemoryFileError(f"{path}: non-finite cubes or usage outside [0, 1]")
+    thr, report = meta.get("threshold"), meta.get("report")
+    if not (isinstance(thr, float) and math.isfinite(thr) and 0.0 <= thr <= 2.0 and isinstance(report, dict)):
+        raise MemoryFileError(f"{path}: bad threshold {thr!r}")
+    mem.memory, mem.usage = cubes.clone(), usage.clone()
+    return Calibration(thr, report)

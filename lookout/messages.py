@@ -431,12 +431,15 @@ class InterestScore(Message):
     frame_seq: int = scalar(int, "seq of the scored rgb CameraFrame", low=0, high=INT63)
     level: float = scalar(float, "1 - cos(code, memory read) averaged over the map: 0 = familiar", low=0.0, high=2.0)
     smoothed: float = scalar(float, "exponential moving average of level (interest.smoothing)", low=0.0, high=2.0)
-    flagged: bool = scalar(bool, "smoothed >= interest.threshold")
+    flagged: bool = scalar(bool, "smoothed >= threshold")
     fleet_maps: int = scalar(int, "fleet feature maps written into the memory so far", low=0, high=INT63)
     fleet_rejected: int = scalar(
         int, "fleet messages rejected (oversize, undecodable, wrong shape, out of range)", low=0, high=INT63
     )
     last_rejection: str = scalar(str, "reason of the last rejected fleet message, '' when none", default="")
+    threshold: float = scalar(
+        float, "the flag threshold: interest.threshold, or the calibrated memory's", low=0.0, high=2.0, default=0.0
+    )
 
 
 @message

@@ -49,6 +49,9 @@ MEMORY_METHODS = {
 DELTAS = (1, 2, 4)
 #: frames of the persistent event that must stay below the threshold to count as "lost interest"
 SETTLE_FRAMES = 5
+#: the flag threshold `lookout interest` had before it loaded a calibrated memory (an empty memory's
+#: row of "robot_flags")
+EMPTY_THRESHOLD = 0.25
 
 
 def _args(p) -> None:
@@ -69,17 +72,18 @@ class _Scorer:
         self.online_time, self.online_frames = 0.0, 0
         self._codes: dict = {}
 
-    def __call__(self, method: str, seq, revisit: bool = False) -> tuple[np.ndarray, float | None]:
-        from lookout.interest import InterestModel
-
+    def codes(self, seq):
         name = seq.spec.name()
         if name not in self._codes:  # every method of a sequence scores the same codes
             self._codes[name] = self.base.encode(seq.frames)
-        codes = self._codes[name]
+        return self._codes[name]
+
+    def __call__(self, method: str, seq, revisit: bool = False) -> tuple[np.ndarray, float | None]:
+        codes = self.codes(seq)
         if method in MEMORY_METHODS:
             src = self.short[method]
-            m = InterestModel(self.ae, dataclasses.replace(src.opt, online_write=MEMORY_METHODS[method][2]))
-            m.memory = src.memory.clone()
+            m = src.fork()
+            m.opt = dataclasses.replace(src.opt, online_write=MEMORY_METHODS[method][2])
             t = time.perf_counter()
             out = np.array([m.online_code(c) for c in codes], dtype=np.float64)
             if method == "full":
@@ -181,6 +185,7 @@ def run(cfg, sequences: int, num_seeds: int, length_m: float, gt_dir: str = "") 
         "revisit_no_translation": [],
     }
     traces = []
+    robot: dict[str, list[dict]] = {"calibrated": [], "empty_memory": []}
     online_time, online_frames = 0.0, 0
     for s in range(num_seeds):
         seed = cfg.run.seed + s
@@ -237,6 +242,23 @@ def run(cfg, sequences: int, num_seeds: int, length_m: float, gt_dir: str = "") 
                         }
                     )
             log.info("seed %d %s done (%.0f s)", seed, method, time.time() - t_start)
+        # what `lookout interest` flags: from the memory and threshold `lookout prepare` calibrates,
+        # and, as it did before that, from an empty memory at a fixed threshold
+        cal, cal_thr, _ = T.calibrate_memory(
+            ae, InterestOptions.of(ic, seed), ic.smoothing, seed, ic.tunnels_cache or None, ic.min_pixels
+        )
+        starts = {
+            "calibrated": (cal, cal_thr),
+            "empty_memory": (InterestModel(ae, InterestOptions.of(ic, seed)), EMPTY_THRESHOLD),
+        }
+        for q in seqs["eval"]:
+            gt = T.mask(q.interest1(), len(q.frames))
+            for name, (start, thr) in starts.items():
+                lv = start.flag_levels(scorer.codes(q), ic.smoothing)
+                robot[name].append(
+                    {**M.frame_prf(gt, lv, thr), "threshold": thr, "flagged_fraction": float((lv >= thr).mean())}
+                )
+        log.info("seed %d robot flags done (%.0f s)", seed, time.time() - t_start)
         if gt_dir:
             d = Path(gt_dir)
             d.mkdir(parents=True, exist_ok=True)
@@ -248,6 +270,7 @@ def run(cfg, sequences: int, num_seeds: int, length_m: float, gt_dir: str = "") 
     return _summarise(
         per_seq,
         props,
+        robot,
         traces,
         online_time,
         online_frames,
@@ -262,7 +285,19 @@ def run(cfg, sequences: int, num_seeds: int, length_m: float, gt_dir: str = "") 
 
 
 def _summarise(
-    per_seq, props, traces, online_time, online_frames, ae_path, report, wall, sequences, num_seeds, length_m, seed0
+    per_seq,
+    props,
+    robot,
+    traces,
+    online_time,
+    online_frames,
+    ae_path,
+    report,
+    wall,
+    sequences,
+    num_seeds,
+    length_m,
+    seed0,
 ) -> dict:
     methods = {}
     curves = {}
@@ -323,6 +358,19 @@ def _summarise(
             },
         },
         "comparisons": comparisons,
+        "robot_flags": {
+            name: {
+                **{k: _mean(r[k] for r in rows) for k in ("precision", "recall", "f1", "flagged_fraction")},
+                "thresholds": sorted({r["threshold"] for r in rows}),
+                "per_sequence": rows,
+            }
+            for name, rows in robot.items()
+        }
+        | {
+            "calibrated-empty_memory f1": M.paired_interval(
+                [r["f1"] for r in robot["calibrated"]], [r["f1"] for r in robot["empty_memory"]]
+            )
+        },
         "ms_per_frame": 1000.0 * online_time / max(online_frames, 1),
         "auc_op_curves_interest1_delta1": curves,
         "traces": traces,

@@ -5,7 +5,8 @@
   window length N, the frame is detected if a frame within +-tau scores >= the K-th highest score of
   the window, K = max(min_object, int(delta * #ground-truth frames in the window)); the curve over
   N = L/resolution ... L, its mean (with the point N = 0, which counts as detected) the area.
-- :func:`frame_prf`: standard frame-level precision, recall and F1 at a threshold.
+- :func:`frame_prf`, :func:`best_threshold`: frame-level precision, recall and F1 at a threshold, and the
+  best-F1 threshold (in lookout/interest.py: the robot process calibrates its flag with them).
 - :func:`paper_metrics`: Ali et al.'s eqs. 14-17, computed literally as printed (docs/interestingness.md
   says why they are not a precision, a recall and a memorability in the usual sense).
 """
@@ -15,6 +16,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from lookout.interest import best_threshold, frame_prf
+
+__all__ = ["auc_op", "best_threshold", "frame_prf", "mem_percent", "paired_interval", "paper_metrics"]
 
 
 def _detected(result: np.ndarray, n: int, k: int, obj: int, length: int, tol: int) -> bool:
@@ -50,24 +55,6 @@ def auc_op(
         curves.append(acc)
     c = np.stack(curves)
     return c, c.mean(axis=1)
-
-
-def frame_prf(gt_mask: np.ndarray, scores: np.ndarray, threshold: float) -> dict[str, float]:
-    """Frame-level precision, recall, F1 of ``score >= threshold`` against a boolean ground truth."""
-    flag = np.asarray(scores) >= threshold
-    gt_mask = np.asarray(gt_mask, dtype=bool)
-    tp = float((flag & gt_mask).sum())
-    p = tp / flag.sum() if flag.sum() else 0.0
-    r = tp / gt_mask.sum() if gt_mask.sum() else 0.0
-    f = 2 * p * r / (p + r) if p + r else 0.0
-    return {"precision": p, "recall": r, "f1": f, "flagged": int(flag.sum()), "positives": int(gt_mask.sum())}
-
-
-def best_threshold(gt_mask: np.ndarray, scores: np.ndarray, candidates: int = 200) -> float:
-    """The threshold (a score quantile) with the best frame-level F1: picked on the validation tunnel."""
-    qs = np.unique(np.quantile(np.asarray(scores, dtype=float), np.linspace(0.0, 1.0, candidates)))
-    f1 = [frame_prf(gt_mask, scores, t)["f1"] for t in qs]
-    return float(qs[int(np.argmax(f1))])
 
 
 def paper_metrics(gt_mask: np.ndarray, scores: np.ndarray, threshold: float) -> dict[str, float]:

@@ -1,5 +1,5 @@
-"""``lookout interest`` against ``lookout sim`` over a real Zenoh router: it scores every camera frame
-(finite levels), an operator's "uninteresting" fleet map of the current view makes the next identical
+"""``lookout interest`` against ``lookout sim`` over a real Zenoh router: it starts from a calibrated
+memory file, scores every camera frame (finite levels, flagged at the file's threshold), an operator's "uninteresting" fleet map of the current view makes the next identical
 frame's level drop, and malformed fleet messages are rejected and counted."""
 
 from __future__ import annotations
@@ -13,13 +13,24 @@ import pytest
 import torch
 
 from lookout import codec, keys
-from lookout.interest import FRAME_SIZE, ConvAutoencoder, InterestModel, load_autoencoder, save_autoencoder
+from lookout.config import Config
+from lookout.interest import (
+    FRAME_SIZE,
+    ConvAutoencoder,
+    InterestModel,
+    InterestOptions,
+    file_digest,
+    load_autoencoder,
+    save_autoencoder,
+    save_memory,
+)
 from lookout.messages import CameraFrame, InterestScore, UninterestingMap
 
 from helpers import Recorder, lookout_cmd, wait_until
 
 RID = "int1"
 FLEET = "f1"
+THRESHOLD = 0.0625  # exact in binary: it crosses the wire unchanged
 
 
 @pytest.mark.timeout(150)
@@ -28,6 +39,11 @@ def test_interest_scores_frames_and_fleet_maps_lower_the_level(procs, router, tm
     ae_path = tmp_path / "ae.pt"
     save_autoencoder(ConvAutoencoder(channels=8, width=8), ae_path)
     model = InterestModel(load_autoencoder(ae_path))
+    # the robot starts from a calibrated memory file, as `lookout prepare --task tunnels` leaves one
+    # (here: a fresh memory and a chosen threshold, saved for this encoder and these settings)
+    mem_path = tmp_path / "memory.pt"
+    start = InterestModel(load_autoencoder(ae_path), InterestOptions(online_write=False))
+    save_memory(mem_path, start, THRESHOLD, Config().interest.smoothing, file_digest(ae_path), {"test": True})
     procs.start(
         "sim",
         lookout_cmd(
@@ -60,6 +76,8 @@ def test_interest_scores_frames_and_fleet_maps_lower_the_level(procs, router, tm
             "--set",
             "interest.online_write=false",
             "--set",
+            f"interest.memory_path={mem_path}",
+            "--set",
             "interest.max_map_bytes=65536",
         ),
     )
@@ -75,6 +93,8 @@ def test_interest_scores_frames_and_fleet_maps_lower_the_level(procs, router, tm
 
         scores = wait_until(lambda: len(rec.get(k_score)) >= 5 and rec.get(k_score), 90, "interest scores: " + logs())
         assert all(math.isfinite(s.level) and math.isfinite(s.smoothed) for s in scores)
+        # flagged on the file's calibrated threshold
+        assert all(s.threshold == THRESHOLD and s.flagged == (s.smoothed >= THRESHOLD) for s in scores)
         assert [s.frame_seq for s in scores] == sorted({s.frame_seq for s in scores})  # one per frame, in order
         # the robot stands still: once it has settled its frames are identical, and so are their levels
 
