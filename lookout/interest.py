@@ -544,7 +544,7 @@ def load_memory(path: str | Path, model: InterestModel, smoothing: float, encode
     try:
         blob = torch.load(path, weights_only=True, map_location="cpu")
         meta = json.loads(blob["meta"]) if isinstance(blob, dict) and isinstance(blob.get("meta"), str) else None
-    except (RuntimeError, EOFError, OSError, pickle.UnpicklingError, ValueError, KeyError) as e:
+    except (RuntimeError, EOFError, OSError, pickle.UnpicklingError, ValueError, KeyError, RecursionError) as e:
         raise MemoryFileError(f"{path}: unreadable memory file ({type(e).__name__})") from None
     if not isinstance(meta, dict) or meta.get("format") != _MEMORY_FORMAT:
         raise MemoryFileError(f"{path}: not a Lookout interest memory")
@@ -553,7 +553,8 @@ def load_memory(path: str | Path, model: InterestModel, smoothing: float, encode
         raise MemoryFileError(f"{path}: calibrated with another encoder file; {rerun}")
     want = _settings(model.opt, smoothing)
     if meta.get("settings") != want:
-        got = meta.get("settings") if isinstance(meta.get("settings"), dict) else {}
+        got = meta.get("settings")
+        got = got if isinstance(got, dict) else {}
         diff = sorted(k for k in want if got.get(k) != want[k])
         raise MemoryFileError(f"{path}: calibrated with other interest settings ({', '.join(diff)}); {rerun}")
     mem, cubes, usage = model.memory, blob.get("memory"), blob.get("usage")
