@@ -4,7 +4,12 @@ It reads ``robot/<id>/camera/rgb``, encodes each new frame (resized to 96 x 96) 
 stage's encoder (``interest.encoder_path``, trained by ``lookout prepare --task tunnels``), reads the
 visual memory, then writes the frame into it (``interest.online_write``: a scene that stays stops
 being interesting), and publishes one :class:`~lookout.messages.InterestScore` per frame on
-``robot/<id>/interest`` (level, smoothed level, flagged).
+``robot/<id>/interest`` (level, smoothed level, flagged, threshold).
+
+The memory starts as ``lookout prepare --task tunnels`` left it (``interest.memory_path``): written
+with event-free tunnels, with the threshold on the smoothed level calibrated on a validation
+tunnel. A file made for another encoder or other settings, or corrupt, is refused before anything
+connects (exit 2). ``interest.memory_path=empty`` starts empty, at ``interest.threshold``.
 
 With ``--fleet F`` it also listens on ``fleet/F/uninteresting``: every
 :class:`~lookout.messages.UninterestingMap` there (from another robot or an operator) is written
