@@ -41,8 +41,8 @@ import numpy as np
 
 FORMAT = "lookout-sdm-views"
 #: 2: views are blurred after equalisation (lookout.envs.routes.view_of), so a version-1 file's
-#: views would not compare with live ones
-VERSION = 2
+#: views would not compare with live ones; 3: views are equalised per region (CLAHE), not globally
+VERSION = 3
 IMAGE_SHAPE = (64, 80)  # the paper's 5120-byte image (section 4), rows x columns
 #: a file may hold at most this many hard locations (64 x 80 bytes each, twice: ~200 MB)
 MAX_LOCATIONS = 20_000

@@ -47,16 +47,21 @@ TEXTURE_W, TEXTURE_H = 512, 96
 #: drops the texture detail that a 0.1 m parallax scrambles: on the training layouts it moved
 #: urban's same-place distances (p90 39.3 -> 16.6) below its different-place ones (p5 37.4 -> 21.4)
 VIEW_BLUR_SIGMA = 3.0
+#: Views are equalised per region of a 4 x 4 grid (CLAHE, clip limit 2), not over the whole image. A
+#: whole-image equalisation spreads a change in one part of the view (a car parked in front) over
+#: every pixel, so that no column of the view still matched its stored self and the trimmed read
+#: could not leave the car out (docs/view-sequence-nav.md, "Views equalised per region").
+VIEW_CLAHE_TILES, VIEW_CLAHE_CLIP = 4, 2.0
 
 
 def view_of(rgb: np.ndarray, shape: tuple[int, int] = (64, 80), blur: float = VIEW_BLUR_SIGMA) -> np.ndarray:
-    """The stored view of a camera image: grey, ``shape`` (rows, cols), histogram-equalised (the
-    paper's operational layer equalises images; it makes views comparable under lighting changes),
-    then blurred by ``blur`` (see VIEW_BLUR_SIGMA)."""
+    """The stored view of a camera image: grey, ``shape`` (rows, cols), histogram-equalised per
+    region (CLAHE, :data:`VIEW_CLAHE_TILES`; the paper's operational layer equalises images, which
+    makes views comparable under lighting changes), then blurred by ``blur`` (see VIEW_BLUR_SIGMA)."""
     grey = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY)
     if grey.shape != shape:
         grey = cv2.resize(grey, (shape[1], shape[0]), interpolation=cv2.INTER_AREA)
-    grey = cv2.equalizeHist(grey)
+    grey = cv2.createCLAHE(clipLimit=VIEW_CLAHE_CLIP, tileGridSize=(VIEW_CLAHE_TILES,) * 2).apply(grey)
     return cv2.GaussianBlur(grey, (0, 0), blur) if blur > 0 else grey
 
 

@@ -37,7 +37,7 @@ pytestmark = [pytest.mark.process, pytest.mark.slow]
 RID = "sdm1"
 SEED = 0
 SPEED = 0.3  # m/s, the eval's speed (at 0.6 the in-process repeat of this pair got LOST)
-RADIUS = 7.75  # the country radius lookout eval sdm-nav calibrated (docs/view-sequence-nav.md)
+RADIUS = 5.26  # the country radius lookout eval sdm-nav calibrated (docs/view-sequence-nav.md)
 SETS = [
     "--set",
     "env.task=routes",
