@@ -4,12 +4,13 @@ routes task) over a real Zenoh router.
 A scripted teacher in the test (pure pursuit on the twin's odometry, commanding the motion
 alphabet) drives the twin along L1, then along L2, while ``lookout sdm teach`` records each route
 into one memory file. Then ``lookout sdm repeat --start L1:start --goal L2:end`` drives the robot
-until it ends: its DriveCommands carry one incarnation and increasing seq, its status starts
-FOLLOWING with the plan over both routes and ends ARRIVED (exit 0, after switching onto L2) or LOST
-(exit 3), with one zero command and then none. Which of the two it reaches, and how near L2's end,
-depends on the frames' timing, so both are checked for what they must do; how often the goal is
-reached is measured by ``lookout eval sdm-nav``. A second repeat is SIGKILLed while it commands, and the twin's
-watchdog stops the robot. Nothing is asserted on speed; every wait is a condition with a timeout.
+until it ends: its DriveCommands carry one incarnation and increasing seq, and its status goes
+FOLLOWING (with the plan over both routes) -> SWITCHING -> ARRIVED within 0.5 m of L2's end (exit
+0), with one zero command and then none. (Before views were equalised per region, the ending
+depended on the frames' timing and LOST was accepted; since, 16 of 16 runs arrived, 0.02-0.21 m
+from the end, one and two tests at a time: docs/view-sequence-nav.md.) A second repeat is
+SIGKILLed while it commands, and the twin's watchdog stops the robot. Nothing is asserted on speed;
+every wait is a condition with a timeout.
 """
 
 from __future__ import annotations
@@ -208,14 +209,16 @@ def test_teach_two_routes_repeat_arrives_and_the_watchdog_stops_a_killed_repeat(
             lambda: "the repeat ends: " + repeat.log()[-3000:],
         )
         end = final[0].state
-        # ARRIVED exits 0, LOST 3. Which one, and how near L2's end an ARRIVED stops, depends on
-        # the frames' timing (docs/view-sequence-nav.md), so both endings are checked for what
-        # they must do; how often the goal is reached is the eval's to measure
-        assert repeat.wait(20) == (0 if end == "ARRIVED" else 3), repeat.log()[-3000:]
+        assert end == "ARRIVED", (final[0], repeat.log()[-3000:])
+        assert repeat.wait(20) == 0, repeat.log()[-3000:]
+        x, y, _ = odometry_pose(rec.get(k_state, since)[-1], pair.route("L1"))
+        goal = pair.route("L2")[-1]
+        assert math.hypot(x - goal[0], y - goal[1]) <= 0.5, (x, y, goal)  # the end of L2
         states = [s.state for s in rec.get(k_status, since)]
         assert set(states) <= {"HOLDING", "FOLLOWING", "SWITCHING", "LOST", "ARRIVED"}, states
         order = [st for i, st in enumerate(states) if st != "HOLDING" and (i == 0 or states[i - 1] != st)]
-        assert order[0] == "FOLLOWING" and order[-1] == end, order
+        assert order[0] == "FOLLOWING" and "SWITCHING" in order and order[-1] == "ARRIVED", order
+        assert order.index("SWITCHING") > 0  # FOLLOWING -> SWITCHING -> ARRIVED
         status_seqs = [s.status_seq for s in rec.get(k_status, since)]
         assert status_seqs == sorted(status_seqs)
         last = rec.get(k_drive, since)[-1]
@@ -223,8 +226,6 @@ def test_teach_two_routes_repeat_arrives_and_the_watchdog_stops_a_killed_repeat(
         n = len(rec.get(k_drive, since))
         time.sleep(0.5)
         assert len(rec.get(k_drive, since)) == n  # then nothing: it never drives blind
-        if end == "ARRIVED":  # only on the plan's last leg, so after the switch from L1 onto L2
-            assert "SWITCHING" in order, order
         twin.stop()
 
         # --- repeat again, SIGKILLed while it commands ---
