@@ -571,6 +571,7 @@ def load_or_calibrate_memory(ic, seed: int, ae, ae_path: str | Path, path: str |
     the config section ``ic`` and encoder ``ae_path``; calibrated and saved when absent, invalid, or
     made for another encoder or other settings. Returns (calibration, path, fresh)."""
     from lookout.interest import (
+        Calibration,
         InterestModel,
         InterestOptions,
         MemoryFileError,
@@ -595,4 +596,4 @@ def load_or_calibrate_memory(ic, seed: int, ae, ae_path: str | Path, path: str |
             ae, options, ic.smoothing, seed, ic.tunnels_cache or None, ic.min_pixels, length_m
         )
         save_memory(path, model, thr, ic.smoothing, digest, report)
-        return load_memory(path, InterestModel(ae, options), ic.smoothing, digest), path, True
+        return Calibration(thr, report), path, True

@@ -421,7 +421,7 @@ class InterestModel:
         """What the robot flags on over a stream of code maps (B, C, 12, 12): the smoothed online
         level, starting from this memory (scored on a fork, so this one is unchanged)."""
         m, smooth = self.fork(), LevelSmoother(smoothing)
-        return np.asarray([smooth(m.online_code(c)) for c in codes], dtype=float)
+        return smooth.run(m.online_code(c) for c in codes)
 
     def mark_uninteresting(self, code: torch.Tensor, times: int = 1) -> None:
         """Write a feature map someone else has seen enough of (the fleet channel), at the full rate:
