@@ -66,7 +66,6 @@ class InterestNode:
         self.fleet_writes, self.max_map_bytes = fleet_writes, max_map_bytes
         # fleet maps are whole code maps, whatever tiles the memory keys on
         self.dims = {"C": model.memory.c, "H": model.map_size, "W": model.map_size}
-        self.smoothed = 0.0
         self.flagged = False
         self.fleet_maps = self.fleet_rejected = 0
         self.last_rejection = ""
@@ -104,16 +103,16 @@ class InterestNode:
         )
         code = self.model.encode(small)[0]
         level = self.model.online_code(code)
-        self.smoothed = self.smoother(level)
-        self.flagged = self.smoothed >= self.threshold
+        smoothed = self.smoother(level)
+        self.flagged = smoothed >= self.threshold
         if self.rec is not None:
-            self._record(seq, level, small)
+            self._record(seq, level, smoothed, small)
         return InterestScore(
             stamp=time.time(),
             frame_stamp=frame_stamp,
             frame_seq=seq,
             level=level,
-            smoothed=min(2.0, self.smoothed),
+            smoothed=min(2.0, smoothed),
             flagged=self.flagged,
             threshold=self.threshold,
             fleet_maps=self.fleet_maps,
@@ -121,12 +120,12 @@ class InterestNode:
             last_rejection=self.last_rejection,
         ), code
 
-    def _record(self, seq: int, level: float, small: np.ndarray) -> None:
+    def _record(self, seq: int, level: float, smoothed: float, small: np.ndarray) -> None:
         import rerun as rr
 
         self.rec.set_time("frame", sequence=seq)
         self.rec.log("interest/level", rr.Scalars(level))
-        self.rec.log("interest/smoothed", rr.Scalars(float(self.smoothed)))
+        self.rec.log("interest/smoothed", rr.Scalars(float(smoothed)))
         if len(self._top) < self.top_k or level > self._top[0][0]:
             if len(self._top) >= self.top_k:
                 heapq.heappop(self._top)

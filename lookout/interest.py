@@ -46,6 +46,13 @@ def _tan_weights(sim: torch.Tensor, gamma: float) -> torch.Tensor:
     return torch.softmax(gamma * torch.tan(0.5 * math.pi * s), dim=-1)
 
 
+def _checked_rate(rate: float) -> float:
+    """A write rate, refused (before anything changes) outside (0, 1]."""
+    if not 0.0 < rate <= 1.0:
+        raise ValueError(f"write rate must be in (0, 1], got {rate}")
+    return rate
+
+
 def circular_similarity(key: torch.Tensor, memory: torch.Tensor, memory_f: torch.Tensor | None = None) -> torch.Tensor:
     """Normalised circular cross-correlation of ``key`` (C, H, W) with each cube of ``memory``
     (N, C, H, W) over every 2-D shift, by FFT: ``out[i, s] = sum_x key[x] M_i[x + s] / (|key| |M_i|)``,
@@ -122,10 +129,8 @@ class VisualMemory:
     ):
         if min(n, c, h, w) < 1:
             raise ValueError("memory dims must be >= 1")
-        if not 0.0 < rate <= 1.0:
-            raise ValueError(f"write rate must be in (0, 1], got {rate}")
         self.n, self.c, self.h, self.w = n, c, h, w
-        self.gamma_r, self.gamma_w, self.rate = gamma_r, gamma_w, rate
+        self.gamma_r, self.gamma_w, self.rate = gamma_r, gamma_w, _checked_rate(rate)
         self.use_usage, self.translation = usage, translation
         gen = torch.Generator().manual_seed(seed)
         # small random cubes (the anchor's kaiming-uniform start): an empty memory finds nothing familiar
@@ -198,9 +203,7 @@ class VisualMemory:
         """M <- M + rate * mean_p w_p (key_p - M); usage <- w + (1 - w) usage, with w the batch's
         mean weights. One key: M <- (1 - w) M + w key at rate 1. ``rate``: this write's, instead of
         the memory's. Returns the weights used."""
-        rate = self.rate if rate is None else rate
-        if not 0.0 < rate <= 1.0:
-            raise ValueError(f"write rate must be in (0, 1], got {rate}")
+        rate = self.rate if rate is None else _checked_rate(rate)
         single = key.dim() == 3
         keys = key.unsqueeze(0) if single else key
         w = self.write_weights(keys)  # (P, N)
