@@ -133,6 +133,17 @@ class RoutePair:
             raise ValueError(f"route must be L1 or L2, got {name!r}")
         return self.L1 if name == "L1" else self.L2
 
+    def occluder_side(self) -> str | None:
+        """``approach`` when the occluder stands on the side of AB that L2 comes from, ``far`` when
+        it stands across AB from there, where L2's approach to A points the camera at it."""
+        if self.occluder is None:
+            return None
+        u = (self.B - self.A) / np.linalg.norm(self.B - self.A)
+        n = np.array([-u[1], u[0]])
+        car = float((np.asarray(self.occluder.pos) - self.A) @ n)
+        start = float((self.L2[0] - self.A) @ n)
+        return "approach" if car * start > 0 else "far"
+
     @staticmethod
     def start_pose(path: np.ndarray) -> tuple[float, float, float]:
         d = path[min(5, len(path) - 1)] - path[0]

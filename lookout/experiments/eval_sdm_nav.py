@@ -16,8 +16,10 @@ and the same-path runs (L1 -> L1, L2 -> L2):
   the true A / B.
 
 Success: ARRIVED within 0.3 m of the goal, no collision, within 2x the taught duration. In
-``urban_changed`` the occluder is added after teaching. A separate opposite-heading pair per
-held-out index counts how often its merge is (wrongly) connected.
+``urban_changed`` the occluder is added after teaching; each pair also records which side of AB
+it stands on (:meth:`RoutePair.occluder_side`) and how much of each route's view it covers
+(:func:`occluder_cover`), and the summary splits the sdm's success by that side. A separate
+opposite-heading pair per held-out index counts how often its merge is (wrongly) connected.
 """
 
 from __future__ import annotations
@@ -43,6 +45,9 @@ GOAL_TOLERANCE_M = 0.3
 TIME_FACTOR = 2.0
 CALIBRATION_PAIRS = 3
 CALIBRATION_OFFSET_M = 0.1  # a repeat this far off the taught path still counts as the same place
+#: urban_changed: a column of a view counts as covered by the occluder when the occluder moves its
+#: mean grey level by more than this (views taught with and without it, at the same poses)
+COVER_GREY = 10.0
 METHODS = ("sdm", "sdm_no_disambiguation", "knn", "single_sequence", "odometry_replay")
 
 
@@ -180,6 +185,23 @@ def navigate(
     return Run(ok, state, err, collided, t, states, np.array(path), read_ms)
 
 
+def occluder_cover(env: RoutesEnv, k: int, taught: dict[str, Taught], cfg: Config) -> dict[str, Any]:
+    """Where the occluder stands (:meth:`RoutePair.occluder_side`) and the largest fraction of each
+    route's view columns it covers (:data:`COVER_GREY`), from a second drive of the teacher with it."""
+    out: dict[str, Any] = {}
+    for name, t in taught.items():
+        pair = env.build(k, name)
+        env.add_occluder()
+        seen = drive_teacher(env, pair.route(name), cfg)
+        cover = [
+            float((np.abs(a.astype(np.int16) - b).mean(axis=0) > COVER_GREY).mean())
+            for a, b in zip(t.views, seen.views, strict=False)
+        ]
+        out[f"{name}_cover_max"] = round(max(cover), 3)
+    out["side"] = pair.occluder_side()
+    return out
+
+
 def _nearest(path: np.ndarray, point: np.ndarray) -> int:
     return int(np.argmin(np.linalg.norm(path - point, axis=1)))
 
@@ -272,6 +294,8 @@ def evaluate_pair(cfg: Config, scenario: str, k: int, radius: float) -> dict[str
             cp[f"detected_{kind}"] = bool(found)
             cp[f"error_{kind}_m"] = float(np.linalg.norm(paths["L2"][found[0].frame] - true)) if found else None
         out["connection_points"] = cp
+        if scenario == "urban_changed":
+            out["occluder"] = occluder_cover(env, k, taught, base)
         # taught durations along the true routes
         v = base.sdm.speed_mps
         iB1, iB2 = _nearest(pair.L1, pair.B), _nearest(pair.L2, pair.B)
@@ -387,6 +411,21 @@ def summarise(scenario: str, calib: dict[str, Any], pairs: list[dict[str, Any]])
     reads = np.concatenate([np.array(p["read_ms"]) for p in pairs]) if pairs else np.zeros(0)
     lat = [x for p in pairs for x in p["lateral_error_m"]]
     mem = {k: int(np.mean([p["memory"][k] for p in pairs])) for k in pairs[0]["memory"]} if pairs else {}
+    extra: dict[str, Any] = {}
+    if pairs and "occluder" in pairs[0]:
+        extra["by_occluder_side"] = {
+            side: {
+                "pairs": len(ps),
+                "L2_cover_max": round(float(np.mean([p["occluder"]["L2_cover_max"] for p in ps])), 3),
+                "L1_cover_max": round(float(np.mean([p["occluder"]["L1_cover_max"] for p in ps])), 3),
+                "sdm": {
+                    c: frac([p["runs"]["sdm"][c]["success"] for p in ps])
+                    for c in ("L1_to_L2", "L2_to_L1", "L1_same", "L2_same")
+                },
+            }
+            for side in ("approach", "far")
+            if (ps := [p for p in pairs if p["occluder"]["side"] == side])
+        }
     return {
         "pairs": len(pairs),
         "radius": calib["radius"],
@@ -405,6 +444,7 @@ def summarise(scenario: str, calib: dict[str, Any], pairs: list[dict[str, Any]])
             "p50": round(float(np.percentile(reads, 50)), 3) if reads.size else None,
             "p99": round(float(np.percentile(reads, 99)), 3) if reads.size else None,
         },
+        **extra,
     }
 
 

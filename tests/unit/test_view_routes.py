@@ -135,3 +135,24 @@ def test_resolve_route_names():
     for bad in ("L2", "L1:x", "L1:99"):
         with pytest.raises(ValueError):
             resolve(bad, routes, mem)
+
+
+def test_occluder_side_tells_the_far_side_of_AB_from_L2s_approach():
+    from dataclasses import replace
+
+    from lookout.envs.routes import route_pair
+
+    pair = route_pair("eval", 0, scenario="urban_changed")
+    assert pair.occluder is not None
+    u = (pair.B - pair.A) / np.linalg.norm(pair.B - pair.A)
+    n = np.array([-u[1], u[0]])
+    start_side = np.sign((pair.L2[0] - pair.A) @ n)
+    mid = (pair.A + pair.B) / 2
+    for sign, want in ((start_side, "approach"), (-start_side, "far")):
+        pos = mid + sign * 0.75 * n
+        moved = replace(pair, occluder=replace(pair.occluder, pos=(float(pos[0]), float(pos[1]))))
+        assert moved.occluder_side() == want
+    assert route_pair("eval", 0, scenario="country").occluder_side() is None
+    # the held-out stream holds both placements, so the eval's split by side means something
+    sides = {route_pair("eval", k, scenario="urban_changed").occluder_side() for k in range(20)}
+    assert sides == {"approach", "far"}
