@@ -1,7 +1,9 @@
 """Connection points while teaching (3 hits on distinct views in order connect, 2 do not; 3 misses split) and the planner on
-a hand-made graph (deploy/view_routes.py)."""
+a hand-made graph (deploy/view_routes.py); which side of AB the urban_changed car stands on (envs/routes.py)."""
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import networkx as nx
 import numpy as np
@@ -16,6 +18,7 @@ from lookout.deploy.view_routes import (
     plan,
     resolve,
 )
+from lookout.envs.routes import route_pair
 
 SHAPE = (64, 80)
 
@@ -138,10 +141,6 @@ def test_resolve_route_names():
 
 
 def test_occluder_side_tells_the_far_side_of_AB_from_L2s_approach():
-    from dataclasses import replace
-
-    from lookout.envs.routes import route_pair
-
     pair = route_pair("eval", 0, scenario="urban_changed")
     assert pair.occluder is not None
     u = (pair.B - pair.A) / np.linalg.norm(pair.B - pair.A)
