@@ -170,6 +170,18 @@ class Navigator:
         window = (max(lo, self.cur - self.sdm.window_back), min(hi, self.cur + self.sdm.window_ahead))
         return self._read_on(view, seq, window)
 
+    def _lost_why(self, view: np.ndarray) -> str:
+        """What an operator needs when the robot stops LOST: whether the view matches a taught one
+        anywhere (the robot is off the stretch it was following) or nowhere (the scene changed, or
+        the robot is off the taught routes). One read over the whole memory, once per run."""
+        r = self.mem.read(view, max_shift=self.sdm.read_shift_px, trim=self.sdm.read_trim)
+        if r is not None and r.in_radius:
+            return f"the view reads within the radius at route {r.seq} view {r.index}, off the stretch being followed"
+        best = "none stored" if r is None else f"the nearest is {r.distance:.1f}"
+        return (
+            f"no taught view lies within the radius ({best}): the scene changed, or the robot is off the taught routes"
+        )
+
     def _read_on(self, view: np.ndarray, seq: int, window: tuple[int, int]) -> Recall | None:
         """A repeat's read: the sequence fixed, an index window, shift-tolerant and trimmed."""
         return self.mem.read(view, seq=seq, window=window, max_shift=self.sdm.read_shift_px, trim=self.sdm.read_trim)
@@ -206,7 +218,7 @@ class Navigator:
                     seq,
                     self.cur,
                     d,
-                    reason=f"{self.misses} reads out of the radius {self.mem.radius:.1f}",
+                    reason=f"{self.misses} reads out of the radius {self.mem.radius:.1f}; {self._lost_why(view)}",
                 )
                 return self.done
         else:

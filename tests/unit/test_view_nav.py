@@ -48,7 +48,23 @@ def test_lost_after_reads_out_of_radius_and_switching():
     assert nav.step(far).state == "FOLLOWING"
     d = nav.step(far)
     assert d.state == "LOST" and d.linear == 0.0 and d.angular == 0.0  # never drives blind
+    assert "no taught view lies within the radius" in d.reason  # the scene changed, or off the routes
     assert nav.step(b[1]).state == "LOST"  # stays stopped
+
+
+def test_lost_says_where_a_view_outside_the_window_reads():
+    sdm = SdmConfig(lost_reads=3, window_back=2, window_ahead=8)
+    mem = ViewMemory(radius=10.0)
+    a = [scene(k) for k in range(12)]
+    for i, v in enumerate(a):
+        mem.append(v, 1, i, 1000 * i, "4")
+    nav = Navigator(mem, [(1, 0, 11)], sdm)
+    assert nav.step(a[0]).state == "FOLLOWING"
+    for _ in range(2):  # view 10 lies beyond the window (0..8): out of the radius there
+        assert nav.step(a[10]).state == "FOLLOWING"
+    d = nav.step(a[10])
+    assert d.state == "LOST" and d.linear == 0.0
+    assert "within the radius at route 1 view 10, off the stretch" in d.reason
 
 
 def test_reads_leaving_the_radius_at_the_goals_last_views_arrive():
