@@ -166,15 +166,19 @@ class Navigator:
     def _read(self, view: np.ndarray) -> Recall | None:
         seq, lo, hi = self.legs[self.leg]
         if not self.restrict:  # the same read over the whole memory: only the restriction differs
-            return self.mem.read(view, max_shift=self.sdm.read_shift_px, trim=self.sdm.read_trim)
+            return self._read_any(view)
         window = (max(lo, self.cur - self.sdm.window_back), min(hi, self.cur + self.sdm.window_ahead))
         return self._read_on(view, seq, window)
+
+    def _read_any(self, view: np.ndarray) -> Recall | None:
+        """A read over the whole memory, shift-tolerant and trimmed like a repeat's."""
+        return self.mem.read(view, max_shift=self.sdm.read_shift_px, trim=self.sdm.read_trim)
 
     def _lost_why(self, view: np.ndarray) -> str:
         """What an operator needs when the robot stops LOST: whether the view matches a taught one
         anywhere (the robot is off the stretch it was following) or nowhere (the scene changed, or
         the robot is off the taught routes). One read over the whole memory, once per run."""
-        r = self.mem.read(view, max_shift=self.sdm.read_shift_px, trim=self.sdm.read_trim)
+        r = self._read_any(view)
         if r is not None and r.in_radius:
             return f"the view reads within the radius at route {r.seq} view {r.index}, off the stretch being followed"
         best = "none stored" if r is None else f"the nearest is {r.distance:.1f}"
