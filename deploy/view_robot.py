@@ -215,16 +215,7 @@ def teach_main(argv: Sequence[str]) -> int:
         )
         routes, conns = {}, []
     seq = max(routes.values(), default=0) + 1
-    teacher = RouteTeacher(
-        mem,
-        seq,
-        sdm.connect_hits,
-        sdm.split_misses,
-        sdm.window_back,
-        sdm.window_ahead,
-        filtering=sdm.filtering,
-        own_sequence=sdm.filter_own_sequence,
-    )
+    teacher = RouteTeacher.from_config(mem, seq, sdm)
     teaching = Teaching(teacher, sdm, args.idle_s)
     rid = cfg.robot.robot_id
     log.info("teaching route %r (sequence %d) on robot %s into %s, radius %.2f", args.route, seq, rid, path, mem.radius)
@@ -260,7 +251,8 @@ def teach_main(argv: Sequence[str]) -> int:
     except (OSError, MemoryError) as e:
         return fail(f"could not save {path}: {e}")
     log.info(
-        "taught %r: %d frames, %d views stored, connections %s; memory %d locations, graph %d nodes %d edges",
+        "taught %r: %d frames, %d views stored, connections %s; memory %d locations, graph %d nodes %d edges; "
+        "reads of the other routes: %d within the radius, longest in-order run %d views (%d connect), nearest %.2f",
         args.route,
         teaching.frames,
         stored,
@@ -268,6 +260,10 @@ def teach_main(argv: Sequence[str]) -> int:
         len(mem),
         graph.number_of_nodes(),
         graph.number_of_edges(),
+        teacher.other_hits,
+        teacher.best_run,
+        teacher.connect_hits,
+        teacher.nearest_other,
     )
     print(
         f"taught {args.route}: {teaching.frames} frames, {stored} views stored, "

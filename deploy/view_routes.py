@@ -3,7 +3,8 @@
 
 :class:`RouteTeacher` teaches one route (one sequence id) frame by frame:
 
-- while **learning**, each frame is first read against the *other* sequences; consecutive reads
+- while **learning**, each frame is first read against the *other* sequences (shift-tolerant
+  reads, as the repeat reads: ``sdm.read_shift_px``, ``sdm.read_trim``); consecutive reads
   within the radius that recall ``connect_hits`` distinct views of one other route, in order (each
   in the index window ahead of the last), establish connection point **A** (an edge from this
   route's last stored view to the first view matched on the other route) and learning pauses
@@ -38,6 +39,7 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
+from lookout.config import SdmConfig
 from lookout.deploy.view_memory import MOTIONS, Recall, ViewMemory
 
 #: weight of a connection edge, in taught seconds. Among near-equal paths the planner takes the one
@@ -101,6 +103,11 @@ class RouteTeacher:
     detect: bool = True
     exemplars: bool = False  # store frames as exemplars (ViewMemory.append): the nearest-neighbour baseline
     own_sequence: bool = False  # filter and write against this route's own views only (ViewMemory.learn)
+    # the reads that find A and B are shift-tolerant like the repeat's (ViewMemory.read): a route
+    # driven over the shared stretch a few degrees off the other's heading still reads within the
+    # radius there (with plain reads, a 2-3 degree difference in the taught headings hid A)
+    max_shift: int = 0
+    trim: float = 0.0
     connections: list[Connection] = field(default_factory=list)
     frames: int = 0
     next_index: int = 0
@@ -112,6 +119,27 @@ class RouteTeacher:
     _last: _Pending | None = None
     _open: int | None = None  # index of the last stored view while its stretch is being taught
     _open_motions: list[str] = field(default_factory=list)
+    # why no connection was found, for the teach log: reads of other routes within the radius, the
+    # longest in-order run of distinct views they recalled, the nearest read
+    other_hits: int = 0
+    best_run: int = 0
+    nearest_other: float = float("inf")
+
+    @classmethod
+    def from_config(cls, memory: ViewMemory, seq: int, sdm: SdmConfig, **kw: Any) -> RouteTeacher:
+        """The teacher ``lookout sdm teach`` and the eval use: hits, misses, window, filtering
+        and the read's shift and trim from ``sdm`` (``kw`` overrides)."""
+        args: dict[str, Any] = dict(
+            connect_hits=sdm.connect_hits,
+            split_misses=sdm.split_misses,
+            window_back=sdm.window_back,
+            window_ahead=sdm.window_ahead,
+            filtering=sdm.filtering,
+            own_sequence=sdm.filter_own_sequence,
+            max_shift=sdm.read_shift_px,
+            trim=sdm.read_trim,
+        )
+        return cls(memory, seq, **{**args, **kw})
 
     @property
     def learning(self) -> bool:
@@ -128,14 +156,23 @@ class RouteTeacher:
             self._store(item, force=True)
             return ""
         others = [s for s in self.memory.sequences() if s != self.seq]
-        r = self.memory.read(image, exclude_seq=self.seq) if self.detect and others else None
+        r = (
+            self.memory.read(image, exclude_seq=self.seq, max_shift=self.max_shift, trim=self.trim)
+            if self.detect and others
+            else None
+        )
+        if r is not None:
+            self.nearest_other = min(self.nearest_other, r.distance)
+            self.other_hits += r.in_radius
         if r is None or not r.in_radius:
             self._hits = []
         elif self._hits and not self._follows(self._hits[-1][1], r):
             self._hits = [(frame, r)]
         else:
             self._hits.append((frame, r))
-        if _records([h.index for _, h in self._hits]) >= self.connect_hits:
+        run = _records([h.index for _, h in self._hits])
+        self.best_run = max(self.best_run, run)
+        if run >= self.connect_hits:
             first_frame, first = self._hits[0]
             src = (self.seq, self.next_index - 1)
             self.connections.append(Connection("A", src, (first.seq, first.index), first_frame))
@@ -160,7 +197,13 @@ class RouteTeacher:
 
     def _shadow(self, item: _Pending) -> str:
         assert self.paused_on is not None
-        r = self.memory.read(item.image, seq=self.paused_on, window=self._window(self.last_match))
+        r = self.memory.read(
+            item.image,
+            seq=self.paused_on,
+            window=self._window(self.last_match),
+            max_shift=self.max_shift,
+            trim=self.trim,
+        )
         if r is not None and r.in_radius:
             self.last_match = max(self.last_match, r.index)
             self._misses, self._last_hit = [], item

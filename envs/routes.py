@@ -23,6 +23,7 @@ The layout (:class:`RoutePair`: the polylines, true A and B) is ground truth for
 from __future__ import annotations
 
 import math
+import os
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -370,7 +371,11 @@ class RoutesEnv(gym.Env):
             path = self._tex_dir / f"{scenario}_{rng.integers(1 << 40):x}.png"
             path.parent.mkdir(parents=True, exist_ok=True)
             if not path.exists():
-                cv2.imwrite(str(path), img[:, :, ::-1])
+                # written aside and renamed: another process building the same arena (a twin beside
+                # an eval) never loads a half-written file
+                tmp = path.with_name(f".{path.stem}.{os.getpid()}.png")
+                cv2.imwrite(str(tmp), img[:, :, ::-1])
+                os.replace(tmp, path)
             tex = p.loadTexture(str(path), physicsClientId=c)
             verts = [[x0, y0, 0.0], [x1, y1, 0.0], [x1, y1, WALL_HEIGHT_M], [x0, y0, WALL_HEIGHT_M]]
             uvs = [[0, 0], [1, 0], [1, 1], [0, 1]]

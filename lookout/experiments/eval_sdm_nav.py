@@ -111,18 +111,7 @@ def teach(
     conns: list[Connection] = []
     teachers = {}
     for name, t in taught.items():
-        rt = RouteTeacher(
-            mem,
-            routes[name],
-            sdm.connect_hits,
-            sdm.split_misses,
-            sdm.window_back,
-            sdm.window_ahead,
-            filtering=filtering,
-            detect=detect,
-            exemplars=exemplars,
-            own_sequence=sdm.filter_own_sequence,
-        )
+        rt = RouteTeacher.from_config(mem, routes[name], sdm, filtering=filtering, detect=detect, exemplars=exemplars)
         for v, m, s in zip(t.views, t.motions, t.stamps, strict=True):
             rt.observe(v, s, m)
         rt.finish()

@@ -149,7 +149,9 @@ def teach_route(procs, router, bus, rec, name, memory, cfg, path) -> str:
 
 
 @pytest.mark.timeout(420)
-def test_teach_two_routes_repeat_arrives_and_the_watchdog_stops_a_killed_repeat(procs, router, tmp_path):
+def test_teach_two_routes_repeat_arrives_and_the_watchdog_stops_a_killed_repeat(
+    procs, router, tmp_path, record_property
+):
     cfg = Config()
     cfg.sdm.speed_mps = SPEED
     pair = route_pair("train", SEED)
@@ -168,13 +170,17 @@ def test_teach_two_routes_repeat_arrives_and_the_watchdog_stops_a_killed_repeat(
     bus.subscribe(k_bridge, rec.handler(BridgeStatus))
     try:
         # --- teach L1 then L2, each on a twin started at the route's start ---
+        logs = []
         for k, name in enumerate(("L1", "L2")):
-            log = teach_route(procs, router, bus, rec, name, memory, cfg, pair.route(name))
+            logs.append(teach_route(procs, router, bus, rec, name, memory, cfg, pair.route(name)))
             mem, routes, conns, extra = load_taught(memory)
             assert routes == dict(list({"L1": 1, "L2": 2}.items())[: k + 1])
             assert len(mem.indices(k + 1)) >= 5, extra
         kinds = [c.kind for c in conns]
-        assert "A" in kinds, (kinds, log[-3000:])  # L2 joined L1: connection point A found over Zenoh
+        why = [ln.split("; ")[-1] for ln in logs[1].splitlines() if "reads of the other routes" in ln]
+        record_property("figure", f"sdm teach over Zenoh: L2's connections {''.join(kinds)}; {''.join(why)}")
+        # L2 joined L1: connection point A found over Zenoh (a string message: pytest prints it whole)
+        assert "A" in kinds, f"{kinds}\n" + "\n".join(lg[-3000:] for lg in logs)
         assert extra["radius"] == pytest.approx(RADIUS) and extra["graph"]["edges"]
 
         # --- teaching twice under one name: refused, the file untouched ---
@@ -209,7 +215,7 @@ def test_teach_two_routes_repeat_arrives_and_the_watchdog_stops_a_killed_repeat(
             lambda: "the repeat ends: " + repeat.log()[-3000:],
         )
         end = final[0].state
-        assert end == "ARRIVED", (final[0], repeat.log()[-3000:])
+        assert end == "ARRIVED", f"{final[0]}\n{repeat.log()[-3000:]}"
         assert repeat.wait(20) == 0, repeat.log()[-3000:]
         x, y, _ = odometry_pose(rec.get(k_state, since)[-1], pair.route("L1"))
         goal = pair.route("L2")[-1]
