@@ -3,8 +3,8 @@
 
 :class:`RouteTeacher` teaches one route (one sequence id) frame by frame:
 
-- while **learning**, each frame is first read against the *other* sequences (shift-tolerant
-  reads, as the repeat reads: ``sdm.read_shift_px``, ``sdm.read_trim``); consecutive reads
+- while **learning**, each frame is first read against the *other* sequences (reads that
+  tolerate a horizontal shift of ``sdm.teach_shift_px`` px, as do the shadow reads below); consecutive reads
   within the radius that recall ``connect_hits`` distinct views of one other route, in order (each
   in the index window ahead of the last), establish connection point **A** (an edge from this
   route's last stored view to the first view matched on the other route) and learning pauses
@@ -103,11 +103,10 @@ class RouteTeacher:
     detect: bool = True
     exemplars: bool = False  # store frames as exemplars (ViewMemory.append): the nearest-neighbour baseline
     own_sequence: bool = False  # filter and write against this route's own views only (ViewMemory.learn)
-    # the reads that find A and B are shift-tolerant like the repeat's (ViewMemory.read): a route
-    # driven over the shared stretch a few degrees off the other's heading still reads within the
-    # radius there (with plain reads, a 2-3 degree difference in the taught headings hid A)
+    # the reads that find A and B tolerate a small horizontal shift (ViewMemory.read): a route
+    # driven over the shared stretch a degree or two off the other's heading still reads within
+    # the radius there (sdm.teach_shift_px; docs/view-sequence-nav.md)
     max_shift: int = 0
-    trim: float = 0.0
     connections: list[Connection] = field(default_factory=list)
     frames: int = 0
     next_index: int = 0
@@ -128,7 +127,7 @@ class RouteTeacher:
     @classmethod
     def from_config(cls, memory: ViewMemory, seq: int, sdm: SdmConfig, **kw: Any) -> RouteTeacher:
         """The teacher ``lookout sdm teach`` and the eval use: hits, misses, window, filtering
-        and the read's shift and trim from ``sdm`` (``kw`` overrides)."""
+        and the reads' shift from ``sdm`` (``kw`` overrides)."""
         args: dict[str, Any] = dict(
             connect_hits=sdm.connect_hits,
             split_misses=sdm.split_misses,
@@ -136,8 +135,7 @@ class RouteTeacher:
             window_ahead=sdm.window_ahead,
             filtering=sdm.filtering,
             own_sequence=sdm.filter_own_sequence,
-            max_shift=sdm.read_shift_px,
-            trim=sdm.read_trim,
+            max_shift=sdm.teach_shift_px,
         )
         return cls(memory, seq, **{**args, **kw})
 
@@ -156,11 +154,7 @@ class RouteTeacher:
             self._store(item, force=True)
             return ""
         others = [s for s in self.memory.sequences() if s != self.seq]
-        r = (
-            self.memory.read(image, exclude_seq=self.seq, max_shift=self.max_shift, trim=self.trim)
-            if self.detect and others
-            else None
-        )
+        r = self.memory.read(image, exclude_seq=self.seq, max_shift=self.max_shift) if self.detect and others else None
         if r is not None:
             self.nearest_other = min(self.nearest_other, r.distance)
             self.other_hits += r.in_radius
@@ -202,7 +196,6 @@ class RouteTeacher:
             seq=self.paused_on,
             window=self._window(self.last_match),
             max_shift=self.max_shift,
-            trim=self.trim,
         )
         if r is not None and r.in_radius:
             self.last_match = max(self.last_match, r.index)

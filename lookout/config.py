@@ -436,6 +436,10 @@ class SdmConfig:
         0.7,
         "filtering and SDM writes use this fraction of the activation radius (1 = the paper's 5.1: the activation radius; smaller stores views closer together, reads still use the full radius)",
     )
+    teach_shift_px: int = doc(
+        4,
+        "teach: the reads that find connection points A and B take the least distance over horizontal shifts of +- this many pixels (+-2 degrees at 4), so routes taught a degree or two apart in heading still connect (0 = plain L1 reads)",
+    )
     connect_hits: int = doc(3, "consecutive reads within the radius of another route that establish connection point A")
     split_misses: int = doc(3, "consecutive reads out of the radius that mark the divergence B")
     lost_reads: int = doc(3, "consecutive reads out of the radius after which the navigator stops (LOST)")
@@ -757,6 +761,8 @@ class Config:
             ),
             (0.0 < self.interest.smoothing <= 1.0, "interest.smoothing must be in (0, 1]"),
             (self.interest.fleet_writes >= 0, "interest.fleet_writes must be >= 0"),
+            (0 <= self.sdm.teach_shift_px < 40, "sdm.teach_shift_px must be in [0, 40) (half the 80-px view)"),
+            (0 <= self.sdm.read_shift_px < 40, "sdm.read_shift_px must be in [0, 40) (half the 80-px view)"),
             (self.learner.min_updates >= 0, "learner.min_updates must be >= 0"),
             (
                 not self.learner.max_updates or self.learner.min_updates <= self.learner.max_updates,

@@ -97,6 +97,20 @@ def test_hits_must_recall_distinct_views_in_order():
     assert events[4] == "A" and t.connections[0].dst == (1, 3)
 
 
+def test_a_route_taught_a_little_off_the_other_heading_still_connects():
+    # route 2 drives route 1's stretch v3..v7 with the head turned 3 px (about 1.5 degrees): a
+    # plain read misses every view, the teacher's shift-tolerant reads (sdm.teach_shift_px) find A
+    # there and B where it leaves
+    w = views(8, seed=5)
+    frames = [w[0], w[1], *(np.roll(f, 3, axis=1) for f in route1()[1][3:8]), w[2], w[3], w[4], w[5]]
+    for shift, want in ((0, []), (4, ["A", "B"])):
+        mem, _ = route1()
+        t = RouteTeacher(mem, 2, max_shift=shift)
+        events = [t.observe(f, timestamp=100 * k, motion="4") for k, f in enumerate(frames)]
+        assert [e for e in events if e] == want, shift
+    assert t.connections[0].dst == (1, 3) and t.connections[1].src == (1, 7)
+
+
 def test_detect_off_teaches_alone():
     mem, v = route1()
     t = RouteTeacher(mem, 2, detect=False)
