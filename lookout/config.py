@@ -437,8 +437,8 @@ class SdmConfig:
         "filtering and SDM writes use this fraction of the activation radius (1 = the paper's 5.1: the activation radius; smaller stores views closer together, reads still use the full radius)",
     )
     teach_shift_px: int = doc(
-        4,
-        "teach: the reads that find connection points A and B take the least distance over horizontal shifts of +- this many pixels (+-2 degrees at 4), so routes taught a degree or two apart in heading still connect (0 = plain L1 reads)",
+        2,
+        "teach: the reads that find connection points A and B take the least distance over horizontal shifts of +- this many pixels (+-1 degree at 2), so routes taught a degree or two apart in heading still connect (0 = plain L1 reads; at 4, urban eval pairs 12 and 16 made a false connection)",
     )
     connect_hits: int = doc(3, "consecutive reads within the radius of another route that establish connection point A")
     split_misses: int = doc(3, "consecutive reads out of the radius that mark the divergence B")
