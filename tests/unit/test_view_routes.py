@@ -9,6 +9,7 @@ import networkx as nx
 import numpy as np
 import pytest
 
+from lookout.config import SdmConfig
 from lookout.deploy.view_memory import ViewMemory
 from lookout.deploy.view_routes import (
     Connection,
@@ -98,16 +99,16 @@ def test_hits_must_recall_distinct_views_in_order():
 
 
 def test_a_route_taught_a_little_off_the_other_heading_still_connects():
-    # route 2 drives route 1's stretch v3..v7 with the head turned 3 px (about 1.5 degrees): a
-    # plain read misses every view, the teacher's shift-tolerant reads (sdm.teach_shift_px) find A
-    # there and B where it leaves
+    # route 2 drives route 1's stretch v3..v7 with the head turned 2 px (about 1 degree): a plain
+    # read misses every view; the shipped teacher (RouteTeacher.from_config, sdm.teach_shift_px)
+    # finds A there and B where it leaves
     w = views(8, seed=5)
-    frames = [w[0], w[1], *(np.roll(f, 3, axis=1) for f in route1()[1][3:8]), w[2], w[3], w[4], w[5]]
-    for shift, want in ((0, []), (4, ["A", "B"])):
+    frames = [w[0], w[1], *(np.roll(f, 2, axis=1) for f in route1()[1][3:8]), w[2], w[3], w[4], w[5]]
+    for sdm, want in ((SdmConfig(teach_shift_px=0), []), (SdmConfig(), ["A", "B"])):
         mem, _ = route1()
-        t = RouteTeacher(mem, 2, max_shift=shift)
+        t = RouteTeacher.from_config(mem, 2, sdm)
         events = [t.observe(f, timestamp=100 * k, motion="4") for k, f in enumerate(frames)]
-        assert [e for e in events if e] == want, shift
+        assert [e for e in events if e] == want, sdm.teach_shift_px
     assert t.connections[0].dst == (1, 3) and t.connections[1].src == (1, 7)
 
 
