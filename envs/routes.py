@@ -10,7 +10,10 @@ paper's stated limit: front views only connect paths that merge in the same head
 Scenarios: ``country``, walls carrying generated landscape panoramas (textured meshes: PyBullet's
 TinyRenderer textures meshes with explicit UVs); ``urban``, facade-textured walls with box
 buildings, cars and signs placed clear of the routes; ``urban_changed``, the urban layout plus one
-car parked beside AB, which the eval adds after teaching (``routes.changed``).
+car parked beside AB on the side L2 comes from, which the eval adds after teaching
+(``routes.changed``): on AB it changes part of L1's view, as the paper's changed picture did;
+``urban_blocked``, the same car across AB from L2's approach, where L2's views run into it and it
+fills most of them (not the paper's "small change"; reported beside, not in the eval's default).
 
 The camera is level, 40 degrees wide, 80 x 64; :func:`view_of` turns its RGB into the 8-bit grey,
 histogram-equalised view that is stored and compared. The env is a Gymnasium env like the others
@@ -34,14 +37,16 @@ import gymnasium as gym
 import numpy as np
 import pybullet as p
 
-from lookout.config import Config, SdmConfig
+from lookout.config import ROUTE_SCENARIOS, Config, SdmConfig
 from lookout.envs.robot import CameraSpec, RobotSim
 
 ARENA_M = 8.0
 WALL_HEIGHT_M = 1.5  # above the 40-degree camera's view from anywhere inside the arena
 MARGIN_M = 0.7  # routes stay this far from the walls
 CLEARANCE_M = 0.75  # obstacles' footprints stay this far from any route point
-SCENARIOS = ("country", "urban", "urban_changed")
+SCENARIOS = ROUTE_SCENARIOS
+#: the scenarios whose car the eval adds after teaching, and the side of AB it stands on
+CHANGED = {"urban_changed": "approach", "urban_blocked": "far"}
 SPLITS = {"train": 0, "eval": 1}
 TEXTURE_W, TEXTURE_H = 512, 96
 #: Gaussian blur (sigma, pixels) of a view after equalisation. It keeps the layout of a scene and
@@ -195,7 +200,7 @@ def route_pair(split: str, index: int, heading: str = "same", scenario: str = "c
         pair = RoutePair(split, int(index), heading, scenario, L1, L2, A, B, texture_seed=int(rng.integers(1 << 30)))
         if scenario != "country":
             pair.obstacles = _urban(rng, pts)
-            pair.occluder = _occluder(rng, pair, u, n, theta)
+            pair.occluder = _occluder(rng, pair, u, n, theta, CHANGED.get(scenario, "approach"))
         return pair
     raise RuntimeError(f"no layout fits the arena for {split} pair {index}")
 
@@ -233,15 +238,20 @@ def _urban(rng: np.random.Generator, pts: np.ndarray) -> list[Obstacle]:
     return out
 
 
-def _occluder(rng: np.random.Generator, pair: RoutePair, u: np.ndarray, n: np.ndarray, theta: float) -> Obstacle:
-    """urban_changed: a red car parked beside the shared segment, facing along it."""
+def _occluder(
+    rng: np.random.Generator, pair: RoutePair, u: np.ndarray, n: np.ndarray, theta: float, side: str
+) -> Obstacle:
+    """urban_changed / urban_blocked: a red car parked beside the shared segment, facing along it,
+    on ``side`` of AB (:meth:`RoutePair.occluder_side`), the nearest offset clear of both routes."""
     pts = np.concatenate([pair.L1, pair.L2])
     mid = (pair.A + pair.B) / 2
-    for off in (0.75, -0.75, 0.9, -0.9, 1.1, -1.1):
-        pos = mid + off * n + rng.uniform(-0.3, 0.3) * u
+    toward = 1.0 if float((pair.L2[0] - pair.A) @ n) > 0 else -1.0  # the side L2 comes from
+    sign = toward if side == "approach" else -toward
+    for off in (0.75, 0.9, 1.1, 1.3, 1.5):
+        pos = mid + sign * off * n + rng.uniform(-0.3, 0.3) * u
         if float(np.min(np.linalg.norm(pts - pos, axis=1))) > 0.6:
-            break
-    return Obstacle("occluder", (float(pos[0]), float(pos[1])), (0.45, 0.22, 0.2), theta, (0.85, 0.1, 0.1, 1.0))
+            return Obstacle("occluder", (float(pos[0]), float(pos[1])), (0.45, 0.22, 0.2), theta, (0.85, 0.1, 0.1, 1.0))
+    raise RuntimeError(f"no place for the car beside AB on the {side} side of {pair.split} pair {pair.index}")
 
 
 # --- textures ---
@@ -320,7 +330,7 @@ class RoutesEnv(gym.Env):
     def build(self, index: int, start: str | None = None, pose: tuple[float, float, float] | None = None) -> RoutePair:
         """Build pair ``index`` with the robot at the start of ``start`` (or at ``pose``)."""
         rc = self.rc_cfg
-        scenario = "urban_changed" if rc.scenario == "urban_changed" else rc.scenario
+        scenario = rc.scenario
         pair = route_pair(rc.split, index, rc.heading, scenario)
         self.pair = pair
         if pose is None:
@@ -338,7 +348,7 @@ class RoutesEnv(gym.Env):
         return pair
 
     def add_occluder(self) -> None:
-        """urban_changed: put the car beside AB (after teaching)."""
+        """urban_changed / urban_blocked: put the car beside AB (after teaching)."""
         if self.pair is None or self.pair.occluder is None or self.occluder_id is not None:
             return
         self.occluder_id = self._add(self.pair.occluder)

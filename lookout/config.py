@@ -389,13 +389,17 @@ class VictimConfig:
     )
 
 
+#: the routes task's scenarios (envs/routes.py; urban_blocked is outside the eval's default set)
+ROUTE_SCENARIOS = ("country", "urban", "urban_changed", "urban_blocked")
+
+
 @dataclass
 class RoutesConfig:
     """The routes task (envs/routes.py): route pairs in an 8 x 8 m arena for view-sequence navigation (docs/view-sequence-nav.md)."""
 
     scenario: str = doc(
         "country",
-        "country (textured panorama walls), urban (box buildings, cars, signs) or urban_changed (urban plus one car near the shared segment, added after teaching)",
+        "country (textured panorama walls), urban (box buildings, cars, signs), urban_changed (urban plus one car beside the shared segment on the side L2 comes from, added after teaching) or urban_blocked (that car across the segment, in front of L2's approach)",
     )
     split: str = doc(
         "train",
@@ -406,7 +410,8 @@ class RoutesConfig:
     )
     start: str = doc("L1", "where reset puts the robot: the start of L1 or L2")
     changed: bool = doc(
-        False, "urban_changed's car is in the scene (the eval adds it after teaching; the sim twin shows it when set)"
+        False,
+        "urban_changed's (urban_blocked's) car is in the scene (the eval adds it after teaching; the sim twin shows it when set)",
     )
     width: int = doc(80, "camera width in pixels (the paper's 80 x 64 = 5120-byte view)")
     height: int = doc(64, "camera height in pixels")
@@ -763,6 +768,10 @@ class Config:
             (self.interest.fleet_writes >= 0, "interest.fleet_writes must be >= 0"),
             (0 <= self.sdm.teach_shift_px < 40, "sdm.teach_shift_px must be in [0, 40) (half the 80-px view)"),
             (0 <= self.sdm.read_shift_px < 40, "sdm.read_shift_px must be in [0, 40) (half the 80-px view)"),
+            (self.routes.scenario in ROUTE_SCENARIOS, f"routes.scenario must be one of {', '.join(ROUTE_SCENARIOS)}"),
+            (self.routes.split in ("train", "eval"), "routes.split must be 'train' or 'eval'"),
+            (self.routes.heading in ("same", "opposite"), "routes.heading must be 'same' or 'opposite'"),
+            (self.routes.start in ("L1", "L2"), "routes.start must be L1 or L2"),
             (self.learner.min_updates >= 0, "learner.min_updates must be >= 0"),
             (
                 not self.learner.max_updates or self.learner.min_updates <= self.learner.max_updates,

@@ -16,9 +16,10 @@ and the same-path runs (L1 -> L1, L2 -> L2):
   the true A / B.
 
 Success: ARRIVED within 0.3 m of the goal, no collision, within 2x the taught duration. In
-``urban_changed`` the occluder is added after teaching; each pair also records which side of AB
-it stands on (:meth:`RoutePair.occluder_side`) and how much of each route's view it covers
-(:func:`occluder_cover`), and the summary splits the sdm's success by that side. A separate
+``urban_changed`` and ``urban_blocked`` the car is added after teaching (on L2's approach side of
+AB, or across AB from it); each pair also records that side (:meth:`RoutePair.occluder_side`) and
+how much of each route's view the car covers (:func:`occluder_cover`), and the summary splits the
+sdm's success by side. ``urban_blocked`` runs only when ``--scenarios`` names it. A separate
 opposite-heading pair per held-out index counts how often its merge is (wrongly) connected.
 """
 
@@ -39,7 +40,7 @@ from lookout.config import Config
 from lookout.deploy.view_memory import MOTIONS, ViewMemory
 from lookout.deploy.view_nav import Navigator
 from lookout.deploy.view_routes import Connection, RouteTeacher, build_graph, plan, resolve
-from lookout.envs.routes import SCENARIOS, PurePursuit, RoutePair, RoutesEnv, motion_index, path_length
+from lookout.envs.routes import CHANGED, SCENARIOS, PurePursuit, RoutePair, RoutesEnv, motion_index, path_length
 
 GOAL_TOLERANCE_M = 0.3
 TIME_FACTOR = 2.0
@@ -48,6 +49,7 @@ CALIBRATION_OFFSET_M = 0.1  # a repeat this far off the taught path still counts
 #: urban_changed: a column of a view counts as covered by the occluder when the occluder moves its
 #: mean grey level by more than this (views taught with and without it, at the same poses)
 COVER_GREY = 10.0
+DEFAULT_SCENARIOS = ("country", "urban", "urban_changed")
 METHODS = ("sdm", "sdm_no_disambiguation", "knn", "single_sequence", "odometry_replay")
 
 
@@ -283,7 +285,7 @@ def evaluate_pair(cfg: Config, scenario: str, k: int, radius: float) -> dict[str
             cp[f"detected_{kind}"] = bool(found)
             cp[f"error_{kind}_m"] = float(np.linalg.norm(paths["L2"][found[0].frame] - true)) if found else None
         out["connection_points"] = cp
-        if scenario == "urban_changed":
+        if scenario in CHANGED:
             out["occluder"] = occluder_cover(env, k, taught, base)
         # taught durations along the true routes
         v = base.sdm.speed_mps
@@ -332,7 +334,7 @@ def evaluate_pair(cfg: Config, scenario: str, k: int, radius: float) -> dict[str
                         m_mem, legs, base.sdm, restrict=method != "sdm_no_disambiguation", fov_deg=base.routes.fov_deg
                     )
                 env.build(k, start)
-                if scenario == "urban_changed":
+                if scenario in CHANGED:
                     env.add_occluder()
                 run = navigate(
                     env,
@@ -473,7 +475,9 @@ def main(argv: Sequence[str]) -> int:
     def extra(p: argparse.ArgumentParser) -> None:
         p.add_argument("--pairs", type=int, default=20, help="held-out pairs per scenario")
         p.add_argument("--first-pair", type=int, default=0, help="index of the first held-out pair")
-        p.add_argument("--scenarios", default=",".join(SCENARIOS), help="comma-separated: " + ", ".join(SCENARIOS))
+        p.add_argument(
+            "--scenarios", default=",".join(DEFAULT_SCENARIOS), help="comma-separated, of: " + ", ".join(SCENARIOS)
+        )
         p.add_argument("--json", help="write the results here")
         p.add_argument("--png", help="write taught and driven paths of each scenario's first pair here")
 
@@ -487,9 +491,7 @@ def main(argv: Sequence[str]) -> int:
     report: dict[str, Any] = {"command": "lookout eval sdm-nav " + " ".join(argv), "scenarios": {}}
     per: dict[str, list[dict[str, Any]]] = {}
     for s in scenarios:
-        calib = (
-            calibrate(cfg, "urban" if s == "urban_changed" else s) if not cfg.sdm.radius else {"radius": cfg.sdm.radius}
-        )
+        calib = calibrate(cfg, "urban" if s in CHANGED else s) if not cfg.sdm.radius else {"radius": cfg.sdm.radius}
         print(f"[{time.monotonic() - t0:6.0f}s] {s}: radius {calib['radius']}", flush=True)
         per[s] = []
         for k in range(args.first_pair, args.first_pair + args.pairs):

@@ -33,6 +33,11 @@ def test_overrides_env_and_flags():
         ("transport.router_endpoint=localhost", "explicit endpoint"),
         ("interest.patch=5", "interest.patch must divide"),
         ("interest.write_rate=0", "interest.write_rate"),
+        ("routes.scenario=town", "routes.scenario must be one of country, urban, urban_changed, urban_blocked"),
+        ("routes.split=test", "routes.split"),
+        ("routes.heading=back", "routes.heading"),
+        ("routes.start=L3", "routes.start"),
+        ("sdm.teach_shift_px=40", "sdm.teach_shift_px"),
         ("justtext", "section.field=value"),
     ],
 )

@@ -167,6 +167,11 @@ def test_occluder_side_tells_the_far_side_of_AB_from_L2s_approach():
         moved = replace(pair, occluder=replace(pair.occluder, pos=(float(pos[0]), float(pos[1]))))
         assert moved.occluder_side() == want
     assert route_pair("eval", 0, scenario="country").occluder_side() is None
-    # the held-out stream holds both placements, so the eval's split by side means something
-    sides = {route_pair("eval", k, scenario="urban_changed").occluder_side() for k in range(20)}
-    assert sides == {"approach", "far"}
+    # urban_changed parks the car on L2's approach side of AB, urban_blocked across AB from it, in
+    # the same layout: the other obstacles and the textures are the urban scenario's
+    for k in range(20):
+        changed, blocked = (route_pair("eval", k, scenario=s) for s in ("urban_changed", "urban_blocked"))
+        assert (changed.occluder_side(), blocked.occluder_side()) == ("approach", "far")
+        urban = route_pair("eval", k, scenario="urban")
+        assert changed.obstacles == blocked.obstacles == urban.obstacles
+        assert changed.texture_seed == blocked.texture_seed == urban.texture_seed
