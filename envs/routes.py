@@ -139,16 +139,18 @@ class RoutePair:
             raise ValueError(f"route must be L1 or L2, got {name!r}")
         return self.L1 if name == "L1" else self.L2
 
+    def approach_normal(self) -> np.ndarray:
+        """The unit normal of AB that points to the side L2 comes from."""
+        u = (self.B - self.A) / np.linalg.norm(self.B - self.A)
+        n = np.array([-u[1], u[0]])
+        return n if float((self.L2[0] - self.A) @ n) > 0 else -n
+
     def occluder_side(self) -> str | None:
         """``approach`` when the occluder stands on the side of AB that L2 comes from, ``far`` when
         it stands across AB from there, where L2's approach to A points the camera at it."""
         if self.occluder is None:
             return None
-        u = (self.B - self.A) / np.linalg.norm(self.B - self.A)
-        n = np.array([-u[1], u[0]])
-        car = float((np.asarray(self.occluder.pos) - self.A) @ n)
-        start = float((self.L2[0] - self.A) @ n)
-        return "approach" if car * start > 0 else "far"
+        return "approach" if float((np.asarray(self.occluder.pos) - self.A) @ self.approach_normal()) > 0 else "far"
 
     @staticmethod
     def start_pose(path: np.ndarray) -> tuple[float, float, float]:
@@ -171,7 +173,7 @@ def route_pair(split: str, index: int, heading: str = "same", scenario: str = "c
     rng = np.random.default_rng([SPLITS[split], int(index), 17])
     for _ in range(1000):
         theta = rng.uniform(-math.pi, math.pi)
-        u, n = _dir(theta), _dir(theta + math.pi / 2)
+        u = _dir(theta)
         s = rng.uniform(1.5, 3.0)
         A = rng.uniform(-0.8, 0.8, 2) - u * s / 2
         B = A + u * s
@@ -200,7 +202,7 @@ def route_pair(split: str, index: int, heading: str = "same", scenario: str = "c
         pair = RoutePair(split, int(index), heading, scenario, L1, L2, A, B, texture_seed=int(rng.integers(1 << 30)))
         if scenario != "country":
             pair.obstacles = _urban(rng, pts)
-            pair.occluder = _occluder(rng, pair, u, n, theta, CHANGED.get(scenario, "approach"))
+            pair.occluder = _occluder(rng, pair, u, theta, CHANGED.get(scenario, "approach"))
         return pair
     raise RuntimeError(f"no layout fits the arena for {split} pair {index}")
 
@@ -238,17 +240,14 @@ def _urban(rng: np.random.Generator, pts: np.ndarray) -> list[Obstacle]:
     return out
 
 
-def _occluder(
-    rng: np.random.Generator, pair: RoutePair, u: np.ndarray, n: np.ndarray, theta: float, side: str
-) -> Obstacle:
+def _occluder(rng: np.random.Generator, pair: RoutePair, u: np.ndarray, theta: float, side: str) -> Obstacle:
     """urban_changed / urban_blocked: a red car parked beside the shared segment, facing along it,
     on ``side`` of AB (:meth:`RoutePair.occluder_side`), the nearest offset clear of both routes."""
     pts = np.concatenate([pair.L1, pair.L2])
     mid = (pair.A + pair.B) / 2
-    toward = 1.0 if float((pair.L2[0] - pair.A) @ n) > 0 else -1.0  # the side L2 comes from
-    sign = toward if side == "approach" else -toward
+    n = pair.approach_normal() if side == "approach" else -pair.approach_normal()
     for off in (0.75, 0.9, 1.1, 1.3, 1.5):
-        pos = mid + sign * off * n + rng.uniform(-0.3, 0.3) * u
+        pos = mid + off * n + rng.uniform(-0.3, 0.3) * u
         if float(np.min(np.linalg.norm(pts - pos, axis=1))) > 0.6:
             return Obstacle("occluder", (float(pos[0]), float(pos[1])), (0.45, 0.22, 0.2), theta, (0.85, 0.1, 0.1, 1.0))
     raise RuntimeError(f"no place for the car beside AB on the {side} side of {pair.split} pair {pair.index}")
@@ -330,8 +329,7 @@ class RoutesEnv(gym.Env):
     def build(self, index: int, start: str | None = None, pose: tuple[float, float, float] | None = None) -> RoutePair:
         """Build pair ``index`` with the robot at the start of ``start`` (or at ``pose``)."""
         rc = self.rc_cfg
-        scenario = rc.scenario
-        pair = route_pair(rc.split, index, rc.heading, scenario)
+        pair = route_pair(rc.split, index, rc.heading, rc.scenario)
         self.pair = pair
         if pose is None:
             pose = RoutePair.start_pose(pair.route(start or rc.start))
@@ -339,7 +337,7 @@ class RoutesEnv(gym.Env):
         self.obstacle_ids = set()
         self.occluder_id = None
         rng = np.random.default_rng(pair.texture_seed)
-        self._walls(rng, scenario)
+        self._walls(rng, rc.scenario)
         for o in pair.obstacles:
             self._add(o)
         if pair.occluder is not None and rc.changed:
