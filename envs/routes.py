@@ -37,7 +37,7 @@ import gymnasium as gym
 import numpy as np
 import pybullet as p
 
-from lookout.config import ROUTE_SCENARIOS, Config, SdmConfig
+from lookout.config import ROUTE_HEADINGS, ROUTE_SCENARIOS, ROUTE_SPLITS, Config, SdmConfig
 from lookout.envs.robot import CameraSpec, RobotSim
 
 ARENA_M = 8.0
@@ -47,7 +47,7 @@ CLEARANCE_M = 0.75  # obstacles' footprints stay this far from any route point
 SCENARIOS = ROUTE_SCENARIOS
 #: the scenarios whose car the eval adds after teaching, and the side of AB it stands on
 CHANGED = {"urban_changed": "approach", "urban_blocked": "far"}
-SPLITS = {"train": 0, "eval": 1}
+SPLITS = {name: stream for stream, name in enumerate(ROUTE_SPLITS)}  # train 0, eval 1
 TEXTURE_W, TEXTURE_H = 512, 96
 #: Gaussian blur (sigma, pixels) of a view after equalisation. It keeps the layout of a scene and
 #: drops the texture detail that a 0.1 m parallax scrambles: on the training layouts it moved
@@ -166,8 +166,8 @@ def route_pair(split: str, index: int, heading: str = "same", scenario: str = "c
     """The layout of pair ``index`` of seed stream ``split`` (module docstring)."""
     if split not in SPLITS:
         raise ValueError(f"routes.split must be one of {sorted(SPLITS)}, got {split!r}")
-    if heading not in ("same", "opposite"):
-        raise ValueError(f"routes.heading must be 'same' or 'opposite', got {heading!r}")
+    if heading not in ROUTE_HEADINGS:
+        raise ValueError(f"routes.heading must be one of {ROUTE_HEADINGS}, got {heading!r}")
     if scenario not in SCENARIOS:
         raise ValueError(f"routes.scenario must be one of {SCENARIOS}, got {scenario!r}")
     rng = np.random.default_rng([SPLITS[split], int(index), 17])

@@ -389,8 +389,11 @@ class VictimConfig:
     )
 
 
-#: the routes task's scenarios (envs/routes.py; urban_blocked is outside the eval's default set)
+#: the routes task's scenarios (envs/routes.py; urban_blocked is outside the eval's default set),
+#: seed streams (in stream-id order) and merge headings; the config and route_pair check against these
 ROUTE_SCENARIOS = ("country", "urban", "urban_changed", "urban_blocked")
+ROUTE_SPLITS = ("train", "eval")
+ROUTE_HEADINGS = ("same", "opposite")
 
 
 @dataclass
@@ -769,8 +772,8 @@ class Config:
             (0 <= self.sdm.teach_shift_px < 40, "sdm.teach_shift_px must be in [0, 40) (half the 80-px view)"),
             (0 <= self.sdm.read_shift_px < 40, "sdm.read_shift_px must be in [0, 40) (half the 80-px view)"),
             (self.routes.scenario in ROUTE_SCENARIOS, f"routes.scenario must be one of {', '.join(ROUTE_SCENARIOS)}"),
-            (self.routes.split in ("train", "eval"), "routes.split must be 'train' or 'eval'"),
-            (self.routes.heading in ("same", "opposite"), "routes.heading must be 'same' or 'opposite'"),
+            (self.routes.split in ROUTE_SPLITS, f"routes.split must be one of {', '.join(ROUTE_SPLITS)}"),
+            (self.routes.heading in ROUTE_HEADINGS, f"routes.heading must be one of {', '.join(ROUTE_HEADINGS)}"),
             (self.routes.start in ("L1", "L2"), "routes.start must be L1 or L2"),
             (self.learner.min_updates >= 0, "learner.min_updates must be >= 0"),
             (
