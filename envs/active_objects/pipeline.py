@@ -393,7 +393,8 @@ def _encoder(art: SplitArtifacts) -> pn2.PointNet2:
     return _load_encoder(art.encoder)
 
 
-def _evaluate(d: Detector, home: HomeViews, views: Sequence[int]) -> tuple[float, float]:
+def evaluate(d: Detector, home: HomeViews, views: Sequence[int]) -> tuple[float, float]:
+    """mAP@0.25 and mAP@0.5 (in %) of detector ``d`` over ``views`` of ``home`` (NaN for no views)."""
     if len(views) == 0:
         return float("nan"), float("nan")
     dets = d.detect_views([(home, v) for v in views])
@@ -409,7 +410,7 @@ def _test_setup(active_cfg, split: int) -> tuple[HomeViews, Detector, tuple[floa
         test = _check_split(split)[2]
         v1 = detector(active_cfg, split, 1)
         hv = load_home(active_cfg, test)
-        hit = (hv, v1, _evaluate(v1, hv, range(hv.num_views)))
+        hit = (hv, v1, evaluate(v1, hv, range(hv.num_views)))
         _MEMO[key] = hit
     return hit  # type: ignore[return-value]
 
@@ -429,9 +430,9 @@ def finetune_and_eval(
         raise ValueError(f"epochs must be >= 0, got {epochs}")
     d = v1.copy(seed=seed)
     fit = d.finetune([(hv, int(v)) for v in views], epochs=epochs) if len(views) else {"seconds": 0.0}
-    m25, m50 = _evaluate(d, hv, range(hv.num_views))
+    m25, m50 = evaluate(d, hv, range(hv.num_views))
     rest = np.setdiff1d(np.arange(hv.num_views), views)
-    u25, u50 = _evaluate(d, hv, rest.tolist())
+    u25, u50 = evaluate(d, hv, rest.tolist())
     return {
         "mAP25": m25,
         "mAP50": m50,

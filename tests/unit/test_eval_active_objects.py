@@ -116,3 +116,21 @@ def test_parse_lambdas():
     for bad in ("1,2", "1,2,x", "1,-1,1", "1,nan,1"):
         with pytest.raises(ValueError):
             E.parse_lambdas(bad)
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["1,x,1"], "three comma-separated numbers"),
+        (["1,1"], "three finite non-negative"),
+        (["1,1,1", "--seeds", "0"], "--seeds must be >= 1"),
+        (["1,1,1", "--splits", "5"], "--splits must name"),
+    ],
+)
+def test_oracle_check_refuses_bad_arguments_before_loading_anything(argv, message, capsys):
+    from lookout.experiments import active_oracle_check
+
+    with pytest.raises(SystemExit) as e:
+        active_oracle_check.main(argv)
+    assert e.value.code == 2
+    assert message in capsys.readouterr().err
