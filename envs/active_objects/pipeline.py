@@ -403,26 +403,33 @@ def evaluate(d: Detector, home: HomeViews, views: Sequence[int]) -> tuple[float,
     return tuple(100.0 * eval_arrays(preds, gts, thr)[0] for thr in (0.25, 0.5))  # type: ignore[return-value]
 
 
-def _test_setup(active_cfg, split: int) -> tuple[HomeViews, Detector, tuple[float, float]]:
-    key = _memo_key(active_cfg, split, "test")
+def _home_setup(active_cfg, split: int, home: int | None) -> tuple[HomeViews, Detector, tuple[float, float]]:
+    """The home (None: the split's test home), the split's V_1 and V_1's own mAP there, memoised."""
+    home = _check_split(split)[2] if home is None else int(home)
+    key = _memo_key(active_cfg, split, "finetune-home", home)
     hit = _MEMO.get(key)
     if hit is None:
-        test = _check_split(split)[2]
         v1 = detector(active_cfg, split, 1)
-        hv = load_home(active_cfg, test)
+        hv = load_home(active_cfg, home)
         hit = (hv, v1, evaluate(v1, hv, range(hv.num_views)))
         _MEMO[key] = hit
     return hit  # type: ignore[return-value]
 
 
 def finetune_and_eval(
-    active_cfg, split: int, collected: Sequence[int], epochs: int = FINETUNE_EPOCHS, seed: int = 0
+    active_cfg,
+    split: int,
+    collected: Sequence[int],
+    epochs: int = FINETUNE_EPOCHS,
+    seed: int = 0,
+    home: int | None = None,
 ) -> dict:
-    """Fine-tune a copy of V_1 on the distinct collected views of the split's test home (with their
-    ground truth) and score it on the test home: mAP@0.25 / @0.5 (in %) over all views and over the
-    views not collected, beside V_1's own (``pretrain_*``)."""
+    """Fine-tune a copy of V_1 on the distinct collected views of the split's test home (``home``:
+    another home, as lookout.experiments.active_oracle_check does on the training homes), with
+    their ground truth, and score it on that home: mAP@0.25 / @0.5 (in %) over all views and over
+    the views not collected, beside V_1's own (``pretrain_*``)."""
     t0 = time.perf_counter()
-    hv, v1, (pre25, pre50) = _test_setup(active_cfg, split)
+    hv, v1, (pre25, pre50) = _home_setup(active_cfg, split, home)
     views = np.unique(np.asarray(list(collected), np.int64))
     if len(views) and (views[0] < 0 or views[-1] >= hv.num_views):
         raise ValueError(f"collected views must be in 0..{hv.num_views - 1}, got {views[0]}..{views[-1]}")

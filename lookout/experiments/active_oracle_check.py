@@ -55,7 +55,6 @@ def main(argv: list[str]) -> int:
         for home in SPLITS[split][1]:
             cfg = base.replace(**{"active.split": split, "active.home": home})
             hv, tab = pipeline.load_home_and_table(cfg.active, split, home)
-            v1 = pipeline.detector(cfg.active, split, 1)
             for seed in range(args.seeds):
                 rng = np.random.default_rng([split, home, seed])
                 start = {"node": int(rng.integers(hv.num_nodes)), "yaw": int(rng.integers(YAWS))}
@@ -65,16 +64,13 @@ def main(argv: list[str]) -> int:
                         c = cfg.replace(**{"active.lambda_k": w[0], "active.lambda_e": w[1], "active.lambda_p": w[2]})
                     env = ActiveObjectsEnv(c, tables=[(hv, tab)])
                     policy = RewardOracle(env.reward_fn) if w is not None else make_heuristic(name)
-                    views = np.unique(
-                        env.run_episode(bind(policy, np.random.default_rng([split, seed, 3])), seed, start)
-                    )
-                    d = v1.copy(seed=seed)
-                    d.finetune([(hv, int(v)) for v in views], epochs=pipeline.FINETUNE_EPOCHS)
-                    m = pipeline.evaluate(d, hv, range(hv.num_views))
+                    views = env.run_episode(bind(policy, np.random.default_rng([split, seed, 3])), seed, start)
+                    r = pipeline.finetune_and_eval(cfg.active, split, views, seed=seed, home=home)
+                    m = (r["mAP25"], r["mAP50"])
                     scores[name].append(m)
                     print(
                         f"split {split} home {home} start {seed} {name}: mAP@0.25 {m[0]:.2f} mAP@0.5 {m[1]:.2f} "
-                        f"views {len(views)} ({time.perf_counter() - t0:.0f} s)",
+                        f"views {r['collected_distinct']} ({time.perf_counter() - t0:.0f} s)",
                         flush=True,
                     )
     ref = np.asarray(scores["max_distance"])

@@ -258,3 +258,12 @@ def test_finetune_and_eval(tiny_pipeline):
     assert none["mAP25"] == pytest.approx(none["pretrain_mAP25"])
     with pytest.raises(ValueError, match="collected"):
         pipeline.finetune_and_eval(cfg, 1, [10_000])
+    # another home (a training home, as the oracle check uses): V_1 is scored on that home
+    v1 = pipeline.detector(cfg, 1, 1)
+    own = pipeline.finetune_and_eval(cfg, 1, [], home=5)
+    assert (own["pretrain_mAP25"], own["pretrain_mAP50"]) == pytest.approx(
+        pipeline.evaluate(v1, homes[5], range(homes[5].num_views))
+    )
+    assert (none["pretrain_mAP25"], none["pretrain_mAP50"]) == pytest.approx(
+        pipeline.evaluate(v1, homes[7], range(homes[7].num_views))
+    )
