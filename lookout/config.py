@@ -597,8 +597,13 @@ class ActiveConfig:
         1.0,
         "eq. 3 weight of the number of detectable objects (0.1 taught a policy to stay put: docs/active-objects.md)",
     )
-    lambda_e: float = doc(1.0, "eq. 4 weight of the class-entropy increase")
-    lambda_p: float = doc(1.0, "eq. 5 weight of the V_1 / V_2 agreement penalty")
+    lambda_e: float = doc(
+        5.0, "eq. 4 weight of the class-entropy increase (chosen on the training homes: docs/active-objects.md)"
+    )
+    lambda_p: float = doc(
+        0.0,
+        "eq. 5 weight of the V_1 / V_2 agreement penalty (0: it lowered mAP at every weighting tried on the training homes)",
+    )
     score_threshold: float = doc(0.3, "detections below this class score are dropped before matching (eq. 5)")
     d_model: int = doc(128, "transformer width")
     heads: int = doc(4, "attention heads")

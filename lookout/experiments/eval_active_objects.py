@@ -83,10 +83,12 @@ PAPER_MAP50_PROPOSED = (30.03, 29.96, 31.45, 31.74)
 #: env steps per learned policy: about 25-35 s of serial training each on one loaded core, so a
 #: ``--splits 1 --seeds 1`` run (5 policies) stays within 5 minutes on 2 cores
 TRAIN_STEPS = 2500
-#: eq. 6 weights: the config's defaults, chosen on split 1's training homes (train on home 5,
-#: greedy on held-out home 6) and frozen there: with lambda_k = 0.1 a new view earns about
-#: 0.22 - 0.42 (agreement) < 0 on average while a repeated view earns 0, so the greedy policy
-#: learned to stay (1-21 distinct views of 100); lambda_k = 1 gave 62-70, lambda_k = 3 4-10
+#: eq. 6 weights: the config's defaults, chosen on the training homes and frozen there (no test
+#: home involved). lambda_k: train on split 1's home 5, greedy on held-out home 6; at 0.1 a new view
+#: earns about 0.22 - 0.42 (agreement) < 0 on average while a repeated view earns 0, so the policy
+#: learned to stay (1-21 distinct views of 100); 1 gave 62-70, 3 gave 4-10. lambda_e = 5 and
+#: lambda_p = 0: the best of five weightings for the reward oracle's mAP on every split's training
+#: homes (lookout.experiments.active_oracle_check); the agreement term lowered it at each
 #: (docs/active-objects.md)
 LAMBDAS = (ActiveConfig.lambda_k, ActiveConfig.lambda_e, ActiveConfig.lambda_p)
 #: learner settings of the learned policies, chosen like the lambdas (train on split 1's home 5,
