@@ -86,6 +86,9 @@ class Learner:
         c, h, w = self.obs_shape
         self.dims = {"C": c, "H": h, "W": w, "NUM_ACTIONS": self.num_actions}
         self.algo = make_algorithm(cfg, self.obs_shape, self.num_actions)
+        # TorchRL's PrioritizedSampler draws its sample mass from numpy's global RNG: seeded here,
+        # a serial run (lookout eval) gives the same policy every time
+        np.random.seed(cfg.run.seed)
         self.replay = Replay(cfg.learner)
         self.c = Counters()
         self.actors: dict[tuple[int, int], ActorRecord] = {}

@@ -71,7 +71,14 @@ class Every:
         self.interval = interval_s
         self.last = -float("inf") if start_due else time.monotonic()
 
+    @classmethod
+    def always(cls) -> Every:
+        """Due at every call, for a loop that must not read the clock (serial mode)."""
+        return cls(-1.0)
+
     def __call__(self) -> bool:
+        if self.interval < 0:
+            return True
         now = time.monotonic()
         if self.interval > 0 and now - self.last >= self.interval:
             self.last = now

@@ -7,6 +7,7 @@ from __future__ import annotations
 from lookout.actors.loop import Actor
 from lookout.config import Config
 from lookout.learner.loop import Learner
+from lookout.lifecycle import Every
 from lookout.transport import LocalBus
 
 
@@ -16,7 +17,14 @@ def run_serial(cfg: Config, max_iterations: int = 1_000_000, learner_steps_per_i
     bus = LocalBus()
     learner = Learner(cfg, bus)
     learner.idle_sleep_s = 0.0  # the actors step in this thread: waiting would only stall them
-    actors = [Actor(cfg, k, bus) for k in range(cfg.actor.num_actors)]
+    # One thread steps everything, so nothing may depend on the clock, or a run's length (and
+    # with it the policy) depends on the machine's speed: the actors report their env steps after
+    # every step, so the learner ends the run at the same step every time (not up to
+    # run.stats_interval_s late), and a learner in the same thread is never absent.
+    actor_cfg = cfg.replace(**{"actor.learner_absent_s": 0.0})
+    actors = [Actor(actor_cfg, k, bus) for k in range(cfg.actor.num_actors)]
+    for a in actors:
+        a.stats_due = Every.always()
     learner.run_complete = False
     for _ in range(max_iterations):
         for a in actors:

@@ -131,3 +131,23 @@ def test_actor_priorities_equal_the_n_step_td_error_of_its_network(tmp_path):
     n_frames = sum(len(b.frame_ids) for b in got)
     assert len(frames) == n_frames
     assert sum(len(b) for b in got) <= n_frames <= actor.env_steps + actor.episodes + cfg.actor.envs_per_actor
+
+
+@pytest.mark.timeout(180)
+def test_serial_runs_with_one_config_give_one_policy(tmp_path):
+    """What lookout eval trains must not depend on the machine's speed or on what else drew from
+    numpy's global RNG (TorchRL's prioritized sampler draws from it): the run ends at the same
+    env step, after the same updates, with the same weights."""
+    import numpy as np
+
+    runs = []
+    for k in range(2):
+        cfg = small_cfg(tmp_path / str(k), **{"run.env_steps": 300, "run.stats_interval_s": 10.0})
+        np.random.random(k + 1)  # someone else used the global RNG in between
+        torch.manual_seed(0)
+        learner = run_serial(cfg)
+        weights = {n: p.detach().clone() for n, p in learner.algo.policy.state_dict().items()}
+        runs.append((learner.env_steps(), learner.c.updates, weights))
+    (steps0, updates0, w0), (steps1, updates1, w1) = runs
+    assert steps0 == steps1 and updates0 == updates1 and updates0 > 0
+    assert w0.keys() == w1.keys() and all(torch.equal(w0[n], w1[n]) for n in w0)
