@@ -289,59 +289,75 @@ def collect(env, act, seed: int, start: tuple[int, int]) -> dict:
     return {"views": views, "nodes": nodes, "clamped": int(env.clamped), "home": int(home.home)}
 
 
-def evaluate_split(
-    cfg, split: int, seeds: int, train_steps: int, tmp: Path, learned: bool = True
-) -> tuple[dict, dict, dict]:
-    """cells[policy][(split, seed)], training stats[policy][split-seed], one trajectory per policy
-    (seed 0); ``learned=False`` leaves the learned policies out."""
+def evaluate_cell(
+    cfg, split: int, seed: int, train_steps: int, tmp: Path, learned: bool = True
+) -> tuple[dict[str, dict], dict[str, dict], dict[str, list[int]]]:
+    """One split x seed cell: {policy: its record}, {learned policy: training stats}, {policy: the
+    test-home nodes it visited}. It reads only its arguments and the prepared split, and every
+    random stream in it is seeded from (split, seed), so a cell gives the same record in any
+    process and in any order (what ``--workers`` relies on)."""
     from lookout.envs.active_objects import pipeline
     from lookout.envs.active_objects.env import ActiveObjectsEnv, epsilon_greedy
     from lookout.envs.active_objects.heuristics import RewardOracle, bind, make_heuristic
     from lookout.envs.active_objects.views import SPLITS, YAWS
 
-    a = cfg.active
     test = SPLITS[split][2]
     test_cfg = cfg.replace(**{"active.split": split, "active.home": test})
     hv, tab = pipeline.load_home_and_table(test_cfg.active, split, test)
-    cells: dict[str, dict] = {p: {} for p in POLICIES}
-    train: dict[str, dict] = {p: {} for p in LEARNED}
-    paths: dict[str, list[int]] = {}
-    for seed in range(seeds):
-        rng = np.random.default_rng([split, seed])
-        start = (int(rng.integers(hv.num_nodes)), int(rng.integers(YAWS)))
-        runs: dict[str, dict] = {}
-        for name in HEURISTIC_NAMES:
-            env = ActiveObjectsEnv(test_cfg, tables=[(hv, tab)])
-            runs[name] = collect(env, bind(make_heuristic(name), np.random.default_rng([split, seed, 1])), seed, start)
+    rng = np.random.default_rng([split, seed])
+    start = (int(rng.integers(hv.num_nodes)), int(rng.integers(YAWS)))
+    runs: dict[str, dict] = {}
+    for name in HEURISTIC_NAMES:
         env = ActiveObjectsEnv(test_cfg, tables=[(hv, tab)])
-        runs[ORACLE] = collect(
-            env, bind(RewardOracle(env.reward_fn), np.random.default_rng([split, seed, 3])), seed, start
+        runs[name] = collect(env, bind(make_heuristic(name), np.random.default_rng([split, seed, 1])), seed, start)
+    env = ActiveObjectsEnv(test_cfg, tables=[(hv, tab)])
+    runs[ORACLE] = collect(env, bind(RewardOracle(env.reward_fn), np.random.default_rng([split, seed, 3])), seed, start)
+    train: dict[str, dict] = {}
+    for name in LEARNED if learned else ():
+        net, train[name] = train_policy(
+            cfg, {**LEARNER, **LEARNED[name]}, split, seed, train_steps, tmp / f"s{split}-{seed}-{name}"
         )
-        for name in LEARNED if learned else ():
-            net, st = train_policy(
-                cfg, {**LEARNER, **LEARNED[name]}, split, seed, train_steps, tmp / f"s{split}-{seed}-{name}"
-            )
-            train[name][f"{split}-{seed}"] = st
-            # the learned policy reads the env it was trained with (window, context) in the test home
-            env = ActiveObjectsEnv(test_cfg.replace(**LEARNED[name]), tables=[(hv, tab)])
-            act = epsilon_greedy(net, EVAL_EPSILON, np.random.default_rng([split, seed, 2]))
-            runs[name] = collect(env, act, seed, start)
-        pre = None
-        for name, run in runs.items():
-            r = pipeline.finetune_and_eval(a, split, run["views"], seed=seed)
-            pre = r
-            cells[name][(split, seed)] = {
-                **{k: r[k] for k in ("mAP25", "mAP50", "mAP25_uncollected", "mAP50_uncollected")},
-                "distinct_views": r["collected_distinct"],
-                "clamped": run["clamped"],
-                "start": list(start),
-            }
-            if seed == 0:
-                paths[name] = run["nodes"]
-            log.info("split %d seed %d %s: %s", split, seed, name, cells[name][(split, seed)])
-        assert pre is not None
-        cells["pretrain"][(split, seed)] = {"mAP25": pre["pretrain_mAP25"], "mAP50": pre["pretrain_mAP50"]}
-    return cells, train, {"home": test, "paths": paths}
+        # the learned policy reads the env it was trained with (window, context) in the test home
+        env = ActiveObjectsEnv(test_cfg.replace(**LEARNED[name]), tables=[(hv, tab)])
+        act = epsilon_greedy(net, EVAL_EPSILON, np.random.default_rng([split, seed, 2]))
+        runs[name] = collect(env, act, seed, start)
+    cells: dict[str, dict] = {}
+    for name, run in runs.items():
+        r = pipeline.finetune_and_eval(cfg.active, split, run["views"], seed=seed)
+        cells[name] = {
+            **{k: r[k] for k in ("mAP25", "mAP50", "mAP25_uncollected", "mAP50_uncollected")},
+            "distinct_views": r["collected_distinct"],
+            "clamped": run["clamped"],
+            "start": list(start),
+        }
+        log.info("split %d seed %d %s: %s", split, seed, name, cells[name])
+    cells["pretrain"] = {"mAP25": r["pretrain_mAP25"], "mAP50": r["pretrain_mAP50"]}
+    return cells, train, {name: run["nodes"] for name, run in runs.items()}
+
+
+def _worker_setup() -> None:
+    import torch
+
+    from lookout.flags import setup_logging
+
+    setup_logging("eval")
+    torch.set_num_threads(1)
+
+
+def evaluate_cells(
+    cfg, cells: Sequence[tuple[int, int]], train_steps: int, tmp: Path, learned: bool, workers: int
+) -> list[tuple[dict, dict, dict]]:
+    """:func:`evaluate_cell` for every (split, seed), in that order; ``workers`` > 1 runs them in
+    that many spawned processes (one torch thread each). A cell that fails raises here."""
+    if workers <= 1 or len(cells) <= 1:
+        return [evaluate_cell(cfg, s, k, train_steps, tmp, learned) for s, k in cells]
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = multiprocessing.get_context("spawn")  # torch and fork do not mix
+    with ProcessPoolExecutor(min(workers, len(cells)), mp_context=ctx, initializer=_worker_setup) as pool:
+        futures = [pool.submit(evaluate_cell, cfg, s, k, train_steps, tmp, learned) for s, k in cells]
+        return [f.result() for f in futures]
 
 
 def plot(r: dict, path: str, homes: dict) -> None:
@@ -397,6 +413,12 @@ def main(argv: Sequence[str]) -> int:
         p.add_argument("--png", default="", help="write the plot here ('' = next to --json)")
         p.add_argument("--train-steps", type=int, default=TRAIN_STEPS, help="env steps of each learned policy")
         p.add_argument(
+            "--workers",
+            type=int,
+            default=2,
+            help="processes that run split x seed cells side by side (1: in this process); results do not depend on it",
+        )
+        p.add_argument(
             "--no-learned",
             action="store_true",
             help="pretrain, the heuristics and the reward oracle only (no training)",
@@ -412,11 +434,14 @@ def main(argv: Sequence[str]) -> int:
     import torch
 
     from lookout.envs.active_objects import pipeline
+    from lookout.envs.active_objects.views import SPLITS
 
     torch.set_num_threads(1)
     splits = parse_splits(args.splits)
-    if args.seeds < 1 or args.train_steps < 1:
-        raise ValueError(f"--seeds and --train-steps must be >= 1, got {args.seeds}, {args.train_steps}")
+    if args.seeds < 1 or args.train_steps < 1 or args.workers < 1:
+        raise ValueError(
+            f"--seeds, --train-steps and --workers must be >= 1, got {args.seeds}, {args.train_steps}, {args.workers}"
+        )
     lambdas = parse_lambdas(args.lambdas)
     cfg = cfg.replace(
         **{
@@ -429,18 +454,19 @@ def main(argv: Sequence[str]) -> int:
     if cfg.learner.learning_starts >= args.train_steps:
         cfg = cfg.replace(**{"learner.learning_starts": max(1, args.train_steps // 5)})
     t0 = time.monotonic()
+    for split in splits:  # loads what lookout prepare built (builds what is missing), before any worker reads it
+        pipeline.prepare_split(cfg.active, split)
+    order = [(s, k) for s in splits for k in range(args.seeds)]
     cells: dict[str, dict] = {p: {} for p in POLICIES}
     train: dict[str, dict] = {p: {} for p in LEARNED}
-    traj = None
     with tempfile.TemporaryDirectory(prefix="active-eval-") as tmp:
-        for split in splits:
-            pipeline.prepare_split(cfg.active, split)  # loads what lookout prepare built (builds what is missing)
-            c, t, tr = evaluate_split(cfg, split, args.seeds, args.train_steps, Path(tmp), learned=not args.no_learned)
-            for p in POLICIES:
-                cells[p].update(c[p])
-            for p in LEARNED:
-                train[p].update(t[p])
-            traj = traj or tr
+        results = evaluate_cells(cfg, order, args.train_steps, Path(tmp), not args.no_learned, args.workers)
+    for (split, seed), (c, t, _) in zip(order, results, strict=True):
+        for p, rec in c.items():
+            cells[p][(split, seed)] = rec
+        for p, st in t.items():
+            train[p][f"{split}-{seed}"] = st
+    traj = {"home": SPLITS[order[0][0]][2], "paths": results[0][2]}  # the first split's seed 0
     policies = summarise(cells, splits)
     ci = intervals(cells)
     r = {
@@ -457,13 +483,14 @@ def main(argv: Sequence[str]) -> int:
         "cells": {p: {f"{s}-{k}": v for (s, k), v in per.items()} for p, per in cells.items()},
         "trajectories": traj,
         "seconds": round(time.monotonic() - t0, 1),
+        "workers": args.workers,
     }
     print(table(r))
     print(f"({r['seconds']:.0f} s)")
     if args.json:
         Path(args.json).write_text(json.dumps(r, indent=1))
     png = args.png or (str(Path(args.json).with_suffix(".png")) if args.json else "")
-    if png and traj is not None:
+    if png:
         home = pipeline.load_home(cfg.active, traj["home"])
         plot(r, png, {traj["home"]: home})
     return 0

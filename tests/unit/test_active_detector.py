@@ -267,3 +267,25 @@ def test_finetune_and_eval(tiny_pipeline):
     assert (none["pretrain_mAP25"], none["pretrain_mAP50"]) == pytest.approx(
         pipeline.evaluate(v1, homes[7], range(homes[7].num_views))
     )
+
+
+def test_eval_cells_give_the_same_records_in_any_order(tiny_pipeline, tmp_path):
+    """``lookout eval active-objects --workers`` hands cells to processes in no fixed order: a
+    cell's record (heuristics, oracle, fine-tuning, pretrain) must not depend on what ran before
+    it in the same process."""
+    from lookout.config import Config
+    from lookout.experiments import eval_active_objects as E
+
+    pipeline, acfg, _, _ = tiny_pipeline
+    cfg = Config().replace(
+        **{"env.task": "active_objects", "active.dataset_seed": 3, "active.cache_dir": acfg.cache_dir},
+        **{"active.points_per_view": acfg.points_per_view, "active.episode_steps": 12},
+    )
+    forward = E.evaluate_cells(cfg, [(1, 0), (1, 1)], 10, tmp_path, learned=False, workers=1)
+    pipeline._MEMO.clear()
+    backward = E.evaluate_cells(cfg, [(1, 1), (1, 0)], 10, tmp_path, learned=False, workers=1)
+    assert forward == backward[::-1]
+    cells, train, paths = forward[0]
+    assert set(cells) == {"pretrain", *E.HEURISTIC_NAMES, E.ORACLE} and train == {}
+    assert all(len(p) == 13 for p in paths.values())  # the start and 12 steps
+    assert len({tuple(c["start"]) for n, c in cells.items() if n != "pretrain"}) == 1  # one start per cell
