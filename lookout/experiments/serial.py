@@ -14,6 +14,10 @@ from lookout.transport import LocalBus
 def run_serial(cfg: Config, max_iterations: int = 1_000_000, learner_steps_per_iteration: int = 1) -> Learner:
     """Run until the learner ends the run (``run.env_steps`` / ``learner.max_updates``) or
     ``max_iterations``; returns the learner after its final checkpoint and summary."""
+    # The replay's prefetch thread draws the next batch while an update runs; whether that draw
+    # lands before or after the next insert depends on how long the update took, so with it a
+    # short update (no_context's MLP) trained a different policy on a loaded machine.
+    cfg = cfg.replace(**{"learner.prefetch": False})
     bus = LocalBus()
     learner = Learner(cfg, bus)
     learner.idle_sleep_s = 0.0  # the actors step in this thread: waiting would only stall them

@@ -134,16 +134,25 @@ def test_actor_priorities_equal_the_n_step_td_error_of_its_network(tmp_path):
 
 
 @pytest.mark.timeout(180)
-def test_serial_runs_with_one_config_give_one_policy(tmp_path):
+def test_serial_runs_with_one_config_give_one_policy(tmp_path, monkeypatch):
     """What lookout eval trains must not depend on the machine's speed or on what else drew from
     numpy's global RNG (TorchRL's prioritized sampler draws from it): the run ends at the same
-    env step, after the same updates, with the same weights."""
+    env step, after the same updates, with the same weights. The second run draws its batches
+    slowly, as a loaded machine would: with the replay's prefetch thread that changed which
+    inserts and priorities a draw saw."""
+    import time
+
     import numpy as np
 
+    from lookout.learner.replay import Replay
+
+    draw = Replay._draw
     runs = []
     for k in range(2):
         cfg = small_cfg(tmp_path / str(k), **{"run.env_steps": 300, "run.stats_interval_s": 10.0})
         np.random.random(k + 1)  # someone else used the global RNG in between
+        if k == 1:
+            monkeypatch.setattr(Replay, "_draw", lambda self: (time.sleep(0.002), draw(self))[1])
         torch.manual_seed(0)
         learner = run_serial(cfg)
         weights = {n: p.detach().clone() for n, p in learner.algo.policy.state_dict().items()}
