@@ -37,7 +37,7 @@ def main(argv: list[str]) -> int:
     from lookout.envs.active_objects.env import ActiveObjectsEnv
     from lookout.envs.active_objects.heuristics import RewardOracle, bind, make_heuristic
     from lookout.envs.active_objects.views import SPLITS, YAWS
-    from lookout.experiments.eval_active_objects import bootstrap_interval, parse_lambdas, parse_splits
+    from lookout.experiments.eval_active_objects import bootstrap_interval, lambda_settings, parse_lambdas, parse_splits
 
     try:
         weightings = [parse_lambdas(t) for t in args.lambdas]
@@ -59,10 +59,7 @@ def main(argv: list[str]) -> int:
                 rng = np.random.default_rng([split, home, seed])
                 start = {"node": int(rng.integers(hv.num_nodes)), "yaw": int(rng.integers(YAWS))}
                 for name, w in policies.items():
-                    c = cfg
-                    if w is not None:
-                        c = cfg.replace(**{"active.lambda_k": w[0], "active.lambda_e": w[1], "active.lambda_p": w[2]})
-                    env = ActiveObjectsEnv(c, tables=[(hv, tab)])
+                    env = ActiveObjectsEnv(cfg if w is None else cfg.replace(**lambda_settings(w)), tables=[(hv, tab)])
                     policy = RewardOracle(env.reward_fn) if w is not None else make_heuristic(name)
                     views = env.run_episode(bind(policy, np.random.default_rng([split, seed, 3])), seed, start)
                     r = pipeline.finetune_and_eval(cfg.active, split, views, seed=seed, home=home)

@@ -116,6 +116,11 @@ def parse_lambdas(text: str) -> tuple[float, float, float]:
     return xs  # type: ignore[return-value]
 
 
+def lambda_settings(lambdas: Sequence[float]) -> dict[str, float]:
+    """Config settings for an eq. 6 weighting (lambda_k, lambda_e, lambda_p)."""
+    return dict(zip(("active.lambda_k", "active.lambda_e", "active.lambda_p"), lambdas, strict=True))
+
+
 def parse_splits(text: str) -> list[int]:
     from lookout.envs.active_objects.views import SPLITS
 
@@ -448,7 +453,7 @@ def main(argv: Sequence[str]) -> int:
             "env.task": "active_objects",
             "actor.num_actors": 1,
             "learner.algorithm": "active_dueling",
-            **dict(zip(("active.lambda_k", "active.lambda_e", "active.lambda_p"), lambdas, strict=True)),
+            **lambda_settings(lambdas),
         }
     )
     if cfg.learner.learning_starts >= args.train_steps:

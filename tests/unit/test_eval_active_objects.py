@@ -116,6 +116,11 @@ def test_parse_lambdas():
     for bad in ("1,2", "1,2,x", "1,-1,1", "1,nan,1"):
         with pytest.raises(ValueError):
             E.parse_lambdas(bad)
+    assert E.lambda_settings(E.parse_lambdas("1,5,0")) == {
+        "active.lambda_k": 1.0,
+        "active.lambda_e": 5.0,
+        "active.lambda_p": 0.0,
+    }
 
 
 @pytest.mark.parametrize(
