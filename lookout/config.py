@@ -588,6 +588,10 @@ class ActiveConfig:
         True,
         "tokens carry which views were collected (per move, its target node's share; per yaw, this node's); off: the paper's state, which cannot tell a new view from a repeat",
     )
+    frontier_bits: bool = doc(
+        True,
+        "tokens carry, per move, how many moves its target node is from the nearest node with no view collected (the robot's own map and record, as max_distance uses them); off: zero",
+    )
     episode_steps: int = doc(100, "steps per collection episode")
     reward: str = doc(
         "proposed",
@@ -610,6 +614,10 @@ class ActiveConfig:
     layers: int = doc(2, "transformer encoder layers")
     context: bool = doc(True, "window + transformer; off: the current view only (ablation w/o context)")
     dueling: bool = doc(True, "factored dueling head (eq. 2); off: a plain 72-way head (ablation w/o dueling)")
+    action_inputs: bool = doc(
+        True,
+        "eq. 2's advantage branches score each action from the state plus that action's own bytes (one-hot; a position's collected share, frontier distance and feasibility; a yaw's collected bit), one set of weights over the 9 positions and one over the 8 yaws; off: one FC output per action",
+    )
 
 
 #: learner.algorithm "auto" -> the algorithm of the task (any task not named here: double_dqn)

@@ -197,7 +197,7 @@ class FactoredDuelingTransformer(nn.Module):
     __constants__ = ["YAWS", "POSITIONS", "FEATURE_ZERO", "FEATURE_STEP", "INFEASIBLE_MARGIN"]
     YAWS = 8
     POSITIONS = 9  # 8 moves + stay (the last)
-    EXTRA_COLS = 37  # x, y, 8 yaw one-hot, valid, 9 feasibility, 9 + 8 collected
+    EXTRA_COLS = 46  # x, y, 8 yaw one-hot, valid, 9 feasibility, 9 + 8 collected, 9 frontier
     FEATURE_ZERO = 128.0
     FEATURE_STEP = 1.0 / 32.0  # z in [-4, 3.97] at 1/32 resolution
     INFEASIBLE_MARGIN = 1e-3
@@ -214,7 +214,8 @@ class FactoredDuelingTransformer(nn.Module):
             "valid": f + 10,
             "feasible": f + 11,
             "seen": f + 20,  # 9 position actions, then 8 yaws
-            "width": f + 37,
+            "frontier": f + 37,  # 9 position actions: moves from the target to the nearest node with nothing collected
+            "width": f + 46,
         }
 
     def __init__(
@@ -228,6 +229,7 @@ class FactoredDuelingTransformer(nn.Module):
         layers: int = 2,
         context: bool = True,
         dueling: bool = True,
+        action_inputs: bool = True,
     ):
         super().__init__()
         if len(obs_shape) != 3 or obs_shape[0] != 1:
@@ -247,19 +249,28 @@ class FactoredDuelingTransformer(nn.Module):
         if d_model % heads:
             raise ValueError(f"d_model {d_model} is not a multiple of heads {heads}")
         self.feature_dim, self.window, self.d_model = f, k, int(d_model)
-        self.context, self.dueling = bool(context), bool(dueling)
+        self.context, self.dueling, self.action_inputs = bool(context), bool(dueling), bool(action_inputs)
         c = self.cols(f)
         self.c_pose, self.c_valid, self.c_feasible, self.c_seen = c["x"], c["valid"], c["feasible"], c["seen"]
+        self.c_width = c["width"]
         self.feature_in = nn.Linear(f, d_model)
-        self.pose_in = nn.Linear(2 + self.YAWS + 2 * self.POSITIONS + self.YAWS, d_model)
+        self.pose_in = nn.Linear(2 + self.YAWS + 3 * self.POSITIONS + self.YAWS, d_model)
         self.slot = nn.Parameter(torch.randn(k, d_model) * 0.02)  # row i: a token i steps older than the newest
         layer = nn.TransformerEncoderLayer(d_model, heads, dim_feedforward=2 * d_model, dropout=0.0, batch_first=True)
         # nested tensors off: the fast path would change the padded rows' outputs between train and eval
         self.encoder = nn.TransformerEncoder(layer, max(int(layers), 1), enable_nested_tensor=False)
         self.mlp = nn.Sequential(nn.Linear(d_model, d_model), nn.ReLU(), nn.Linear(d_model, d_model), nn.ReLU())
         self.value = nn.Sequential(nn.Linear(d_model, d_model), nn.ReLU(), nn.Linear(d_model, 1))
-        self.adv_p = nn.Sequential(nn.Linear(d_model, d_model), nn.ReLU(), nn.Linear(d_model, self.POSITIONS))
-        self.adv_a = nn.Sequential(nn.Linear(d_model, d_model), nn.ReLU(), nn.Linear(d_model, self.YAWS))
+        if self.action_inputs:  # one scorer per factor, fed the state and the action's own bytes
+            self.adv_p = nn.Sequential(
+                nn.Linear(d_model + self.POSITIONS + 3, d_model), nn.ReLU(), nn.Linear(d_model, 1)
+            )
+            self.adv_a = nn.Sequential(nn.Linear(d_model + self.YAWS + 1, d_model), nn.ReLU(), nn.Linear(d_model, 1))
+        else:
+            self.adv_p = nn.Sequential(nn.Linear(d_model, d_model), nn.ReLU(), nn.Linear(d_model, self.POSITIONS))
+            self.adv_a = nn.Sequential(nn.Linear(d_model, d_model), nn.ReLU(), nn.Linear(d_model, self.YAWS))
+        self.register_buffer("eye_p", torch.eye(self.POSITIONS), persistent=False)
+        self.register_buffer("eye_a", torch.eye(self.YAWS), persistent=False)
         self.plain = nn.Sequential(nn.Linear(d_model, d_model), nn.ReLU(), nn.Linear(d_model, num_actions))
 
     @classmethod
@@ -274,6 +285,7 @@ class FactoredDuelingTransformer(nn.Module):
             layers=a.layers,
             context=a.context,
             dueling=a.dueling,
+            action_inputs=a.action_inputs,
         )
 
     def decode(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -282,12 +294,17 @@ class FactoredDuelingTransformer(nn.Module):
         x = obs[:, 0].to(torch.float32)
         feats = (x[:, :, : self.feature_dim] - self.FEATURE_ZERO) * self.FEATURE_STEP
         pose = x[:, :, self.c_pose : self.c_valid] / 255.0
-        pose = torch.cat([pose, x[:, :, self.c_feasible : self.c_seen + self.POSITIONS + self.YAWS] / 255.0], dim=2)
+        pose = torch.cat([pose, x[:, :, self.c_feasible : self.c_width] / 255.0], dim=2)
         valid = x[:, :, self.c_valid] > 127.0
         feasible = x[:, -1, self.c_feasible : self.c_feasible + self.POSITIONS] > 127.0
         stay = torch.zeros_like(feasible)
         stay[:, self.POSITIONS - 1] = True
         return feats, pose, valid, feasible | stay
+
+    def collected(self, obs: torch.Tensor) -> torch.Tensor:
+        """The newest token's collected and frontier bytes (9 position shares, 8 yaws, 9 frontier distances)
+        in [0, 1], (B, 26)."""
+        return obs[:, 0, -1, self.c_seen : self.c_width].to(torch.float32) / 255.0
 
     def encode(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(state (B, d_model) of the newest token, feasible positions (B, 9))."""
@@ -302,19 +319,32 @@ class FactoredDuelingTransformer(nn.Module):
             h = self.mlp(tokens[:, -1])
         return h, feasible
 
-    def factored(self, h: torch.Tensor, feasible: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Eq. 2's branches: (V (B, 1), A_p centred over the feasible positions (B, 9), A_a centred (B, 8))."""
+    def factored(
+        self, h: torch.Tensor, feasible: torch.Tensor, seen: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Eq. 2's branches: (V (B, 1), A_p centred over the feasible positions (B, 9), A_a centred (B, 8));
+        ``seen``: :meth:`collected` (read only with action_inputs)."""
         fz = feasible.to(h.dtype)
-        ap = self.adv_p(h)
+        if self.action_inputs:
+            b = h.shape[0]
+            hp = h.unsqueeze(1).expand(b, self.POSITIONS, h.shape[1])
+            p, y = self.POSITIONS, self.YAWS
+            ip = torch.cat(
+                [hp, self.eye_p.expand(b, -1, -1), seen[:, :p, None], seen[:, p + y :, None], fz[:, :, None]], dim=2
+            )
+            ha = h.unsqueeze(1).expand(b, self.YAWS, h.shape[1])
+            ia = torch.cat([ha, self.eye_a.expand(b, -1, -1), seen[:, p : p + y, None]], dim=2)
+            ap, aa = self.adv_p(ip).squeeze(2), self.adv_a(ia).squeeze(2)
+        else:
+            ap, aa = self.adv_p(h), self.adv_a(h)
         ap = ap - (ap * fz).sum(dim=1, keepdim=True) / fz.sum(dim=1, keepdim=True)
-        aa = self.adv_a(h)
         return self.value(h), ap, aa - aa.mean(dim=1, keepdim=True)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         h, feasible = self.encode(obs)
         b = h.shape[0]
         if self.dueling:
-            v, ap, aa = self.factored(h, feasible)
+            v, ap, aa = self.factored(h, feasible, self.collected(obs))
             q = (v.unsqueeze(2) + ap.unsqueeze(2) + aa.unsqueeze(1)).reshape(b, -1)
         else:
             q = self.plain(h)

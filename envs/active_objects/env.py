@@ -16,8 +16,11 @@ steps in one home, so the views collected fine-tune the detector best (paper §I
   feasibility bits of the view's node, and what had been collected once the view was: per
   position action the fraction of its target node's 8 views (an infeasible move's target is this
   node, where it stays), per yaw whether this node's view is. ``active.seen_bits=false`` leaves
-  those 17 zero (the paper's state, which cannot tell a new view from a repeat). Slots before the
-  first view of an episode are zero (invalid).
+  those 17 zero (the paper's state, which cannot tell a new view from a repeat). With
+  ``active.frontier_bits``, 9 more bytes per token: per position action, the moves from its target
+  to the nearest node with none of its views collected (frontier_distance), so a policy can head for
+  new ground once every neighbour has been seen; off: zero. Slots before the first view of an
+  episode are zero (invalid).
 - Features are standardised per home (each dimension's mean and std over that home's views; the
   encoder is frozen and unsupervised statistics carry no labels) and quantised at the network's
   fixed step: ``q = round(z / FEATURE_STEP + FEATURE_ZERO)``, clipped to 0..255 (|z| > 4 saturates).
@@ -73,6 +76,29 @@ def position_targets(home: HomeViews, node: int) -> np.ndarray:
     a move's neighbour; ``node`` itself for stay and for an infeasible move, executed as stay."""
     t = np.append(home.neighbors[node], node)
     return np.where(t >= 0, t, node)
+
+
+#: frontier bytes: FRONTIER_STEP per move, so FRONTIER_MOVES or more moves saturate at 255
+FRONTIER_MOVES = 16
+FRONTIER_STEP = 256 // FRONTIER_MOVES
+
+
+def frontier_distance(neighbors: np.ndarray, fresh: np.ndarray) -> np.ndarray:
+    """Moves from every node to the nearest ``fresh`` node over the ``neighbors`` graph ((G, 8), -1 =
+    no move), by breadth-first search from all fresh nodes; FRONTIER_MOVES where none is nearer."""
+    g = len(fresh)
+    dist = np.full(g, FRONTIER_MOVES, np.int64)
+    reached = np.asarray(fresh, bool).copy()
+    dist[reached] = 0
+    ok = neighbors >= 0
+    nb = np.where(ok, neighbors, 0)
+    for d in range(1, FRONTIER_MOVES):
+        nxt = ~reached & (reached[nb] & ok).any(axis=1)
+        if not nxt.any():
+            break
+        dist[nxt] = d
+        reached |= nxt
+    return dist
 
 
 class HomeTokens:
@@ -149,7 +175,7 @@ class ActiveObjectsEnv(gym.Env):
         self.observation_space = gym.spaces.Box(0, 255, (1, self.window, self.token_width), np.uint8)
         self.action_space = gym.spaces.Discrete(NUM_ACTIONS)
         self.reward_fn = make_reward(a)
-        self.seen_bits = bool(a.seen_bits)
+        self.seen_bits, self.frontier_bits = bool(a.seen_bits), bool(a.frontier_bits)
         self.home_index = -1
         self.cur: HomeTokens = self.homes[0]
         self.frame = np.zeros(self.observation_space.shape, np.uint8)
@@ -211,8 +237,11 @@ class ActiveObjectsEnv(gym.Env):
         out = self.reward_fn.step(v)
         self.frame[0, :-1] = self.frame[0, 1:]
         self.frame[0, -1] = self.cur.rows[v]
+        c = self.cur.cols
         if self.seen_bits:
-            self.frame[0, -1, self.cur.cols["seen"] : self.cur.cols["width"]] = self._seen_bytes(v // YAWS)
+            self.frame[0, -1, c["seen"] : c["frontier"]] = self._seen_bytes(v // YAWS)
+        if self.frontier_bits:
+            self.frame[0, -1, c["frontier"] : c["width"]] = self._frontier_bytes(v // YAWS)
         return out
 
     def _seen_bytes(self, node: int) -> np.ndarray:
@@ -223,6 +252,16 @@ class ActiveObjectsEnv(gym.Env):
         seen = seen.reshape(home.num_nodes, YAWS)
         frac = seen[position_targets(home, node)].mean(axis=1)
         return np.concatenate([np.rint(frac * 255.0), seen[node] * 255.0]).astype(np.uint8)
+
+    def _frontier_bytes(self, node: int) -> np.ndarray:
+        """Per position action, the moves from its target to the nearest node with none of its views
+        collected, at FRONTIER_STEP per move (255: FRONTIER_MOVES or more, or no such node left)."""
+        home = self.cur.home
+        collected = np.zeros(home.num_views, bool)
+        collected[list(self.reward_fn.seen)] = True
+        dist = frontier_distance(home.neighbors, ~collected.reshape(home.num_nodes, YAWS).any(axis=1))
+        d = dist[position_targets(home, node)]
+        return np.minimum(d * FRONTIER_STEP, 255).astype(np.uint8)
 
     def _info(self, v: int, terms: dict[str, float]) -> dict[str, Any]:
         st = self.st

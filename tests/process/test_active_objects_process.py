@@ -131,11 +131,16 @@ def test_active_objects_trains_through_the_real_processes(tmp_path, procs):
 
     run_cfg = load(run_dir / "config.yaml", environ={})
     assert (run_cfg.env.task, run_cfg.learner.algorithm) == ("active_factory:make_env", "active_dueling")
-    # the learner broadcast the factored dueling transformer: its V / A_p / A_a heads and the 72-way plain head
+    # the learner broadcast the factored dueling transformer: its V head, its A_p / A_a scorers (one
+    # output, shared over the 9 positions / 8 yaws; active.action_inputs) and the 72-way plain head
     assert updates and all(u.algorithm == "active_dueling" for u in updates)
     t = updates[-1].tensors
     assert t["value.2.weight"].shape == (1, D_MODEL)
-    assert t["adv_p.2.weight"].shape == (9, D_MODEL) and t["adv_a.2.weight"].shape == (8, D_MODEL)
+    assert t["adv_p.2.weight"].shape == (1, D_MODEL) and t["adv_a.2.weight"].shape == (1, D_MODEL)
+    assert t["adv_p.0.weight"].shape == (D_MODEL, D_MODEL + 9 + 3) and t["adv_a.0.weight"].shape == (
+        D_MODEL,
+        D_MODEL + 8 + 1,
+    )
     assert t["plain.2.weight"].shape == (72, D_MODEL) and t["slot"].shape == (3, D_MODEL)
     # both actors loaded them (strict load_state_dict into their own FactoredDuelingTransformer)
     versions = collections.defaultdict(list)

@@ -247,7 +247,7 @@ def test_observation_round_trip_through_the_network_decode():
 
 def _seen(obs: np.ndarray, slot: int = -1) -> tuple[list[int], list[int]]:
     c = FactoredDuelingTransformer.cols(F_DIM)
-    row = obs[0, slot, c["seen"] : c["width"]]
+    row = obs[0, slot, c["seen"] : c["frontier"]]
     return row[:9].tolist(), row[9:].tolist()
 
 
@@ -281,6 +281,40 @@ def test_tokens_say_what_was_collected():
     obs, _ = off.reset(seed=0, options={"node": corner, "yaw": 0})
     obs, *_ = off.step(joint_action(MOVES, 3))
     assert not any(_seen(obs)[0]) and not any(_seen(obs)[1])
+
+
+def test_frontier_distance_on_a_hand_graph():
+    # a line 0 - 1 - 2 - 3 - 4 (move 0 = +1, move 4 = -1), node 4 the only fresh one; node 5 cut off
+    nb = np.full((6, 8), -1)
+    for n in range(4):
+        nb[n, 0], nb[n + 1, 4] = n + 1, n
+    fresh = np.array([False, False, False, False, True, False])
+    assert active_env.frontier_distance(nb, fresh).tolist() == [4, 3, 2, 1, 0, active_env.FRONTIER_MOVES]
+    assert (active_env.frontier_distance(nb, np.zeros(6, bool)) == active_env.FRONTIER_MOVES).all()
+
+
+def test_tokens_say_how_far_new_ground_is():
+    """active.frontier_bits: per position action, FRONTIER_STEP x the moves from its target to the
+    nearest node none of whose views was collected; off: zero."""
+    step = active_env.FRONTIER_STEP
+    c = FactoredDuelingTransformer.cols(F_DIM)
+    env = _env(frontier_bits=True)
+    corner = _node(0, 0)
+    obs, _ = env.reset(seed=0, options={"node": corner, "yaw": 0})
+    row = obs[0, -1, c["frontier"] : c["width"]].tolist()
+    nbrs = env.state().home.neighbors[corner]
+    # every feasible move leads to a fresh node; stay and the infeasible moves stay on the corner, one move from one
+    assert row == [0 if nbrs[d] >= 0 else step for d in range(MOVES)] + [step]
+    for node in (_node(1, 0), _node(2, 0), _node(3, 0)):  # walk the bottom row to its end
+        obs, _, _, _, info = env.step(joint_action(0, 0))
+        assert info["node"] == node
+    obs, *_ = env.step(joint_action(4, 0))  # back west onto (2, 0): its neighbours above are still fresh
+    row = obs[0, -1, c["frontier"] : c["width"]].tolist()
+    assert row[4] == step  # west, (1, 0): collected, but (1, 1) above it is fresh
+    assert row[2] == 0  # north, (2, 1): fresh
+    assert row[MOVES] == step  # stay on (2, 0)
+    obs, _ = _env(frontier_bits=False).reset(seed=0, options={"node": corner, "yaw": 0})
+    assert not obs[0, -1, c["frontier"] : c["width"]].any()
 
 
 def test_epsilon_greedy():

@@ -49,7 +49,7 @@ class Const(nn.Module):
 
 
 def _hand_net(v: float, ap, aa, k: int = 4) -> FactoredDuelingTransformer:
-    net = _net(k)
+    net = _net(k, action_inputs=False)  # Const branches read the state alone
     net.value, net.adv_p, net.adv_a = Const([v]), Const(ap), Const(aa)
     return net
 
@@ -74,7 +74,7 @@ def test_eq2_on_hand_tensors():
 def test_advantages_mean_zero_per_factor_learned_branches():
     net = _net()
     h, feasible = net.encode(_obs(5, 4, seed=3))
-    v, ap, aa = net.factored(h, feasible)
+    v, ap, aa = net.factored(h, feasible, net.collected(_obs(5, 4, seed=3)))
     assert v.shape == (5, 1) and ap.shape == (5, 9) and aa.shape == (5, 8)
     np.testing.assert_allclose(ap.mean(dim=1).detach().numpy(), 0.0, atol=1e-5)
     np.testing.assert_allclose(aa.mean(dim=1).detach().numpy(), 0.0, atol=1e-5)
@@ -105,10 +105,46 @@ def test_infeasible_moves_take_the_value_of_stay_and_are_never_greedy():
     assert torch.isfinite(zero).all()
 
 
+def test_action_inputs_score_every_position_and_yaw_with_one_set_of_weights():
+    """active.action_inputs: A_p(s, i) = f(state, one-hot i, collected share i, frontier i, feasible i),
+    one f for all 9 positions (and one g for the 8 yaws): without the one-hot, two positions with the
+    same bytes get the same advantage, and a position's own bytes move its advantage."""
+    net = _net(action_inputs=True)
+    d = net.d_model
+    with torch.no_grad():
+        net.adv_p[0].weight[:, d : d + 9] = 0.0  # drop the one-hot: positions differ only by their bytes
+        net.adv_a[0].weight[:, d : d + 8] = 0.0
+    x = _obs(1, 4, seed=5)
+    seen = COLS["seen"]
+    x[0, 0, -1, seen : seen + 9] = torch.tensor([0, 0, 255, 0, 128, 0, 0, 0, 0], dtype=torch.uint8)
+    x[0, 0, -1, seen + 9 : seen + 17] = torch.tensor([0, 255, 0, 0, 0, 0, 0, 255], dtype=torch.uint8)
+    x[0, 0, -1, COLS["frontier"] : COLS["width"]] = 0
+    x[0, 0, -1, COLS["frontier"] + 6] = 64  # position 6: new ground 4 moves away
+    h, feasible = net.encode(x)
+    _, ap, aa = net.factored(h, feasible, net.collected(x))
+    ap, aa = ap[0].detach().numpy(), aa[0].detach().numpy()
+    same = [0, 1, 3, 5, 7, 8]
+    np.testing.assert_allclose(ap[same], ap[0], atol=1e-6)
+    assert min(abs(ap[i] - ap[j]) for i, j in [(2, 0), (4, 0), (4, 2), (6, 0), (6, 2), (6, 4)]) > 1e-4
+    np.testing.assert_allclose(aa[[0, 2, 3, 4, 5, 6]], aa[0], atol=1e-6)
+    assert aa[1] == pytest.approx(aa[7], abs=1e-6) and abs(aa[1] - aa[0]) > 1e-4
+    assert ap.mean() == pytest.approx(0.0, abs=1e-5) and aa.mean() == pytest.approx(0.0, abs=1e-5)
+
+
 @pytest.mark.parametrize("k", [1, 2, 3, 4])
-@pytest.mark.parametrize("context,dueling", [(True, True), (False, True), (True, False), (False, False)])
-def test_shapes(k, context, dueling):
-    net = _net(k, context=context, dueling=dueling)
+@pytest.mark.parametrize(
+    "context,dueling,action_inputs",
+    [
+        (True, True, False),
+        (False, True, False),
+        (True, False, False),
+        (False, False, False),
+        (True, True, True),
+        (False, True, True),
+    ],
+)
+def test_shapes(k, context, dueling, action_inputs):
+    net = _net(k, context=context, dueling=dueling, action_inputs=action_inputs)
     q = net(_obs(3, k, valid_from=k - 1))
     assert q.shape == (3, 72) and q.dtype == torch.float32 and torch.isfinite(q).all()
     assert net.window == k and net.feature_dim == F_DIM
@@ -200,9 +236,11 @@ def test_build_policy_and_algorithm_from_config():
     assert any(not torch.equal(p0, p) for p0, p in zip(before, algo.policy.parameters()))
 
 
-@pytest.mark.parametrize("context,dueling", [(True, True), (False, False)])
-def test_script_trace_and_onnx_equal_eager(context, dueling, tmp_path):
-    net = _net(3, context=context, dueling=dueling)
+@pytest.mark.parametrize(
+    "context,dueling,action_inputs", [(True, True, False), (False, False, False), (True, True, True)]
+)
+def test_script_trace_and_onnx_equal_eager(context, dueling, action_inputs, tmp_path):
+    net = _net(3, context=context, dueling=dueling, action_inputs=action_inputs)
     x = _obs(2, 3, valid_from=1, feasible=[True] * 4 + [False] * 4 + [True])
     x2 = _obs(5, 3, valid_from=2, seed=9)
     with torch.no_grad(), warnings.catch_warnings():
