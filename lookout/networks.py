@@ -269,8 +269,6 @@ class FactoredDuelingTransformer(nn.Module):
         else:
             self.adv_p = nn.Sequential(nn.Linear(d_model, d_model), nn.ReLU(), nn.Linear(d_model, self.POSITIONS))
             self.adv_a = nn.Sequential(nn.Linear(d_model, d_model), nn.ReLU(), nn.Linear(d_model, self.YAWS))
-        self.register_buffer("eye_p", torch.eye(self.POSITIONS), persistent=False)
-        self.register_buffer("eye_a", torch.eye(self.YAWS), persistent=False)
         self.plain = nn.Sequential(nn.Linear(d_model, d_model), nn.ReLU(), nn.Linear(d_model, num_actions))
 
     @classmethod
@@ -329,11 +327,11 @@ class FactoredDuelingTransformer(nn.Module):
             b = h.shape[0]
             hp = h.unsqueeze(1).expand(b, self.POSITIONS, h.shape[1])
             p, y = self.POSITIONS, self.YAWS
-            ip = torch.cat(
-                [hp, self.eye_p.expand(b, -1, -1), seen[:, :p, None], seen[:, p + y :, None], fz[:, :, None]], dim=2
-            )
+            eye_p = torch.eye(p, dtype=h.dtype, device=h.device).expand(b, p, p)
+            ip = torch.cat([hp, eye_p, seen[:, :p, None], seen[:, p + y :, None], fz[:, :, None]], dim=2)
             ha = h.unsqueeze(1).expand(b, self.YAWS, h.shape[1])
-            ia = torch.cat([ha, self.eye_a.expand(b, -1, -1), seen[:, p : p + y, None]], dim=2)
+            eye_a = torch.eye(y, dtype=h.dtype, device=h.device).expand(b, y, y)
+            ia = torch.cat([ha, eye_a, seen[:, p : p + y, None]], dim=2)
             ap, aa = self.adv_p(ip).squeeze(2), self.adv_a(ia).squeeze(2)
         else:
             ap, aa = self.adv_p(h), self.adv_a(h)
