@@ -49,6 +49,7 @@ from lookout.envs.active_objects.views import (
     YAWS,
     HomeViews,
     ViewTable,
+    bfs,
     split_action,
 )
 from lookout.networks import FactoredDuelingTransformer as Net
@@ -85,20 +86,9 @@ FRONTIER_STEP = 256 // FRONTIER_MOVES
 
 def frontier_distance(neighbors: np.ndarray, fresh: np.ndarray) -> np.ndarray:
     """Moves from every node to the nearest ``fresh`` node over the ``neighbors`` graph ((G, 8), -1 =
-    no move), by breadth-first search from all fresh nodes; FRONTIER_MOVES where none is nearer."""
-    g = len(fresh)
-    dist = np.full(g, FRONTIER_MOVES, np.int64)
-    reached = np.asarray(fresh, bool).copy()
-    dist[reached] = 0
-    ok = neighbors >= 0
-    nb = np.where(ok, neighbors, 0)
-    for d in range(1, FRONTIER_MOVES):
-        nxt = ~reached & (reached[nb] & ok).any(axis=1)
-        if not nxt.any():
-            break
-        dist[nxt] = d
-        reached |= nxt
-    return dist
+    no move), capped at FRONTIER_MOVES (also where no fresh node is reachable)."""
+    d = bfs(neighbors, np.flatnonzero(fresh))
+    return np.where((d < 0) | (d > FRONTIER_MOVES), FRONTIER_MOVES, d)
 
 
 class HomeTokens:

@@ -21,32 +21,14 @@ Use :func:`bind` to run one with :meth:`ActiveObjectsEnv.run_episode`.
 
 from __future__ import annotations
 
-from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 
 import numpy as np
 
 from lookout.envs.active_objects.env import STAY, EnvState, position_targets
-from lookout.envs.active_objects.views import MOVES, NUM_ACTIONS, YAWS, joint_action
+from lookout.envs.active_objects.views import MOVES, NUM_ACTIONS, YAWS, bfs, joint_action
 
 Heuristic = Callable[[EnvState, np.random.Generator], int]
-
-
-def bfs(neighbors: np.ndarray, sources: Iterable[int]) -> np.ndarray:
-    """Hops from the nearest source to every node over the move graph (-1 = unreachable)."""
-    dist = np.full(len(neighbors), -1, np.int64)
-    queue: deque[int] = deque()
-    for s in sources:
-        if dist[s] < 0:
-            dist[s] = 0
-            queue.append(int(s))
-    while queue:
-        u = queue.popleft()
-        for w in neighbors[u]:
-            if w >= 0 and dist[w] < 0:
-                dist[w] = dist[u] + 1
-                queue.append(int(w))
-    return dist
 
 
 def feasible_moves(state: EnvState) -> np.ndarray:

@@ -17,6 +17,8 @@ the world frame (furniture is only ever rotated by multiples of 90 degrees).
 from __future__ import annotations
 
 import dataclasses
+from collections import deque
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -197,3 +199,21 @@ class ViewTable:
     @classmethod
     def load(cls, path: str | Path) -> ViewTable:
         return cls(**_load_npz(path, cls)).validate()
+
+
+def bfs(neighbors: np.ndarray, sources: Iterable[int]) -> np.ndarray:
+    """Hops from the nearest source to every node over the move graph (-1 = unreachable). Moves are
+    symmetric (a free segment is free both ways), so this is also each node's hops to its nearest source."""
+    dist = np.full(len(neighbors), -1, np.int64)
+    queue: deque[int] = deque()
+    for s in sources:
+        if dist[s] < 0:
+            dist[s] = 0
+            queue.append(int(s))
+    while queue:
+        u = queue.popleft()
+        for w in neighbors[u]:
+            if w >= 0 and dist[w] < 0:
+                dist[w] = dist[u] + 1
+                queue.append(int(w))
+    return dist
