@@ -185,6 +185,10 @@ class FactoredDuelingTransformer(nn.Module):
     ``Q = V + (A_p - mean A_p) + (A_a - mean A_a)``, three FC branches; the mean over A_p runs over
     the feasible positions of the newest view (the paper's N_p counts the feasible set).
     ``dueling=False`` (ablation w/o dueling): a plain 72-way head on the same encoder.
+    ``action_inputs=True`` (the default): A_p is one MLP applied to each position, fed the state,
+    the position's one-hot, its collected share, its frontier bytes and its feasibility; A_a one MLP
+    per yaw, fed the state, its one-hot and its collected bit (the same rule is learned once for
+    all directions); False: one FC output per action.
 
     Infeasible moves: the env executes them as stay, so Q(s, (a_p, a_a)) of an infeasible a_p is
     Q(s, (stay, a_a)) minus :data:`INFEASIBLE_MARGIN`. Not a large negative constant: actors form
