@@ -228,28 +228,32 @@ class ActiveObjectsEnv(gym.Env):
         self.frame[0, :-1] = self.frame[0, 1:]
         self.frame[0, -1] = self.cur.rows[v]
         c = self.cur.cols
-        if self.seen_bits:
-            self.frame[0, -1, c["seen"] : c["frontier"]] = self._seen_bytes(v // YAWS)
-        if self.frontier_bits:
-            self.frame[0, -1, c["frontier"] : c["width"]] = self._frontier_bytes(v // YAWS)
+        if self.seen_bits or self.frontier_bits:
+            seen = self._collected()
+            if self.seen_bits:
+                self.frame[0, -1, c["seen"] : c["frontier"]] = self._seen_bytes(v // YAWS, seen)
+            if self.frontier_bits:
+                self.frame[0, -1, c["frontier"] : c["width"]] = self._frontier_bytes(v // YAWS, seen)
         return out
 
-    def _seen_bytes(self, node: int) -> np.ndarray:
-        """The 17 collected bytes of a token at ``node`` (Net.cols: 9 position actions, 8 yaws)."""
+    def _collected(self) -> np.ndarray:
+        """(G, 8) bool: which views of this home the reward's record holds as collected."""
         home = self.cur.home
         seen = np.zeros(home.num_views, bool)
-        seen[list(self.reward_fn.seen)] = True  # the reward's record of the collected set
-        seen = seen.reshape(home.num_nodes, YAWS)
+        seen[list(self.reward_fn.seen)] = True
+        return seen.reshape(home.num_nodes, YAWS)
+
+    def _seen_bytes(self, node: int, seen: np.ndarray) -> np.ndarray:
+        """The 17 collected bytes of a token at ``node`` (Net.cols: 9 position actions, 8 yaws)."""
+        home = self.cur.home
         frac = seen[position_targets(home, node)].mean(axis=1)
         return np.concatenate([np.rint(frac * 255.0), seen[node] * 255.0]).astype(np.uint8)
 
-    def _frontier_bytes(self, node: int) -> np.ndarray:
+    def _frontier_bytes(self, node: int, seen: np.ndarray) -> np.ndarray:
         """Per position action, the moves from its target to the nearest node with none of its views
         collected, at FRONTIER_STEP per move (255: FRONTIER_MOVES or more, or no such node left)."""
         home = self.cur.home
-        collected = np.zeros(home.num_views, bool)
-        collected[list(self.reward_fn.seen)] = True
-        dist = frontier_distance(home.neighbors, ~collected.reshape(home.num_nodes, YAWS).any(axis=1))
+        dist = frontier_distance(home.neighbors, ~seen.any(axis=1))
         d = dist[position_targets(home, node)]
         return np.minimum(d * FRONTIER_STEP, 255).astype(np.uint8)
 
