@@ -592,6 +592,10 @@ class ActiveConfig:
         True,
         "tokens carry, per move, how many moves its target node is from the nearest node with no view collected (the robot's own map and record, as max_distance uses them); off: zero",
     )
+    relative_yaw: bool = doc(
+        True,
+        "the angle action a_a turns the camera a_a x 45 degrees from the heading of the move (from the current yaw for stay and for a blocked move, executed as stay), and a token's 8 yaw bits are taken from its own yaw; off: a_a is the absolute yaw, and learned policies kept to 2-3 compass yaws that held furniture in their training homes (docs/active-objects.md)",
+    )
     episode_steps: int = doc(100, "steps per collection episode")
     reward: str = doc(
         "proposed",

@@ -8,14 +8,20 @@ steps in one home, so the views collected fine-tune the detector best (paper §I
   first action), unrewarded.
 - Action: ``Discrete(72)``, ``a = a_p * 8 + a_a`` (views.joint_action): a_p < 8 moves to
   ``neighbors[node, a_p]``, a_p = 8 stays; an infeasible move (-1, a collision) stays instead and
-  is counted in ``info["clamped"]``; the camera then looks along yaw a_a. View
-  ``v = node * 8 + yaw`` is collected and rewarded (rewards.py, ``active.reward``).
+  is counted in ``info["clamped"]``; the camera then looks along yaw a_a. With
+  ``active.relative_yaw`` a_a is a turn instead: from the move's heading after a move, from the
+  current yaw after stay or a blocked move (target_pose), so "look along the motion" is one angle
+  action in every home and every direction, as eq. 2's sum of a position and an angle advantage
+  can express it; absolute yaws let a policy learn which compass directions held furniture in its
+  training homes. View ``v = node * 8 + yaw`` is collected and rewarded (rewards.py,
+  ``active.reward``).
 - Observation: uint8 (1, k, T), the tokens of the last k collected views, oldest first, newest
   last, laid out as :class:`lookout.networks.FactoredDuelingTransformer` reads them
   (``FactoredDuelingTransformer.cols``): features, pose x / y, yaw one-hot, slot valid, the 9
   feasibility bits of the view's node, and what had been collected once the view was: per
   position action the fraction of its target node's 8 views (an infeasible move's target is this
-  node, where it stays), per yaw whether this node's view is. ``active.seen_bits=false`` leaves
+  node, where it stays), per yaw whether this node's view is (with relative_yaw: per turn from the
+  view's own yaw, the view stay would collect). ``active.seen_bits=false`` leaves
   those 17 zero (the paper's state, which cannot tell a new view from a repeat). With
   ``active.frontier_bits``, 9 more bytes per token: per position action, the moves from its target
   to the nearest node with none of its views collected (frontier_distance), so a policy can head for
@@ -50,6 +56,7 @@ from lookout.envs.active_objects.views import (
     HomeViews,
     ViewTable,
     bfs,
+    joint_action,
     split_action,
 )
 from lookout.networks import FactoredDuelingTransformer as Net
@@ -70,6 +77,29 @@ class EnvState:
     views: list[int]  # views collected, in order (the start view first; repeats included)
     last_move: int  # the last move direction that changed the node, -1 before any
     ret: float = 0.0  # the episode's return so far (the start view earns none)
+    relative_yaw: bool = False  # the env's active.relative_yaw: how a_a reads (target_pose, joint_for)
+
+
+def target_pose(home: HomeViews, node: int, yaw: int, a: int, relative_yaw: bool) -> tuple[int, int]:
+    """The (node, yaw) joint action ``a`` leads to from (node, yaw): the env's one action rule.
+    a_p moves as :func:`position_targets`; a_a is the absolute yaw, or with ``relative_yaw`` the
+    turn from the move's heading (a feasible move) or from ``yaw`` (stay, and a blocked move, which
+    is executed as stay)."""
+    a_p, a_a = split_action(a)
+    target = int(position_targets(home, node)[a_p])
+    if not relative_yaw:
+        return target, a_a
+    moved = a_p != STAY and home.neighbors[node, a_p] >= 0
+    return target, (a_a + (a_p if moved else yaw)) % YAWS
+
+
+def joint_for(state: EnvState, a_p: int, yaw: int) -> int:
+    """The joint action that takes position action ``a_p`` and leaves the camera at absolute
+    ``yaw`` (what the heuristics mean), in the env's reading of a_a (target_pose's inverse)."""
+    if not state.relative_yaw:
+        return joint_action(a_p, yaw)
+    moved = a_p != STAY and state.home.neighbors[state.node, a_p] >= 0
+    return joint_action(a_p, (yaw - (a_p if moved else state.yaw)) % YAWS)
 
 
 def position_targets(home: HomeViews, node: int) -> np.ndarray:
@@ -166,6 +196,7 @@ class ActiveObjectsEnv(gym.Env):
         self.action_space = gym.spaces.Discrete(NUM_ACTIONS)
         self.reward_fn = make_reward(a)
         self.seen_bits, self.frontier_bits = bool(a.seen_bits), bool(a.frontier_bits)
+        self.relative_yaw = bool(a.relative_yaw)
         self.home_index = -1
         self.cur: HomeTokens = self.homes[0]
         self.frame = np.zeros(self.observation_space.shape, np.uint8)
@@ -191,7 +222,7 @@ class ActiveObjectsEnv(gym.Env):
         self.frame[:] = 0
         self.clamped = 0
         v = home.view(node, yaw)
-        self.st = EnvState(home, node, yaw, 0, node, {node}, [v], -1)
+        self.st = EnvState(home, node, yaw, 0, node, {node}, [v], -1, relative_yaw=self.relative_yaw)
         self._collect(v)
         return self.frame.copy(), self._info(v, {})
 
@@ -202,17 +233,17 @@ class ActiveObjectsEnv(gym.Env):
             a = int(action)
         except (TypeError, ValueError):
             raise ValueError(f"action must be an integer 0..{NUM_ACTIONS - 1}, got {action!r}") from None
-        a_p, a_a = split_action(a)
+        a_p, _ = split_action(a)
         st = self.st
         if a_p != STAY:
             if st.home.neighbors[st.node, a_p] < 0:
                 self.clamped += 1  # a collision: the move is executed as stay
             else:
                 st.last_move = a_p
-        node = int(position_targets(st.home, st.node)[a_p])
-        st.node, st.yaw, st.step = node, a_a, st.step + 1
+        node, yaw = target_pose(st.home, st.node, st.yaw, a, self.relative_yaw)
+        st.node, st.yaw, st.step = node, yaw, st.step + 1
         st.visited.add(node)
-        v = st.home.view(node, a_a)
+        v = st.home.view(node, yaw)
         st.views.append(v)
         reward, terms = self._collect(v)
         st.ret += float(reward)
@@ -231,7 +262,7 @@ class ActiveObjectsEnv(gym.Env):
         if self.seen_bits or self.frontier_bits:
             seen = self._collected()
             if self.seen_bits:
-                self.frame[0, -1, c["seen"] : c["frontier"]] = self._seen_bytes(v // YAWS, seen)
+                self.frame[0, -1, c["seen"] : c["frontier"]] = self._seen_bytes(v // YAWS, v % YAWS, seen)
             if self.frontier_bits:
                 self.frame[0, -1, c["frontier"] : c["width"]] = self._frontier_bytes(v // YAWS, seen)
         return out
@@ -243,11 +274,13 @@ class ActiveObjectsEnv(gym.Env):
         seen[list(self.reward_fn.seen)] = True
         return seen.reshape(home.num_nodes, YAWS)
 
-    def _seen_bytes(self, node: int, seen: np.ndarray) -> np.ndarray:
-        """The 17 collected bytes of a token at ``node`` (Net.cols: 9 position actions, 8 yaws)."""
+    def _seen_bytes(self, node: int, yaw: int, seen: np.ndarray) -> np.ndarray:
+        """The 17 collected bytes of the token of view (node, yaw) (Net.cols: 9 position actions, 8
+        yaws; with relative_yaw, yaw bit j is the view stay + a_a = j would collect)."""
         home = self.cur.home
         frac = seen[position_targets(home, node)].mean(axis=1)
-        return np.concatenate([np.rint(frac * 255.0), seen[node] * 255.0]).astype(np.uint8)
+        bits = np.roll(seen[node], -yaw) if self.relative_yaw else seen[node]
+        return np.concatenate([np.rint(frac * 255.0), bits * 255.0]).astype(np.uint8)
 
     def _frontier_bytes(self, node: int, seen: np.ndarray) -> np.ndarray:
         """Per position action, the moves from its target to the nearest node with none of its views

@@ -25,8 +25,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from lookout.envs.active_objects.env import STAY, EnvState, position_targets
-from lookout.envs.active_objects.views import MOVES, NUM_ACTIONS, YAWS, bfs, joint_action
+from lookout.envs.active_objects.env import STAY, EnvState, joint_for, target_pose
+from lookout.envs.active_objects.views import MOVES, NUM_ACTIONS, YAWS, bfs
 
 Heuristic = Callable[[EnvState, np.random.Generator], int]
 
@@ -36,15 +36,17 @@ def feasible_moves(state: EnvState) -> np.ndarray:
 
 
 def _turn_in_place(state: EnvState) -> int:
-    return joint_action(STAY, (state.yaw + 1) % YAWS)
+    return joint_for(state, STAY, (state.yaw + 1) % YAWS)
 
 
-def _move(d: int) -> int:
-    return joint_action(int(d), int(d))  # camera along the motion
+def _move(state: EnvState, d: int) -> int:
+    return joint_for(state, int(d), int(d))  # camera along the motion
 
 
 def random_policy(state: EnvState, rng: np.random.Generator) -> int:
-    return int(rng.integers(NUM_ACTIONS))
+    # a uniform (position, absolute yaw): the same draws give the same views in either a_a reading
+    a_p, yaw = divmod(int(rng.integers(NUM_ACTIONS)), YAWS)
+    return joint_for(state, a_p, yaw)
 
 
 def unidirectional(state: EnvState, rng: np.random.Generator) -> int:
@@ -53,14 +55,14 @@ def unidirectional(state: EnvState, rng: np.random.Generator) -> int:
         return _turn_in_place(state)
     d = state.last_move
     if d >= 0 and state.home.neighbors[state.node, d] >= 0:
-        return _move(d)
+        return _move(state, d)
     if d < 0:
-        return _move(int(rng.choice(moves)))
+        return _move(state, int(rng.choice(moves)))
     # a new direction: not the blocked one, and not straight back while another is open (turning
     # back at once would pace one corridor to and fro over the same views)
     for pool in (moves[(moves != d) & (moves != (d + 4) % MOVES)], moves[moves != d], moves):
         if len(pool):
-            return _move(int(rng.choice(pool)))
+            return _move(state, int(rng.choice(pool)))
     raise AssertionError("unreachable: moves is not empty")
 
 
@@ -82,7 +84,7 @@ class MaxDistance:
         if not steps:  # unreachable target (another component of the graph)
             self.target = -1
             return _turn_in_place(state)
-        return _move(int(rng.choice(steps)))
+        return _move(state, int(rng.choice(steps)))
 
     @staticmethod
     def _new_target(state: EnvState, rng: np.random.Generator) -> int:
@@ -105,12 +107,10 @@ class RewardOracle:
         self.reward_fn = reward_fn
 
     def __call__(self, state: EnvState, rng: np.random.Generator) -> int:
-        targets = position_targets(state.home, state.node)
         reward: dict[int, float] = {}  # per view: a clamped move sees what stay sees
         best, actions = -np.inf, []
         for a in range(NUM_ACTIONS):
-            a_p, a_a = divmod(a, YAWS)
-            v = state.home.view(int(targets[a_p]), a_a)
+            v = state.home.view(*target_pose(state.home, state.node, state.yaw, a, state.relative_yaw))
             if v not in reward:
                 reward[v] = self.reward_fn.peek(v)
             r = reward[v]

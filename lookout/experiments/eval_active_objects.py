@@ -96,11 +96,12 @@ LAMBDAS = (ActiveConfig.lambda_k, ActiveConfig.lambda_e, ActiveConfig.lambda_p)
 #: insert and a target copy every 200 updates give ~330 updates and 1.5 target copies in
 #: TRAIN_STEPS; these ~1,280 and 25, and a few more distinct views (docs/active-objects.md)
 LEARNER = {"learner.samples_per_insert": 32.0, "learner.target_update_interval": 50}
-#: a learned policy collects epsilon-greedy in the test home: pure greedy repeats its own loops.
-#: Chosen on held-out training home 6 (trained on home 5; lookout.experiments.active_tuning, 8
-#: seeds): 46.6 distinct views greedy, 58.5 at 0.05, 68.9 at 0.15 (a first 3-seed check had
-#: picked 0.05, the full run of 2026-12-24 used it)
-EVAL_EPSILON = 0.15
+#: epsilon of a learned policy's collection in the test home. Chosen on held-out training home 6
+#: (trained on home 5; lookout.experiments.active_tuning, 8 seeds, with map=True): with relative
+#: yaws, greedy scored the best mAP@0.25 there (46.7, against 45.3 at 0.15). With absolute yaws
+#: greedy repeated its own loops and 0.15 was best (68.9 distinct views against 46.6 greedy;
+#: mAP 44.9 against 40.1), the eval's value until 2026-12-25 (docs/active-objects.md)
+EVAL_EPSILON = 0.0
 
 
 # --- pure parts (tested in tests/unit/test_eval_active_objects.py) ---

@@ -158,7 +158,7 @@ def test_joint_index_round_trip():
 
 
 def test_infeasible_moves_are_clamped_to_stay():
-    env = _env()
+    env = _env(relative_yaw=False)  # a_a the absolute yaw (the relative reading: next tests)
     corner = _node(0, 0)
     env.reset(seed=0, options={"node": corner, "yaw": 0})
     west, south, east, stay = 4, 6, 0, MOVES  # d * 45 degrees: 4 = -x, 6 = -y
@@ -245,6 +245,59 @@ def test_observation_round_trip_through_the_network_decode():
         assert pose[0, slot, 2 + v % YAWS].item() == 1.0
 
 
+def test_relative_yaw_turns_from_the_heading_and_blocked_moves_stay():
+    """active.relative_yaw: a_a turns the camera from the move's heading; stay and a blocked move
+    (executed as stay) turn from the current yaw, so a blocked move's Q can alias stay's."""
+    env = _env(relative_yaw=True)
+    corner, east, stay = _node(0, 0), _node(1, 0), MOVES
+    env.reset(seed=0, options={"node": corner, "yaw": 2})
+    _, _, _, _, info = env.step(joint_action(4, 3))  # west is blocked: stay, yaw 2 + 3
+    assert (info["node"], info["yaw"], info["clamped"]) == (corner, 5, 1)
+    _, _, _, _, info = env.step(joint_action(stay, 7))  # 5 + 7 = 4 (mod 8)
+    assert (info["node"], info["yaw"]) == (corner, 4)
+    _, _, _, _, info = env.step(joint_action(0, 0))  # east, camera along the motion
+    assert (info["node"], info["yaw"]) == (east, 0)
+    _, _, _, _, info = env.step(joint_action(1, 6))  # north-east (heading 1), 6 to its right: 7
+    assert (info["node"], info["yaw"]) == (_node(2, 1), 7)
+    home = env.state().home
+    for node, yaw, a in itertools.product(range(home.num_nodes), range(YAWS), range(NUM_ACTIONS)):
+        a_p, a_a = split_action(a)
+        target = int(active_env.position_targets(home, node)[a_p])
+        assert active_env.target_pose(home, node, yaw, a, False) == (target, a_a)
+        if a_p != stay and home.neighbors[node, a_p] < 0:  # blocked: the pose stay would give
+            assert active_env.target_pose(home, node, yaw, a, True) == active_env.target_pose(
+                home, node, yaw, joint_action(stay, a_a), True
+            )
+
+
+def test_joint_for_inverts_target_pose_and_heuristics_ignore_the_reading():
+    """The heuristics say what they mean (a move and an absolute yaw); joint_for turns it into the
+    env's action, so they collect the same views whichever way a_a reads."""
+    env = _env(relative_yaw=True)
+    env.reset(seed=0)
+    home = env.state().home
+    for node, yaw, rel in itertools.product(range(home.num_nodes), range(YAWS), (False, True)):
+        st = active_env.EnvState(home, node, yaw, 0, node, {node}, [], -1, relative_yaw=rel)
+        for a_p, want in itertools.product(range(MOVES + 1), range(YAWS)):
+            a = active_env.joint_for(st, a_p, want)
+            target = int(active_env.position_targets(home, node)[a_p])
+            assert active_env.target_pose(home, node, yaw, a, rel) == (target, want)
+    for make in (lambda: H.random_policy, lambda: H.unidirectional, H.MaxDistance):
+        start = {"node": _node(1, 2), "yaw": 3}
+        views = [
+            _run(_env(episode_steps=20, relative_yaw=rel), make(), seed=4, options=start)[0] for rel in (False, True)
+        ]
+        assert views[0] == views[1]
+
+
+def test_relative_yaw_bits_are_taken_from_the_token_s_own_yaw():
+    env = _env(relative_yaw=True)
+    obs, _ = env.reset(seed=0, options={"node": _node(0, 0), "yaw": 2})
+    assert _seen(obs)[1] == [255] + [0] * 7  # the view at turn 0 from yaw 2 is the start view
+    obs, *_ = env.step(joint_action(MOVES, 3))  # stay, yaw 5: views 2 and 5 collected
+    assert _seen(obs)[1] == [255, 0, 0, 0, 0, 255, 0, 0]  # turn 0 is yaw 5, turn 5 is yaw 2
+
+
 def _seen(obs: np.ndarray, slot: int = -1) -> tuple[list[int], list[int]]:
     c = FactoredDuelingTransformer.cols(F_DIM)
     row = obs[0, slot, c["seen"] : c["frontier"]]
@@ -255,7 +308,7 @@ def test_tokens_say_what_was_collected():
     """Per position action: the share of its target node's 8 views collected (an infeasible move
     targets this node); per yaw: whether this node's view was. The reward pays for new views only,
     so the state must tell them from repeats."""
-    env = _env()
+    env = _env(relative_yaw=False)
     corner, east = _node(0, 0), _node(1, 0)
     obs, _ = env.reset(seed=0, options={"node": corner, "yaw": 0})
     pos, yaw = _seen(obs)
