@@ -40,6 +40,7 @@ def main(argv: list[str]) -> int:
     from lookout.envs.active_objects import pipeline
     from lookout.envs.active_objects.env import ActiveObjectsEnv, epsilon_greedy
     from lookout.envs.active_objects.heuristics import bind, make_heuristic
+    from lookout.envs.active_objects.views import YAWS
     from lookout.experiments.eval_active_objects import train_policy
 
     torch.set_num_threads(1)
@@ -62,7 +63,7 @@ def main(argv: list[str]) -> int:
             if with_map:
                 seen = set().union(*(hv.detectable(v).tolist() for v in set(views)))
                 r = pipeline.finetune_and_eval(cfg.active, 1, views, seed=i, home=6)
-                row += [len(seen), len({v // 8 for v in views}), r["mAP25"]]
+                row += [len(seen), len({v // YAWS for v in views}), r["mAP25"]]
             out.append(row)
         return np.mean(out, axis=0).tolist()
 
