@@ -80,6 +80,11 @@ class EnvState:
     relative_yaw: bool = False  # the env's active.relative_yaw: how a_a reads (target_pose, joint_for)
 
 
+def moves(home: HomeViews, node: int, a_p: int) -> bool:
+    """Whether position action ``a_p`` leaves ``node`` (a feasible move; stay and a blocked move do not)."""
+    return a_p != STAY and bool(home.neighbors[node, a_p] >= 0)
+
+
 def target_pose(home: HomeViews, node: int, yaw: int, a: int, relative_yaw: bool) -> tuple[int, int]:
     """The (node, yaw) joint action ``a`` leads to from (node, yaw): the env's one action rule.
     a_p moves as :func:`position_targets`; a_a is the absolute yaw, or with ``relative_yaw`` the
@@ -89,8 +94,7 @@ def target_pose(home: HomeViews, node: int, yaw: int, a: int, relative_yaw: bool
     target = int(position_targets(home, node)[a_p])
     if not relative_yaw:
         return target, a_a
-    moved = a_p != STAY and home.neighbors[node, a_p] >= 0
-    return target, (a_a + (a_p if moved else yaw)) % YAWS
+    return target, (a_a + (a_p if moves(home, node, a_p) else yaw)) % YAWS
 
 
 def joint_for(state: EnvState, a_p: int, yaw: int) -> int:
@@ -98,8 +102,7 @@ def joint_for(state: EnvState, a_p: int, yaw: int) -> int:
     ``yaw`` (what the heuristics mean), in the env's reading of a_a (target_pose's inverse)."""
     if not state.relative_yaw:
         return joint_action(a_p, yaw)
-    moved = a_p != STAY and state.home.neighbors[state.node, a_p] >= 0
-    return joint_action(a_p, (yaw - (a_p if moved else state.yaw)) % YAWS)
+    return joint_action(a_p, (yaw - (a_p if moves(state.home, state.node, a_p) else state.yaw)) % YAWS)
 
 
 def position_targets(home: HomeViews, node: int) -> np.ndarray:
@@ -235,11 +238,10 @@ class ActiveObjectsEnv(gym.Env):
             raise ValueError(f"action must be an integer 0..{NUM_ACTIONS - 1}, got {action!r}") from None
         a_p, _ = split_action(a)
         st = self.st
-        if a_p != STAY:
-            if st.home.neighbors[st.node, a_p] < 0:
-                self.clamped += 1  # a collision: the move is executed as stay
-            else:
-                st.last_move = a_p
+        if moves(st.home, st.node, a_p):
+            st.last_move = a_p
+        elif a_p != STAY:
+            self.clamped += 1  # a collision: the move is executed as stay
         node, yaw = target_pose(st.home, st.node, st.yaw, a, self.relative_yaw)
         st.node, st.yaw, st.step = node, yaw, st.step + 1
         st.visited.add(node)

@@ -7,8 +7,8 @@ involved. Each argument is one setting, ``key=value`` pairs joined by ``;`` (``s
     python -m lookout.experiments.active_tuning "" "learner.samples_per_insert=32.0;learner.target_update_interval=50"
 
 ``map=True`` also fine-tunes V_1 on each collection and scores it on home 6 (mAP@0.25, what the
-eval scores in the test home, ~4 s per collection), and counts the distinct objects seen and nodes visited; ``eps``
-takes a tuple of epsilons (default ``EPSILONS``).
+eval scores in the test home, ~4 s per collection), and counts the distinct objects seen and the
+nodes visited; ``eps`` takes a tuple of epsilons (default ``EPSILONS``).
 """
 
 from __future__ import annotations
