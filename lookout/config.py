@@ -518,6 +518,10 @@ class InterestConfig:
     write_rate: float = doc(
         0.3, "in (0, 1]: each cube moves rate x the batch mean of w (key - cube) per written frame (1 = the anchor)"
     )
+    level_cells: int = doc(
+        0,
+        "0: a frame's level is 1 - cos(code, read) averaged over the whole code map (the issue's); k > 0: over the k most unlike of its 144 positions",
+    )
     memory_path: str = doc(
         "",
         "lookout interest starts from this calibrated short-term memory and its threshold ('' = ~/.cache/lookout/interest_memory.pt, made by lookout prepare --task tunnels; 'empty' = an empty memory, with interest.threshold)",
@@ -779,6 +783,7 @@ class Config:
             (self.run.env_steps >= 0, "run.env_steps must be >= 0"),
             (self.interest.patch in (1, 2, 3, 4, 6, 12), "interest.patch must divide the 12 x 12 code map"),
             (0.0 < self.interest.write_rate <= 1.0, "interest.write_rate must be in (0, 1]"),
+            (0 <= self.interest.level_cells <= 144, "interest.level_cells must be in [0, 144] (0 = the whole map)"),
             (0.0 <= self.interest.threshold <= 2.0, "interest.threshold must be in [0, 2] (0 = the memory file's)"),
             (
                 self.interest.memory_path != "empty" or self.interest.threshold > 0,

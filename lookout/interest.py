@@ -77,12 +77,17 @@ def cosine_to_cubes(key: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
     return F.cosine_similarity(keys.unsqueeze(-2), memory.flatten(1), dim=-1, eps=_NORM_EPS)
 
 
-def map_interest(code: torch.Tensor, read: torch.Tensor) -> float:
-    """1 - cos(code, read) per map position (cosine over channels), averaged over the map. A position
-    where both are zero (ReLU codes often are) counts as the same (cos 1), where one is, as unlike."""
+def map_interest(code: torch.Tensor, read: torch.Tensor, cells: int = 0) -> float:
+    """1 - cos(code, read) per map position (cosine over channels), averaged over the map, or with
+    ``cells`` > 0 over the ``cells`` most unlike positions (an event at onset covers ~3 of 144). A
+    position where both are zero (ReLU codes often are) counts as the same (cos 1), where one is, as
+    unlike."""
     cos = F.cosine_similarity(code, read, dim=0, eps=_NORM_EPS)
     both_zero = (code.norm(dim=0) < 1e-6) & (read.norm(dim=0) < 1e-6)
-    return float((1.0 - torch.where(both_zero, torch.ones_like(cos), cos)).mean())
+    unlike = (1.0 - torch.where(both_zero, torch.ones_like(cos), cos)).flatten()
+    if 0 < cells < unlike.numel():
+        unlike = unlike.topk(cells).values
+    return float(unlike.mean())
 
 
 def split_map(code: torch.Tensor, patch: int) -> torch.Tensor:
@@ -343,6 +348,8 @@ class InterestOptions:
     #: (12) makes one key per frame, the issue's whole-map cube
     patch: int = 1
     write_rate: float = 0.3
+    #: 0: the level averages the whole map (the issue's); k: the k most unlike map positions
+    level_cells: int = 0
     seed: int = 0
 
     @classmethod
@@ -366,6 +373,8 @@ class InterestModel:
         o = self.opt
         if o.patch < 1 or s % o.patch:
             raise ValueError(f"interest patch {o.patch} must divide the {s} x {s} code map")
+        if not 0 <= o.level_cells <= s * s:
+            raise ValueError(f"interest level_cells {o.level_cells} must be in [0, {s * s}] (0 = the whole map)")
         self.memory = VisualMemory(
             o.memory_size,
             c,
@@ -402,7 +411,8 @@ class InterestModel:
         """The level of one code map against the memory (nothing written)."""
         read = self.memory.read(split_map(code, self.opt.patch))
         # 1 - cos lies in [0, 2]; the clamp only removes float error (the message's bounds)
-        return min(2.0, max(0.0, map_interest(code, merge_map(read, self.map_size, self.map_size))))
+        level = map_interest(code, merge_map(read, self.map_size, self.map_size), self.opt.level_cells)
+        return min(2.0, max(0.0, level))
 
     def online_code(self, code: torch.Tensor) -> float:
         level = self.interest(code)

@@ -52,6 +52,8 @@ SETTLE_FRAMES = 5
 #: the flag threshold `lookout interest` had before it loaded a calibrated memory (an empty memory's
 #: row of "robot_flags")
 EMPTY_THRESHOLD = 0.25
+#: the score quantile an event's onset must rise above to count as seen at onset ("onset_above_q97")
+ONSET_QUANTILE = 0.97
 
 
 def _args(p) -> None:
@@ -139,6 +141,20 @@ def _losing_interest(scores: np.ndarray, onset: int, threshold: float) -> int:
     return -1
 
 
+def onset_peaks(scores: np.ndarray, onsets: np.ndarray, categories: list[str], quantile: float = ONSET_QUANTILE) -> dict[str, list[bool]]:
+    """Per event category, whether each visible event's peak score over its interest-1 frames (the
+    first INTEREST1_FRAMES from its onset) lies above the sequence's ``quantile`` score: an event
+    below it cannot be flagged at its onset without flagging more than 1 - quantile of the tunnel."""
+    from lookout.envs.tunnels import INTEREST1_FRAMES
+
+    bar = float(np.quantile(scores, quantile))
+    out: dict[str, list[bool]] = {}
+    for cat, t in zip(categories, onsets):
+        if t >= 0:
+            out.setdefault(cat, []).append(bool(scores[t : t + INTEREST1_FRAMES].max() > bar))
+    return out
+
+
 def _seq_metrics(scores: np.ndarray, seq, threshold: float) -> dict:
     from lookout.envs.tunnels import mask
 
@@ -184,6 +200,7 @@ def run(cfg, sequences: int, num_seeds: int, length_m: float, gt_dir: str = "") 
         "revisit_full": [],
         "revisit_no_translation": [],
     }
+    seen_at_onset: dict[str, dict[str, list[bool]]] = {"full": {}, "long_term_only": {}}
     traces = []
     robot: dict[str, list[dict]] = {"calibrated": [], "empty_memory": []}
     online_time, online_frames = 0.0, 0
@@ -230,6 +247,9 @@ def run(cfg, sequences: int, num_seeds: int, length_m: float, gt_dir: str = "") 
                         props[f"losing_interest_{method}"].append(_losing_interest(sc, onset, thr))
                 if rv is not None:
                     props[f"revisit_{method}"].append(rv)
+                if method in seen_at_onset:
+                    for cat, seen in onset_peaks(sc, q.onsets(), cats).items():
+                        seen_at_onset[method].setdefault(cat, []).extend(seen)
                 per_seq[method].append(r)
                 if method in ("full", "long_term_only", "no_online_write") and len(traces) < 3 * 3:
                     traces.append(
@@ -267,6 +287,7 @@ def run(cfg, sequences: int, num_seeds: int, length_m: float, gt_dir: str = "") 
                 T.write_subt(d / f"{q.spec.name()}-interest-2.txt", q.interest2())
         online_time += scorer.online_time
         online_frames += scorer.online_frames
+    props["onset"] = seen_at_onset
     return _summarise(
         per_seq,
         props,
@@ -349,6 +370,12 @@ def _summarise(
                 "full_mean": _mean(x for x in props["losing_interest_full"] if x >= 0),
                 "full_never": sum(1 for x in props["losing_interest_full"] if x < 0),
                 "no_online_write": props["losing_interest_no_online_write"],
+            },
+            # the share of visible events whose first frames score above the tunnel's 97th percentile
+            "onset_above_q97": {
+                m: {"all": _mean(x for v in by.values() for x in v)}
+                | {c: {"share": _mean(v), "events": len(v)} for c, v in sorted(by.items())}
+                for m, by in props["onset"].items()
             },
             "revisit_interest": {
                 "full": _mean(rf),
@@ -439,6 +466,9 @@ def main(argv: Sequence[str]) -> int:
             | {"losing_interest_full_mean": result["properties"]["losing_interest_frames"]["full_mean"]}
         ),
     )
+    for m, by in result["properties"]["onset_above_q97"].items():
+        cats = ", ".join(f"{c} {v['share']:.2f}/{v['events']}" for c, v in by.items() if c != "all")
+        print(f"events above the 97th percentile at onset, {m}: {by['all']:.2f} ({cats})")
     print(f"ms_per_frame {result['ms_per_frame']:.2f}, wall {result['setup']['wall_s']:.0f} s")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

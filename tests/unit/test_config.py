@@ -33,6 +33,7 @@ def test_overrides_env_and_flags():
         ("transport.router_endpoint=localhost", "explicit endpoint"),
         ("interest.patch=5", "interest.patch must divide"),
         ("interest.write_rate=0", "interest.write_rate"),
+        ("interest.level_cells=145", "interest.level_cells"),
         ("routes.scenario=town", "routes.scenario must be one of country, urban, urban_changed, urban_blocked"),
         ("routes.split=test", "routes.split"),
         ("routes.heading=back", "routes.heading"),

@@ -16,6 +16,7 @@ from lookout.interest import (
     VisualMemory,
     circular_similarity,
     load_autoencoder,
+    map_interest,
     save_autoencoder,
 )
 
@@ -158,6 +159,9 @@ def test_bad_tiles_and_write_rates_are_refused():
     ae = ConvAutoencoder(channels=8, width=8)
     with pytest.raises(ValueError, match="patch"):
         InterestModel(ae, InterestOptions(patch=5))
+    for cells in (-1, 145):
+        with pytest.raises(ValueError, match="level_cells"):
+            InterestModel(ae, InterestOptions(level_cells=cells))
     m = VisualMemory(4, 2, 2, 2)
     before = m.memory.clone()
     for rate in (0.0, 1.5):
@@ -166,3 +170,17 @@ def test_bad_tiles_and_write_rates_are_refused():
         with pytest.raises(ValueError, match="rate"):
             m.write(torch.ones(2, 2, 2), rate=rate)
     assert torch.equal(m.memory, before)  # a refused write changes nothing
+
+
+def test_the_level_over_the_most_unlike_cells_equals_a_hand_computation():
+    # a 2 x 2 map of 2 channels: positions (0,0) equal (1 - cos 0), (0,1) orthogonal (1), (1,0) opposite
+    # (2), (1,1) zero in both (counted as equal, 0)
+    code = torch.zeros(2, 2, 2)
+    read = torch.zeros(2, 2, 2)
+    code[:, 0, 0], read[:, 0, 0] = torch.tensor([1.0, 0.0]), torch.tensor([2.0, 0.0])
+    code[:, 0, 1], read[:, 0, 1] = torch.tensor([1.0, 0.0]), torch.tensor([0.0, 1.0])
+    code[:, 1, 0], read[:, 1, 0] = torch.tensor([0.0, 1.0]), torch.tensor([0.0, -3.0])
+    assert math.isclose(map_interest(code, read), (0 + 1 + 2 + 0) / 4, abs_tol=1e-6)
+    assert math.isclose(map_interest(code, read, cells=2), (2 + 1) / 2, abs_tol=1e-6)
+    assert math.isclose(map_interest(code, read, cells=1), 2.0, abs_tol=1e-6)
+    assert math.isclose(map_interest(code, read, cells=4), map_interest(code, read), abs_tol=1e-6)

@@ -55,3 +55,14 @@ def test_frame_metrics_and_the_papers_formulas():
     assert p["eq15_recall"] == pytest.approx(float(np.corrcoef(s, gt.astype(float))[0, 1]))
     assert p["eq17_mem_test"] == pytest.approx(1 / (3 * 100))
     assert frame_prf(gt, s, best_threshold(gt, s))["f1"] >= m["f1"]
+
+
+def test_onset_peaks_tell_which_events_rise_above_the_tunnels_97th_percentile():
+    from lookout.experiments.eval_interestingness import onset_peaks
+
+    scores = np.zeros(200)
+    scores[50:53] = 1.0  # event 0: a peak inside its first 10 frames
+    scores[120] = 1.0  # after event 1's first 10 frames (onset 100): too late
+    scores[180:185] = 0.5  # with these 9 of 200 frames above 0 the 97th percentile is 0.5: a peak must beat it
+    out = onset_peaks(scores, np.array([48, 100, -1, 178]), ["drill", "door", "person", "door"])
+    assert out == {"drill": [True], "door": [False, False]}  # person never visible; the 0.5 span ties the bar
