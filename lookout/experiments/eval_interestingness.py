@@ -141,7 +141,9 @@ def _losing_interest(scores: np.ndarray, onset: int, threshold: float) -> int:
     return -1
 
 
-def onset_peaks(scores: np.ndarray, onsets: np.ndarray, categories: list[str], quantile: float = ONSET_QUANTILE) -> dict[str, list[bool]]:
+def onset_peaks(
+    scores: np.ndarray, onsets: np.ndarray, categories: list[str], quantile: float = ONSET_QUANTILE
+) -> dict[str, list[bool]]:
     """Per event category, whether each visible event's peak score over its interest-1 frames (the
     first INTEREST1_FRAMES from its onset) lies above the sequence's ``quantile`` score: an event
     below it cannot be flagged at its onset without flagging more than 1 - quantile of the tunnel."""
