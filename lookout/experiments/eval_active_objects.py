@@ -80,12 +80,11 @@ PAPER_MAP25: dict[str, tuple[float, float, float, float]] = {
 PAPER_MAP50_PROPOSED = (30.03, 29.96, 31.45, 31.74)
 
 
-#: env steps per learned policy, with LEARNER's samples per insert: about 1,550 updates, 45-65 s of
-#: serial training on one core. Chosen on held-out home 6 (lookout.experiments.active_tuning, 8
-#: seeds, greedy, map=True): 2,500 steps at 32 per insert (~1,250 updates) scored 46.7 mAP@0.25,
-#: 6,000 at 32 (~3,000 updates) 50.4 but would take the full eval past 30 min, 6,000 at 13 (the
-#: same ~1,250 updates) 48.6, and this 50.8 (docs/active-objects.md, "Learner settings")
-TRAIN_STEPS = 5000
+#: env steps per learned policy: about 25-35 s of serial training each on one loaded core, so a
+#: ``--splits 1 --seeds 1`` run (5 policies) stays within 5 minutes on 2 cores. 5,000 steps at 20
+#: per insert scored better on held-out home 6 (50.8 against 46.7), but took the full eval to
+#: 1,920 s, past its 30 minutes (docs/active-objects.md, "Tried: 5,000 env steps")
+TRAIN_STEPS = 2500
 #: eq. 6 weights: the config's defaults, chosen on the training homes and frozen there (no test
 #: home involved). lambda_k: train on split 1's home 5, greedy on held-out home 6; at 0.1 a new view
 #: earns about 0.22 - 0.42 (agreement) < 0 on average while a repeated view earns 0, so the policy
@@ -96,10 +95,9 @@ TRAIN_STEPS = 5000
 LAMBDAS = (ActiveConfig.lambda_k, ActiveConfig.lambda_e, ActiveConfig.lambda_p)
 #: learner settings of the learned policies, chosen like the lambdas (train on split 1's home 5,
 #: collect on held-out home 6; lookout.experiments.active_tuning): the config's 8 samples per
-#: insert and a target copy every 200 updates gave ~330 updates and 1.5 target copies in 2,500 env
-#: steps; 32 per insert and a copy every 50 gave ~1,280 and 25, and a few more distinct views. 20
-#: per insert goes with TRAIN_STEPS = 5,000 (above) (docs/active-objects.md)
-LEARNER = {"learner.samples_per_insert": 20.0, "learner.target_update_interval": 50}
+#: insert and a target copy every 200 updates give ~330 updates and 1.5 target copies in
+#: TRAIN_STEPS; these ~1,280 and 25, and a few more distinct views (docs/active-objects.md)
+LEARNER = {"learner.samples_per_insert": 32.0, "learner.target_update_interval": 50}
 #: epsilon of a learned policy's collection in the test home. Chosen on held-out training home 6
 #: (trained on home 5; lookout.experiments.active_tuning, 8 seeds, with map=True): with relative
 #: yaws, greedy scored the best mAP@0.25 there (46.7, against 45.3 at 0.15). With absolute yaws

@@ -173,7 +173,7 @@ def test_bad_tiles_and_write_rates_are_refused():
 
 
 def test_the_level_over_the_most_unlike_cells_equals_a_hand_computation():
-    # a 2 x 2 map of 2 channels: positions (0,0) equal (1 - cos 0), (0,1) orthogonal (1), (1,0) opposite
+    # a 2 x 2 map of 2 channels, 1 - cos per position: (0,0) parallel (0), (0,1) orthogonal (1), (1,0) opposite
     # (2), (1,1) zero in both (counted as equal, 0)
     code = torch.zeros(2, 2, 2)
     read = torch.zeros(2, 2, 2)
